@@ -1,0 +1,174 @@
+"""The MAD-DDQN training environment: the world of ``sim_bridge`` seen through :mod:`policies.mdp`.
+
+Two interfaces over one implementation:
+
+- :class:`BatchedFleetEnv`: ``B`` independent episodes in lockstep, arrays in and out (``obs [B, N, 5]``,
+  ``actions [B, N]``, ``reward [B, N]``), for training and Monte-Carlo evaluation.
+- :class:`FleetParallelEnv` (made by :func:`parallel_env`): a PettingZoo ``ParallelEnv`` over one world, agents
+  ``uav_0 .. uav_{N-1}``; it passes PettingZoo's ``parallel_api_test`` and ``parallel_seed_test``.
+
+An agent is *terminated* when its battery is empty (it stops, transmits nothing and leaves ``agents``); every agent
+is *truncated* after ``episode.max_steps`` steps. ``reset(seed)`` seeds the world's one generator.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from sim_bridge.world import EpisodeMetrics, Scenario, StepMetrics, World, load_scenario
+
+from .mdp import N_ACTIONS, OBS_DIM, AgentSpec, action_targets, encode_observation, neighbourhood_connectivity, reward
+
+__all__ = ["BatchedFleetEnv", "FleetParallelEnv", "parallel_env", "make_scenario"]
+
+
+def make_scenario(scenario: Scenario | str | Mapping[str, Any] | None = None, **overrides: Any) -> Scenario:
+    """A scenario from a :class:`Scenario`, a YAML path or mapping, or the defaults, then ``overrides``.
+
+    Overrides are ``section__key=value`` (``uav__count=4``) or ``section={...}`` (``episode={"max_steps": 200}``).
+    """
+    if isinstance(scenario, Scenario):
+        return scenario.with_overrides(overrides) if overrides else scenario
+    return load_scenario(scenario, overrides)
+
+
+class BatchedFleetEnv:
+    """``n_worlds`` independent MAD-DDQN episodes stepped together (see the module docstring)."""
+
+    def __init__(
+        self,
+        scenario: Scenario | str | Mapping[str, Any] | None = None,
+        n_worlds: int = 1,
+        seed: int | None = None,
+        **overrides: Any,
+    ):
+        self.scenario = make_scenario(scenario, **overrides)
+        self.spec = AgentSpec.from_scenario(self.scenario)
+        self.world = World(self.scenario, n_worlds=n_worlds, seed=seed)
+        self.n_worlds = n_worlds
+        self.n_agents = self.scenario.uav.count
+        self.obs_dim = OBS_DIM
+        self.n_actions = N_ACTIONS
+        self.max_steps = self.scenario.episode.max_steps
+        self._init_episode()
+
+    def _init_episode(self) -> None:
+        w = self.world
+        self._served_prev = w.link.served_count.copy()
+        self._energy_prev = w.uav_energy_j.copy()
+        self._neighbourhood_prev = self._neighbourhood(w.link.served_count)
+        self.episode = EpisodeMetrics(self.n_worlds, w.n_users)
+        self._obs = encode_observation(self.spec, w.uav_pos_m, w.link.served_count, w.uav_energy_j)
+
+    def _neighbourhood(self, served_count: np.ndarray) -> np.ndarray:
+        w = self.world
+        return neighbourhood_connectivity(w.uav_pos_m, served_count, self.spec.broadcast_range_m, w.alive)
+
+    @property
+    def steps(self) -> int:
+        return self.world.steps
+
+    def reset(self, seed: int | None = None) -> np.ndarray:
+        """Start new episodes; returns ``obs [B, N, 5]`` float32."""
+        self.world.reset(seed)
+        self._init_episode()
+        return self._obs
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Apply ``actions [B, N]`` (0..6); returns ``obs, reward, terminated, truncated, info``.
+
+        ``terminated [B, N]`` is true for UAVs whose battery is empty (their reward is 0 from then on),
+        ``truncated [B, N]`` for every UAV once ``max_steps`` steps have run. ``info["metrics"]`` holds the
+        step's :class:`~sim_bridge.world.StepMetrics`; the episode's running totals are in :attr:`episode`.
+        """
+        w = self.world
+        actions = np.asarray(actions)
+        if actions.shape != (self.n_worlds, self.n_agents):
+            raise ValueError(f"actions must have shape {(self.n_worlds, self.n_agents)}, got {actions.shape}")
+        was_alive = w.alive
+        metrics: StepMetrics = w.step(action_targets(self.spec, w.uav_pos_m, actions))
+        served, energy = w.link.served_count, w.uav_energy_j
+        neighbourhood = self._neighbourhood(served)
+        rew = reward(served, self._served_prev, neighbourhood, self._neighbourhood_prev, energy, self._energy_prev)
+        rew *= was_alive
+        self._served_prev, self._energy_prev, self._neighbourhood_prev = served, energy, neighbourhood
+        self.episode.add(metrics, w.link.rate_bps, w.dt_s)
+        self._obs = encode_observation(self.spec, w.uav_pos_m, served, energy)
+        terminated = ~w.alive
+        truncated = np.full(terminated.shape, w.steps >= self.max_steps)
+        return self._obs, rew, terminated, truncated, {"metrics": metrics}
+
+
+class FleetParallelEnv(ParallelEnv):
+    """PettingZoo ``ParallelEnv`` of one world; build it with :func:`parallel_env`."""
+
+    metadata = {"name": "mad_ddqn_fleet_v0", "render_modes": [], "is_parallelizable": True}
+    render_mode = None
+
+    def __init__(self, scenario: Scenario | str | Mapping[str, Any] | None = None, **overrides: Any):
+        self._batched = BatchedFleetEnv(scenario, n_worlds=1, **overrides)
+        self.scenario = self._batched.scenario
+        self.possible_agents = [f"uav_{j}" for j in range(self._batched.n_agents)]
+        self.agents: list[str] = []
+        self._index = {agent: j for j, agent in enumerate(self.possible_agents)}
+        high = np.array([1.0, 1.0, 1.0, 1.0, np.inf], dtype=np.float32)
+        self._obs_space = {a: spaces.Box(0.0, high, dtype=np.float32) for a in self.possible_agents}
+        self._act_space = {a: spaces.Discrete(N_ACTIONS) for a in self.possible_agents}
+        self._actions = np.full((1, len(self.possible_agents)), N_ACTIONS - 1)
+
+    @property
+    def world(self) -> World:
+        return self._batched.world
+
+    def observation_space(self, agent: str):
+        return self._obs_space[agent]
+
+    def action_space(self, agent: str):
+        return self._act_space[agent]
+
+    def _infos(self) -> dict[str, dict[str, Any]]:
+        link, w = self.world.link, self.world
+        return {
+            a: {"served_users": int(link.served_count[0, j]), "energy_j": float(w.uav_energy_j[0, j])}
+            for a, j in ((a, self._index[a]) for a in self.agents)
+        }
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        obs = self._batched.reset(seed)[0]
+        self.agents = self.possible_agents[:]
+        return {a: obs[j] for j, a in enumerate(self.agents)}, self._infos()
+
+    def step(self, actions: Mapping[str, int]):
+        acts = self._actions
+        acts[:] = N_ACTIONS - 1  # agents without an action (none should be missing) hover
+        for agent, action in actions.items():
+            acts[0, self._index[agent]] = action
+        obs, rew, terminated, truncated, _ = self._batched.step(acts)
+        live = self.agents
+        o = {a: obs[0, self._index[a]] for a in live}
+        r = {a: float(rew[0, self._index[a]]) for a in live}
+        te = {a: bool(terminated[0, self._index[a]]) for a in live}
+        tr = {a: bool(truncated[0, self._index[a]]) for a in live}
+        infos = self._infos()
+        self.agents = [a for a in live if not (te[a] or tr[a])]
+        return o, r, te, tr, infos
+
+    def state(self) -> np.ndarray:
+        """Every agent's observation, concatenated (for centralised critics such as MADDPG's)."""
+        return self._batched._obs[0].reshape(-1).copy()
+
+    def render(self) -> None:
+        return None
+
+    def close(self) -> None:
+        return None
+
+
+def parallel_env(scenario: Scenario | str | Mapping[str, Any] | None = None, **overrides: Any) -> FleetParallelEnv:
+    """A PettingZoo ParallelEnv of the MAD-DDQN fleet; ``overrides`` as in :func:`make_scenario`."""
+    return FleetParallelEnv(scenario, **overrides)

@@ -1,0 +1,119 @@
+"""Monte-Carlo evaluation of a fleet policy through the batched environment, and the ``uav-eval`` command.
+
+Every policy is run on the same seeded worlds, so policies can be compared episode for episode. Reported (means
+over the episodes, with standard errors): episode energy efficiency (total bits / total joules, bit/J), the mean
+of per-step EE (eq. 6-7), outage, total energy, Jain's fairness of the users' bits.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sim_bridge.world import Scenario, ScenarioError, load_scenario, parse_override
+
+from .baselines import BASELINES, make_baseline
+from .env import BatchedFleetEnv
+
+__all__ = ["evaluate", "main"]
+
+log = logging.getLogger(__name__)
+
+
+def evaluate(
+    policy: Any,
+    scenario: Scenario,
+    episodes: int = 100,
+    steps: int | None = None,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """Run ``episodes`` independent episodes (one batched world each) of ``steps`` steps under ``policy``."""
+    steps = scenario.episode.max_steps if steps is None else steps
+    env = BatchedFleetEnv(scenario, n_worlds=episodes, seed=seed)
+    obs = env.reset(seed)
+    for _ in range(steps):
+        obs, *_ = env.step(policy.act(obs))
+    ep = env.episode
+    per_episode = {
+        "ee_bpj": ep.ee_bpj,
+        "mean_step_ee_bpj": ep.mean_step_ee_bpj,
+        "outage": ep.outage,
+        "energy_j": ep.energy_j,
+        "jain": ep.jain,
+    }
+    result: dict[str, Any] = {"episodes": episodes, "steps": steps, "seed": seed, "uavs": scenario.uav.count}
+    for key, values in per_episode.items():
+        result[key] = float(values.mean())
+        result[f"{key}_sem"] = float(values.std(ddof=1) / np.sqrt(episodes)) if episodes > 1 else 0.0
+    result["per_episode_ee_bpj"] = ep.ee_bpj.tolist()
+    return result
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="uav-eval",
+        description="Evaluate a fleet policy over Monte-Carlo episodes and print its energy efficiency.",
+    )
+    p.add_argument("--scenario", type=Path, help="scenario YAML (defaults: sim_bridge/scenarios/default.yaml)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override one scenario value, e.g. --set radio.tx_power_dbm=23 (repeatable)")
+    p.add_argument("--uavs", type=int, help="fleet size (same as --set uav.count=N)")
+    p.add_argument("--policy", default="random", choices=sorted(BASELINES), help="policy to evaluate")
+    p.add_argument("--episodes", type=int, default=16, help="Monte-Carlo episodes, stepped together")
+    p.add_argument("--steps", type=int, help="steps per episode (default: the scenario's episode.max_steps)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the worlds and of the policy")
+    p.add_argument("--json", type=Path, help="also write the result as JSON to this file")
+    return p
+
+
+def _scenario_from_args(args: argparse.Namespace) -> Scenario:
+    overrides: dict[str, Any] = dict(parse_override(text) for text in args.overrides)
+    if args.uavs is not None:
+        overrides["uav.count"] = args.uavs
+    return load_scenario(args.scenario, overrides)
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    args = _parser().parse_args(argv)
+    if args.episodes < 1 or (args.steps is not None and args.steps < 1):
+        print("uav-eval: --episodes and --steps must be at least 1", file=sys.stderr)
+        return 2
+    try:
+        scenario = _scenario_from_args(args)
+    except ScenarioError as exc:
+        print(f"uav-eval: {exc}", file=sys.stderr)
+        return 2
+    policy = make_baseline(args.policy, seed=args.seed)
+    started = time.perf_counter()
+    result = evaluate(policy, scenario, episodes=args.episodes, steps=args.steps, seed=args.seed)
+    result["policy"] = args.policy
+    result["wall_s"] = round(time.perf_counter() - started, 3)
+    print(_format(result))
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=2) + "\n")
+    return 0
+
+
+def _format(r: Mapping[str, Any]) -> str:
+    return (
+        f"policy {r['policy']}: {r['uavs']} UAVs, {r['episodes']} episodes x {r['steps']} steps "
+        f"(seed {r['seed']}, {r['wall_s']} s)\n"
+        f"  energy efficiency   {r['ee_bpj'] / 1e3:10.1f} kbit/J  (+- {r['ee_bpj_sem'] / 1e3:.1f})\n"
+        f"  mean per-step EE    {r['mean_step_ee_bpj'] / 1e3:10.1f} kbit/J\n"
+        f"  outage              {100 * r['outage']:10.2f} %\n"
+        f"  energy per episode  {r['energy_j'] / 1e3:10.1f} kJ\n"
+        f"  Jain fairness       {r['jain']:10.3f}"
+    )
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,175 @@
+"""What a MAD-DDQN agent observes, does and is rewarded for: the one definition (letter section III, SPEC.md).
+
+The training environment and the flying agent daemon both import this module, so a policy trained in simulation
+sees the same numbers in the air. It depends on numpy only (no simulator, no torch). Every function works on
+arrays with any leading dimensions ``[..., N]`` (N UAVs).
+
+- Observation of UAV j: ``(x, y, h, C_j, e_j)`` scaled to about [0, 1]: position by the UAV bounds, the number of
+  users it serves by the number of users, the energy it spent in the last step by a fixed energy scale.
+- Actions: ``+x, -x, +y, -y, +z, -z, hover``; horizontal moves of ``horizontal_step_m``, vertical of
+  ``vertical_step_m``; a move that would leave the bounds stops at the bound.
+- Reward (eq. 10-11): ``coop + omega + sign(C_j - C_j_prev)`` with ``omega = (e_prev - e_now) / (e_now + e_prev)``
+  and ``coop = +1`` if the neighbourhood's total connectivity rose since the last step, else ``-1``. The
+  neighbourhood of j is j and every active UAV within ``broadcast_range_m`` (3-D distance) now; its total is
+  compared with the total j computed one step earlier (what j heard then), which is what a UAV that only keeps its
+  own history can do.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "ACTION_NAMES",
+    "ACTION_UNIT_MOVES",
+    "N_ACTIONS",
+    "OBS_DIM",
+    "SPEC_VERSION",
+    "AgentSpec",
+    "action_targets",
+    "encode_observation",
+    "neighbourhood_connectivity",
+    "reward",
+]
+
+# Bumped whenever the observation encoding, the action table or the reward changes meaning; checkpoints record it.
+SPEC_VERSION = 1
+OBS_DIM = 5
+ACTION_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z", "hover")
+# Unit moves in the local frame (x north, y east, h up); scaled by the step lengths of AgentSpec.
+ACTION_UNIT_MOVES = np.array(
+    [[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1], [0, 0, 0]], dtype=float
+)
+N_ACTIONS = len(ACTION_NAMES)
+
+
+@dataclass(frozen=True)
+class AgentSpec:
+    """Every number the observation, actions and reward need; stored in checkpoints beside the weights."""
+
+    x_min_m: float
+    x_max_m: float
+    y_min_m: float
+    y_max_m: float
+    h_min_m: float
+    h_max_m: float
+    n_users: int
+    energy_scale_j: float
+    horizontal_step_m: float
+    vertical_step_m: float
+    broadcast_range_m: float
+    version: int = SPEC_VERSION
+
+    @classmethod
+    def from_scenario(cls, scenario: Any) -> AgentSpec:
+        """From a ``sim_bridge`` scenario (duck-typed, so the flying agent needs no simulator)."""
+        u, a = scenario.uav, scenario.agent
+        return cls(
+            x_min_m=u.x_min_m, x_max_m=u.x_max_m, y_min_m=u.y_min_m, y_max_m=u.y_max_m,
+            h_min_m=u.h_min_m, h_max_m=u.h_max_m,
+            n_users=scenario.users.static_count + scenario.users.mobile_count,
+            energy_scale_j=a.energy_scale_j, horizontal_step_m=a.horizontal_step_m,
+            vertical_step_m=a.vertical_step_m, broadcast_range_m=a.broadcast_range_m,
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> AgentSpec:
+        """Rebuild from :meth:`to_dict`; refuses another spec version or missing/unknown fields, naming them."""
+        fields = {f.name for f in dataclasses.fields(cls)}
+        missing, unknown = fields - set(data) - {"version"}, set(data) - fields
+        if missing or unknown:
+            raise ValueError(f"agent spec: missing {sorted(missing)}, unknown {sorted(unknown)}")
+        version = data.get("version", SPEC_VERSION)
+        if version != SPEC_VERSION:
+            raise ValueError(f"agent spec version {version} is not supported; this code speaks version {SPEC_VERSION}")
+        return cls(**dict(data))
+
+    # Derived arrays, computed once per spec (they sit on the per-step path). cached_property works on a frozen
+    # dataclass because it writes the instance __dict__ directly.
+    @functools.cached_property
+    def bounds_lo_m(self) -> np.ndarray:
+        return _readonly([self.x_min_m, self.y_min_m, self.h_min_m])
+
+    @functools.cached_property
+    def bounds_hi_m(self) -> np.ndarray:
+        return _readonly([self.x_max_m, self.y_max_m, self.h_max_m])
+
+    @functools.cached_property
+    def action_moves_m(self) -> np.ndarray:
+        """``[7, 3]`` displacement of each action in metres."""
+        return _readonly(ACTION_UNIT_MOVES * [self.horizontal_step_m, self.horizontal_step_m, self.vertical_step_m])
+
+    @functools.cached_property
+    def obs_offset(self) -> np.ndarray:
+        return _readonly([self.x_min_m, self.y_min_m, self.h_min_m, 0.0, 0.0])
+
+    @functools.cached_property
+    def obs_scale(self) -> np.ndarray:
+        """Divisors of the observation: ``(x_max - x_min, y_max - y_min, h_max - h_min, n_users, energy_scale)``."""
+        span = self.bounds_hi_m - self.bounds_lo_m
+        return _readonly(np.concatenate([np.where(span > 0, span, 1.0), [max(1, self.n_users), self.energy_scale_j]]))
+
+
+def _readonly(values: Any) -> np.ndarray:
+    array = np.array(values, dtype=float)
+    array.flags.writeable = False
+    return array
+
+
+def encode_observation(
+    spec: AgentSpec, pos_m: np.ndarray, served_count: np.ndarray, energy_j: np.ndarray
+) -> np.ndarray:
+    """``[..., N, 5]`` float32 observations from positions ``[..., N, 3]``, users served and last step's energy."""
+    obs = np.empty(pos_m.shape[:-1] + (OBS_DIM,), dtype=np.float32)
+    obs[..., :3] = pos_m
+    obs[..., 3] = served_count
+    obs[..., 4] = energy_j
+    obs -= spec.obs_offset
+    obs /= spec.obs_scale
+    # A real vehicle may report a position a little outside the bounds: keep the features in [0, 1].
+    np.clip(obs[..., :4], 0.0, 1.0, out=obs[..., :4])
+    np.maximum(obs[..., 4], 0.0, out=obs[..., 4])
+    return obs
+
+
+def action_targets(spec: AgentSpec, pos_m: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """Position targets ``[..., N, 3]``: current position plus the action's move, stopped at the bounds."""
+    actions = np.asarray(actions)
+    if actions.size and (actions.min() < 0 or actions.max() >= N_ACTIONS):
+        raise ValueError(f"actions must lie in 0..{N_ACTIONS - 1} ({', '.join(ACTION_NAMES)}), got {actions}")
+    target = pos_m + spec.action_moves_m[actions]
+    return np.minimum(np.maximum(target, spec.bounds_lo_m), spec.bounds_hi_m)
+
+
+def neighbourhood_connectivity(
+    pos_m: np.ndarray, served_count: np.ndarray, broadcast_range_m: float, active: np.ndarray | None = None
+) -> np.ndarray:
+    """``C^o`` of eq. 11 for every UAV: users served by itself and every active UAV within broadcast range."""
+    diff = pos_m[..., :, None, :] - pos_m[..., None, :, :]
+    in_range = np.einsum("...ijk,...ijk->...ij", diff, diff) <= broadcast_range_m**2
+    counts = served_count if active is None else served_count * active  # the inactive broadcast nothing
+    return np.einsum("...ij,...j->...i", in_range.astype(float), counts)
+
+
+def reward(
+    served_now: np.ndarray,
+    served_prev: np.ndarray,
+    neighbourhood_now: np.ndarray,
+    neighbourhood_prev: np.ndarray,
+    energy_now_j: np.ndarray,
+    energy_prev_j: np.ndarray,
+) -> np.ndarray:
+    """Eq. 10-11: ``coop + omega + {+1 rose, 0 same, -1 fell}`` for each UAV."""
+    coop = np.where(neighbourhood_now > neighbourhood_prev, 1.0, -1.0)
+    total = energy_now_j + energy_prev_j
+    omega = np.divide(energy_prev_j - energy_now_j, total, out=np.zeros(np.shape(total)), where=total > 0)
+    return coop + omega + np.sign(served_now - served_prev)

@@ -1,0 +1,23 @@
+"""The world model of SPEC.md in numpy: scenario, users, radio, energy, kinematics, metrics and the batched World."""
+
+from .energy import PropulsionModel
+from .kinematics import Kinematics
+from .metrics import EpisodeMetrics, StepMetrics, jain_index
+from .radio import LinkState, RadioModel
+from .scenario import Scenario, ScenarioError, load_scenario, parse_override
+from .world import World
+
+__all__ = [
+    "EpisodeMetrics",
+    "Kinematics",
+    "LinkState",
+    "PropulsionModel",
+    "RadioModel",
+    "Scenario",
+    "ScenarioError",
+    "StepMetrics",
+    "World",
+    "jain_index",
+    "load_scenario",
+    "parse_override",
+]

@@ -1,0 +1,202 @@
+"""Downlink radio: path loss, antenna, SINR, association and rate (letter eq. 1-3, SPEC.md).
+
+Received power at a user from UAV j is ``g * beta * P * d**-alpha`` with ``d`` the 3-D distance, ``beta`` the
+free-space gain at 1 m and ``g`` the antenna gain: 1 inside the main-lobe cone and the side-lobe gain outside it
+(``cone``), or 1 everywhere (``omni``). Every UAV shares the band, so all other UAVs interfere. A user associates
+with the strongest SINR, which, with one shared band, is the strongest received power, and is connected only above
+the threshold; its rate is ``B log2(1 + SINR)``.
+
+Arrays are laid out ``[worlds, uavs, users]`` so that reductions over the (few) UAVs run as element-wise work along
+the (many) users, and the batch is processed in chunks small enough for the temporaries to stay in cache.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .scenario import Scenario
+
+__all__ = [
+    "SPEED_OF_LIGHT_MPS", "LinkState", "RadioModel", "db_to_linear", "dbm_to_w", "update_user_norms", "user_features",
+]
+
+SPEED_OF_LIGHT_MPS = 299_792_458.0
+# Worlds per chunk: [chunk, N, U] float32 temporaries of 50 x 6 x 400 x 4 B = 0.5 MB stay in L2.
+_CHUNK_ELEMENTS = 120_000
+# Fleets up to this size find the serving UAV by tagging mantissa bits (see _power_chunk), larger ones by argmax.
+_MAX_TAGGED_UAVS = 16
+
+
+def db_to_linear(db: float) -> float:
+    return 0.0 if db == -math.inf else 10.0 ** (db / 10.0)
+
+
+def dbm_to_w(dbm: float) -> float:
+    return db_to_linear(dbm) * 1e-3
+
+
+@dataclass
+class LinkState:
+    """Who serves whom and how well, for every world: the radio's view of one instant."""
+
+    served_by: np.ndarray  # [B, U] int, index of the serving UAV or -1
+    sinr: np.ndarray  # [B, U] linear SINR towards the strongest UAV (0 when no UAV reaches the user)
+    rate_bps: np.ndarray  # [B, U] 0 when not connected
+    served_count: np.ndarray  # [B, N] int, users connected to each UAV (C_j of eq. 3)
+
+
+@dataclass(frozen=True)
+class RadioModel:
+    rx_power_at_1m_w: float  # beta * P
+    path_loss_exponent: float
+    noise_w: float
+    bandwidth_hz: float
+    sinr_threshold: float  # linear
+    cone_slant_ratio2: float | None  # (1 / cos(half-angle))^2: inside the cone iff d^2 <= ratio2 * h^2
+    side_lobe_gain: float  # linear
+
+    @classmethod
+    def from_scenario(cls, s: Scenario) -> RadioModel:
+        r, a = s.radio, s.antenna
+        beta = (SPEED_OF_LIGHT_MPS / (4.0 * math.pi * r.carrier_frequency_hz)) ** 2
+        cone = None
+        if a.pattern == "cone":
+            cone = 1.0 / math.cos(math.radians(a.cone_half_angle_deg)) ** 2
+        return cls(
+            rx_power_at_1m_w=beta * dbm_to_w(r.tx_power_dbm),
+            path_loss_exponent=r.path_loss_exponent,
+            noise_w=dbm_to_w(r.noise_power_dbm),
+            bandwidth_hz=r.bandwidth_hz,
+            sinr_threshold=db_to_linear(r.sinr_threshold_db),
+            cone_slant_ratio2=cone,
+            side_lobe_gain=db_to_linear(a.side_lobe_gain_db),
+        )
+
+    @property
+    def footprint_ratio(self) -> float | None:
+        """Radius of the cone's footprint on the ground per metre of altitude (0.681 by default)."""
+        return None if self.cone_slant_ratio2 is None else math.sqrt(self.cone_slant_ratio2 - 1.0)
+
+    def received_power_w(
+        self, uav_pos_m: np.ndarray, users: np.ndarray, active: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Power ``[B, N, U]`` (W, float32) each user receives from each UAV; inactive UAVs transmit nothing.
+
+        ``uav_pos_m [B, N, 3]`` (x, y, h); ``users`` is ``[B, 2, U]`` (rows x, y) or :func:`user_features`.
+        """
+        return self._power_chunk(uav_pos_m, user_features(users), active, out=None, tag_bits=0)
+
+    def _power_chunk(self, uav_pos_m, user_feat, active, out, tag_bits):
+        b, n, _ = uav_pos_m.shape
+        f32 = np.float32
+        # Squared 3-D distance as one small matrix product per world:
+        #   d^2 = (-2x, -2y, 1, x^2 + y^2 + h^2) . (ux, uy, ux^2 + uy^2, 1)
+        # float32 keeps d^2 (>= h_min^2 = 44,100 m^2) to about 1e-5 relative, far inside the model's accuracy.
+        uav_feat = np.empty((b, n, 4), dtype=f32)
+        uav_feat[..., :2] = -2.0 * uav_pos_m[..., :2]
+        uav_feat[..., 2] = 1.0
+        h2 = np.square(uav_pos_m[..., 2])
+        uav_feat[..., 3] = np.square(uav_pos_m[..., 0]) + np.square(uav_pos_m[..., 1]) + h2
+        d2 = np.matmul(uav_feat, user_feat, out=out)
+        gain = None
+        if self.cone_slant_ratio2 is not None and self.side_lobe_gain == 0.0:
+            # Inside the main lobe iff d^2 <= (slant ratio)^2 h^2; an inactive UAV gets a limit nothing meets.
+            limit = (self.cone_slant_ratio2 * h2).astype(f32)
+            if active is not None:
+                limit[~active] = -1.0
+            gain = d2 <= limit[..., None]
+        else:
+            if self.cone_slant_ratio2 is not None:
+                inside = d2 <= (self.cone_slant_ratio2 * h2).astype(f32)[..., None]
+                gain = np.where(inside, f32(1.0), f32(self.side_lobe_gain))
+            if active is not None:
+                gain = active[..., None] if gain is None else gain * active[..., None]
+        if self.path_loss_exponent == 2.0:
+            power = np.divide(f32(self.rx_power_at_1m_w), d2, out=d2)
+        else:
+            power = np.power(d2, f32(-0.5 * self.path_loss_exponent), out=d2)
+            power *= f32(self.rx_power_at_1m_w)
+        if tag_bits:
+            # Write (mask - j) into the lowest mantissa bits of UAV j's power (a change below 2^-19 relative for
+            # N <= 16): positive floats order like their bit patterns, so one max over the UAVs then gives the
+            # strongest power and, in its low bits, which UAV it came from (ties to the lowest index). Done before
+            # the antenna gain so that zeros stay exact zeros, not slow denormals.
+            mask = np.int32((1 << tag_bits) - 1)
+            bits = power.view(np.int32)
+            np.bitwise_and(bits, ~mask, out=bits)
+            np.bitwise_or(bits, _uav_tags(mask, n, bits.shape[-1]), out=bits)
+        if gain is not None:
+            power *= gain
+        return power
+
+    def link(self, uav_pos_m: np.ndarray, users: np.ndarray, active: np.ndarray | None = None) -> LinkState:
+        """Association, SINR and rate for ``uav_pos_m [B, N, 3]`` and ``users`` (see :meth:`received_power_w`)."""
+        user_feat = user_features(users)
+        n_worlds, n_uavs, _ = uav_pos_m.shape
+        n_users = user_feat.shape[-1]
+        tag_bits = max(1, (n_uavs - 1).bit_length()) if n_uavs <= _MAX_TAGGED_UAVS else 0
+        served_by = np.empty((n_worlds, n_users), dtype=np.int32)
+        sinr = np.empty((n_worlds, n_users), dtype=np.float32)
+        # Chunks of worlds small enough to keep the [chunk, N, U] temporaries in cache.
+        chunk = max(1, _CHUNK_ELEMENTS // max(1, n_uavs * n_users))
+        buffer = np.empty((min(chunk, n_worlds), n_uavs, n_users), dtype=np.float32)
+        noise = np.float32(self.noise_w)
+        for lo in range(0, n_worlds, chunk):
+            hi = min(n_worlds, lo + chunk)
+            rows = slice(lo, hi)
+            act = None if active is None else active[rows]
+            power = self._power_chunk(uav_pos_m[rows], user_feat[rows], act, buffer[: hi - lo], tag_bits)
+            best = power.max(axis=1)
+            if tag_bits:
+                mask = np.int32((1 << tag_bits) - 1)
+                np.subtract(mask, np.bitwise_and(best.view(np.int32), mask), out=served_by[rows])
+            else:  # argmax over a short middle axis is slow, but exact for any fleet size
+                served_by[rows] = power.argmax(axis=1)
+            # Interference = total - best. In float32 this rounds by ~1e-7 of the total, which matters only when
+            # the interference is below ~1e-6 of the signal, where the noise floor dominates it anyway; with no
+            # interferer the sum adds exact zeros and the difference is exactly 0.
+            interference = power.sum(axis=1)
+            interference -= best
+            interference += noise
+            np.divide(best, interference, out=sinr[rows])
+        connected = sinr > np.float32(self.sinr_threshold)
+        served_by += 1
+        served_by *= connected
+        served_by -= 1  # -1 where not connected, in three SIMD passes instead of a masked store
+        # log2 under where= runs without SIMD; computing every entry and zeroing the unconnected is faster.
+        rate = np.log2(np.float32(1.0) + sinr)
+        rate *= connected
+        rate *= np.float32(self.bandwidth_hz)
+        # Users per UAV: one bincount over (world, serving UAV + 1), column 0 collecting the unconnected.
+        keys = served_by + (np.arange(n_worlds, dtype=np.int64)[:, None] * (n_uavs + 1) + 1)
+        counts = np.bincount(keys.ravel(), minlength=n_worlds * (n_uavs + 1)).reshape(n_worlds, n_uavs + 1)
+        return LinkState(served_by=served_by, sinr=sinr, rate_bps=rate, served_count=counts[:, 1:])
+
+
+@functools.lru_cache(maxsize=64)
+def _uav_tags(mask: int, n_uavs: int, n_users: int) -> np.ndarray:
+    """``[N, U]`` int32 of ``mask - j`` per row: broadcasting a contiguous block beats a stride-0 column."""
+    tags = np.repeat((mask - np.arange(n_uavs, dtype=np.int32))[:, None], n_users, axis=1)
+    tags.flags.writeable = False
+    return tags
+
+
+def user_features(users: np.ndarray) -> np.ndarray:
+    """``[B, 4, U]`` float32 rows (x, y, x^2 + y^2, 1) from user positions ``[B, 2, U]`` (passed through if built)."""
+    if users.shape[-2] == 4:
+        return users
+    feat = np.empty(users.shape[:-2] + (4, users.shape[-1]), dtype=np.float32)
+    feat[..., :2, :] = users
+    update_user_norms(feat)
+    feat[..., 3, :] = 1.0
+    return feat
+
+
+def update_user_norms(feat: np.ndarray) -> None:
+    """Refresh row 2 (x^2 + y^2) of user features after the positions in rows 0-1 moved."""
+    np.square(feat[..., 0, :], out=feat[..., 2, :])
+    feat[..., 2, :] += np.square(feat[..., 1, :])

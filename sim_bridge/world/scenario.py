@@ -1,0 +1,326 @@
+"""Scenario: every number of the world, the vehicles and the agents, loaded from YAML and checked.
+
+The defaults, with their units and sources, live in ``sim_bridge/scenarios/default.yaml``; the dataclasses here
+carry only the types and allowed ranges, so a number can never hide in code. A user's scenario file names only
+what it changes. Unknown keys, wrong types and out-of-range values are refused with a :class:`ScenarioError`
+naming the key and what is allowed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+__all__ = ["Scenario", "ScenarioError", "load_scenario", "default_scenario_text", "parse_override"]
+
+
+class ScenarioError(ValueError):
+    """A scenario file or override that cannot be used; the message names the key and what is allowed."""
+
+
+def _num(lo: float = -math.inf, hi: float = math.inf, *, lo_open: bool = False, hi_open: bool = False) -> Any:
+    return field(metadata={"range": (lo, hi, lo_open, hi_open)})
+
+
+def _choice(*choices: str) -> Any:
+    return field(metadata={"choices": choices})
+
+
+@dataclass(frozen=True)
+class Area:
+    size_x_m: float = _num(0, lo_open=True)
+    size_y_m: float = _num(0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class Uav:
+    count: int = _num(1, 1000)
+    x_min_m: float = _num(0)
+    x_max_m: float = _num(0)
+    y_min_m: float = _num(0)
+    y_max_m: float = _num(0)
+    h_min_m: float = _num(0, lo_open=True)
+    h_max_m: float = _num(0, lo_open=True)
+    initial_altitude_m: float = _num(0)
+
+
+@dataclass(frozen=True)
+class Users:
+    static_count: int = _num(0, 1_000_000)
+    mobile_count: int = _num(0, 1_000_000)
+    hotspot_count: int = _num(0, 1000)
+    hotspot_sigma_m: float = _num(0)
+    hotspot_share: float = _num(0, 1)
+    hotspot_margin_m: float = _num(0)
+
+
+@dataclass(frozen=True)
+class Mobility:
+    alpha: float = _num(0, 1)
+    speed_min_mps: float = _num(0)
+    speed_max_mps: float = _num(0)
+    speed_noise_std_mps: float = _num(0)
+    direction_noise_std_rad: float = _num(0)
+
+
+@dataclass(frozen=True)
+class Radio:
+    carrier_frequency_hz: float = _num(0, lo_open=True)
+    path_loss_exponent: float = _num(1, 8)
+    tx_power_dbm: float = _num(-50, 60)
+    noise_power_dbm: float = _num(-250, 0)
+    bandwidth_hz: float = _num(0, lo_open=True)
+    sinr_threshold_db: float = _num(-50, 80)
+
+
+@dataclass(frozen=True)
+class Antenna:
+    pattern: str = _choice("cone", "omni")
+    cone_half_angle_deg: float = _num(0, 90, lo_open=True, hi_open=True)
+    side_lobe_gain_db: float = _num(-math.inf, 0)
+
+
+@dataclass(frozen=True)
+class Energy:
+    blade_profile_power_w: float = _num(0)
+    induced_power_w: float = _num(0)
+    rotor_tip_speed_mps: float = _num(0, lo_open=True)
+    hover_induced_velocity_mps: float = _num(0, lo_open=True)
+    fuselage_drag_ratio: float = _num(0)
+    air_density_kgpm3: float = _num(0)
+    rotor_solidity: float = _num(0)
+    rotor_disc_area_m2: float = _num(0)
+    climb_power: bool = field(metadata={})
+    weight_n: float = _num(0)
+
+
+@dataclass(frozen=True)
+class Battery:
+    capacity_mah: float = _num(0, lo_open=True)
+    nominal_voltage_v: float = _num(0, lo_open=True)
+
+    @property
+    def capacity_j(self) -> float:
+        return self.capacity_mah * 1e-3 * 3600.0 * self.nominal_voltage_v
+
+
+@dataclass(frozen=True)
+class Kinematics:
+    model: str = _choice("ideal", "point_mass")
+    max_horizontal_speed_mps: float = _num(0, lo_open=True)
+    max_vertical_speed_mps: float = _num(0, lo_open=True)
+    max_acceleration_mps2: float = _num(0, lo_open=True)
+    physics_rate_hz: float = _num(0, 10_000, lo_open=True)
+    takeoff_climb_rate_mps: float = _num(0, lo_open=True)
+    landing_descent_rate_mps: float = _num(0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class Episode:
+    dt_s: float = _num(0, 3600, lo_open=True)
+    max_steps: int = _num(1, 10_000_000)
+
+
+@dataclass(frozen=True)
+class Agent:
+    horizontal_step_m: float = _num(0)
+    vertical_step_m: float = _num(0)
+    broadcast_range_m: float = _num(0)
+    energy_scale_j: float = _num(0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """The whole scenario; sections mirror the YAML file. Build it with :func:`load_scenario`."""
+
+    area: Area
+    uav: Uav
+    users: Users
+    mobility: Mobility
+    radio: Radio
+    antenna: Antenna
+    energy: Energy
+    battery: Battery
+    kinematics: Kinematics
+    episode: Episode
+    agent: Agent
+
+    @property
+    def n_users(self) -> int:
+        return self.users.static_count + self.users.mobile_count
+
+    def to_dict(self) -> dict[str, dict[str, Any]]:
+        """Plain nested dict (YAML/JSON-ready) that :func:`load_scenario` accepts back."""
+        return dataclasses.asdict(self)
+
+    def with_overrides(self, overrides: Mapping[str, Any]) -> Scenario:
+        """A new scenario with ``{"section.key": value}`` or ``{"section": {...}}`` applied and checked."""
+        return _build(_merge(self.to_dict(), _nest(overrides), "override"))
+
+
+def default_scenario_text() -> str:
+    """The shipped default scenario file, comments (units and sources) included."""
+    return resources.files("sim_bridge.scenarios").joinpath("default.yaml").read_text(encoding="utf-8")
+
+
+def load_scenario(
+    path: str | Path | Mapping[str, Any] | None = None, overrides: Mapping[str, Any] | None = None
+) -> Scenario:
+    """Defaults, then the file (or mapping) at ``path``, then ``overrides`` (dotted keys or nested dicts)."""
+    base = yaml.safe_load(default_scenario_text())
+    if path is not None:
+        if isinstance(path, Mapping):
+            user, origin = dict(path), "scenario"
+        else:
+            origin = str(path)
+            try:
+                text = Path(path).read_text(encoding="utf-8")
+            except OSError as exc:
+                raise ScenarioError(f"cannot read scenario file {origin}: {exc.strerror}") from exc
+            try:
+                user = yaml.safe_load(text)
+            except yaml.YAMLError as exc:
+                raise ScenarioError(f"{origin} is not valid YAML: {exc}") from exc
+            if user is None:
+                user = {}
+        if not isinstance(user, Mapping):
+            raise ScenarioError(f"{origin}: a scenario must be a mapping of sections, got {type(user).__name__}")
+        base = _merge(base, user, origin)
+    if overrides:
+        base = _merge(base, _nest(overrides), "override")
+    return _build(base)
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``"radio.tx_power_dbm=23"`` -> ``("radio.tx_power_dbm", 23.0)``; the value is read as YAML."""
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip():
+        raise ScenarioError(f"override {text!r} must look like section.key=value")
+    try:
+        return key.strip(), yaml.safe_load(value)
+    except yaml.YAMLError as exc:
+        raise ScenarioError(f"override {text!r}: value is not valid YAML: {exc}") from exc
+
+
+_SECTIONS: dict[str, type] = {f.name: f.type for f in dataclasses.fields(Scenario)}
+_SECTION_TYPES = {name: globals()[tname] if isinstance(tname, str) else tname for name, tname in _SECTIONS.items()}
+
+
+def _nest(overrides: Mapping[str, Any]) -> dict[str, Any]:
+    nested: dict[str, Any] = {}
+    for key, value in overrides.items():
+        section, dot, leaf = str(key).partition(".")
+        if not dot:
+            section, sep, leaf = str(key).partition("__")
+            dot = sep
+        if dot:
+            nested.setdefault(section, {})[leaf] = value
+        elif isinstance(value, Mapping):
+            nested.setdefault(section, {}).update(value)
+        else:
+            raise ScenarioError(f"override {key!r} must name section.key (sections: {', '.join(_SECTION_TYPES)})")
+    return nested
+
+
+def _merge(base: dict[str, Any], user: Mapping[str, Any], origin: str) -> dict[str, Any]:
+    merged = {k: dict(v) for k, v in base.items()}
+    for section, values in user.items():
+        if section not in _SECTION_TYPES:
+            raise ScenarioError(f"{origin}: unknown section {section!r}; allowed: {', '.join(_SECTION_TYPES)}")
+        if not isinstance(values, Mapping):
+            raise ScenarioError(f"{origin}: section {section!r} must be a mapping of keys, got {values!r}")
+        allowed = [f.name for f in dataclasses.fields(_SECTION_TYPES[section])]
+        for key, value in values.items():
+            if key not in allowed:
+                raise ScenarioError(
+                    f"{origin}: unknown key {section}.{key}; allowed in {section}: {', '.join(allowed)}"
+                )
+            merged[section][key] = value
+    return merged
+
+
+_YAML11_EXPONENT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
+
+
+def _check(section: str, f: dataclasses.Field, value: Any) -> Any:
+    name = f"{section}.{f.name}"
+    ftype = f.type if not isinstance(f.type, str) else {"float": float, "int": int, "bool": bool, "str": str}[f.type]
+    if ftype is bool:
+        if not isinstance(value, bool):
+            raise ScenarioError(f"{name} must be true or false, got {value!r}")
+        return value
+    if ftype is str:
+        choices = f.metadata["choices"]
+        if value not in choices:
+            raise ScenarioError(f"{name} must be one of {', '.join(choices)}, got {value!r}")
+        return value
+    if ftype is float and isinstance(value, str) and _YAML11_EXPONENT.fullmatch(value.strip()):
+        value = float(value)  # YAML 1.1 reads 1e9 (no dot, no exponent sign) as a string: take the number meant
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ScenarioError(f"{name} must be a number ({ftype.__name__}), got {value!r}")
+    if ftype is int:
+        if isinstance(value, float) and not value.is_integer():
+            raise ScenarioError(f"{name} must be a whole number, got {value!r}")
+        value = int(value)
+    else:
+        value = float(value)
+        if math.isnan(value):
+            raise ScenarioError(f"{name} must be a number, got NaN")
+    lo, hi, lo_open, hi_open = f.metadata["range"]
+    if value < lo or value > hi or (lo_open and value == lo) or (hi_open and value == hi):
+        lo_s = f"{'(' if lo_open else '['}{lo:g}"
+        hi_s = f"{hi:g}{')' if hi_open else ']'}"
+        raise ScenarioError(f"{name} = {value!r} is out of range; allowed: {lo_s}, {hi_s}")
+    return value
+
+
+def _build(raw: Mapping[str, Any]) -> Scenario:
+    sections = {}
+    for section, cls in _SECTION_TYPES.items():
+        values = raw.get(section, {})
+        missing = [f.name for f in dataclasses.fields(cls) if f.name not in values]
+        if missing:
+            raise ScenarioError(f"section {section} lacks {', '.join(missing)} (the default scenario must hold all)")
+        sections[section] = cls(**{f.name: _check(section, f, values[f.name]) for f in dataclasses.fields(cls)})
+    scenario = Scenario(**sections)
+    _check_relations(scenario)
+    return scenario
+
+
+def _check_relations(s: Scenario) -> None:
+    """Constraints between keys, each named with the values that break it."""
+    u = s.uav
+
+    def need(ok: bool, message: str) -> None:
+        if not ok:
+            raise ScenarioError(message)
+
+    need(u.x_min_m <= u.x_max_m <= s.area.size_x_m,
+         f"uav.x_min_m ({u.x_min_m}) <= uav.x_max_m ({u.x_max_m}) <= area.size_x_m ({s.area.size_x_m}) must hold")
+    need(u.y_min_m <= u.y_max_m <= s.area.size_y_m,
+         f"uav.y_min_m ({u.y_min_m}) <= uav.y_max_m ({u.y_max_m}) <= area.size_y_m ({s.area.size_y_m}) must hold")
+    need(u.h_min_m <= u.h_max_m, f"uav.h_min_m ({u.h_min_m}) must not exceed uav.h_max_m ({u.h_max_m})")
+    need(u.h_min_m <= u.initial_altitude_m <= u.h_max_m,
+         f"uav.initial_altitude_m ({u.initial_altitude_m}) must lie in [uav.h_min_m, uav.h_max_m] "
+         f"= [{u.h_min_m}, {u.h_max_m}]")
+    m = s.mobility
+    need(m.speed_min_mps <= m.speed_max_mps,
+         f"mobility.speed_min_mps ({m.speed_min_mps}) must not exceed mobility.speed_max_mps ({m.speed_max_mps})")
+    us = s.users
+    need(s.n_users > 0, "users.static_count + users.mobile_count must be at least 1")
+    need(us.hotspot_count > 0 or us.hotspot_share == 0 or us.static_count == 0,
+         f"users.hotspot_share ({us.hotspot_share}) needs users.hotspot_count >= 1")
+    need(2 * us.hotspot_margin_m <= min(s.area.size_x_m, s.area.size_y_m),
+         f"users.hotspot_margin_m ({us.hotspot_margin_m}) leaves no room for hotspot centres in the area")
+    k = s.kinematics
+    need(k.physics_rate_hz * s.episode.dt_s >= 1,
+         f"kinematics.physics_rate_hz ({k.physics_rate_hz}) must give at least one tick per episode.dt_s "
+         f"({s.episode.dt_s})")

@@ -1,0 +1,142 @@
+"""Ground users: static users in Gaussian hotspots over a uniform background, and Gauss-Markov mobile users.
+
+Gauss-Markov mobility follows Camp, Boleng, Davies (2002), section 2.7: each user keeps a speed ``s`` and a
+direction ``d`` that relax towards its own mean values with memory ``alpha`` and Gaussian innovations,
+
+    s_n = alpha s_{n-1} + (1 - alpha) s_mean + sqrt(1 - alpha^2) N(0, sigma_s)
+    d_n = alpha d_{n-1} + (1 - alpha) d_mean + sqrt(1 - alpha^2) N(0, sigma_d)
+
+and moves by ``s_{n-1} (cos d_{n-1}, sin d_{n-1}) dt``. Speeds are clipped to their limits. A user that would
+leave the area is reflected at the edge, and its current and mean directions are mirrored with it (so it does not
+keep pushing into the wall). Directions are never wrapped: wrapping one of ``d``, ``d_mean`` would break the
+linear mix above.
+
+Mobile positions are ``[2, worlds, users]`` float32 (x north block, y east block, metres); all randomness comes
+from the caller's generator.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .scenario import Scenario
+
+__all__ = ["place_static_users", "GaussMarkovUsers", "box_muller"]
+
+
+def place_static_users(s: Scenario, rng: np.random.Generator, n_worlds: int) -> np.ndarray:
+    """Static users ``[B, 2, static_count]`` (rows x, y): hotspot clusters clipped to the area, then background."""
+    u = s.users
+    size = np.array([s.area.size_x_m, s.area.size_y_m])[:, None]
+    n = u.static_count
+    n_hot = int(round(n * u.hotspot_share)) if u.hotspot_count > 0 else 0
+    xy = np.empty((n_worlds, 2, n), dtype=np.float32)
+    if n_hot:
+        margin = u.hotspot_margin_m
+        centres = rng.uniform(margin, size - margin, size=(n_worlds, 2, u.hotspot_count))
+        which = rng.integers(0, u.hotspot_count, size=(n_worlds, 1, n_hot))
+        hot = np.take_along_axis(centres, np.broadcast_to(which, (n_worlds, 2, n_hot)), axis=2)
+        hot += rng.normal(0.0, u.hotspot_sigma_m, size=hot.shape)
+        xy[:, :, :n_hot] = np.clip(hot, 0.0, size)
+    xy[:, :, n_hot:] = rng.uniform(0.0, size, size=(n_worlds, 2, n - n_hot))
+    return xy
+
+
+def box_muller(uniforms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two independent N(0, 1) float32 arrays from ``uniforms [2, ...]`` in [0, 1) (Box-Muller transform).
+
+    numpy's own float32 normal draw costs about twice as much for the 400,000 pairs a 2,000-world step needs;
+    Box-Muller is exact and uses only uniforms and vectorised float32 log, sqrt, cos and sin.
+    """
+    radius = np.sqrt(np.float32(-2.0) * np.log1p(-uniforms[0]))  # 1 - u lies in (0, 1]: no log(0)
+    angle = np.float32(2.0 * math.pi) * uniforms[1]
+    return radius * np.cos(angle), radius * np.sin(angle)
+
+
+class GaussMarkovUsers:
+    """State and motion of the mobile users of ``n_worlds`` independent worlds (float32 state)."""
+
+    def __init__(self, s: Scenario, rng: np.random.Generator, n_worlds: int):
+        m = s.mobility
+        n = s.users.mobile_count
+        f32 = np.float32
+        self._alpha = f32(m.alpha)
+        innovation = math.sqrt(max(0.0, 1.0 - m.alpha**2))
+        self._speed_noise = f32(innovation * m.speed_noise_std_mps)
+        self._dir_noise = f32(innovation * m.direction_noise_std_rad)
+        self._speed_lim = (f32(m.speed_min_mps), f32(m.speed_max_mps))
+        self._size = (f32(s.area.size_x_m), f32(s.area.size_y_m))
+        # [2, B, n] (x block, then y block): each coordinate contiguous, so every update is one flat SIMD loop.
+        self.xy_m = np.empty((2, n_worlds, n), dtype=f32)
+        self.xy_m[0] = rng.uniform(0.0, s.area.size_x_m, size=(n_worlds, n))
+        self.xy_m[1] = rng.uniform(0.0, s.area.size_y_m, size=(n_worlds, n))
+        self.mean_speed_mps = rng.uniform(m.speed_min_mps, m.speed_max_mps, size=(n_worlds, n)).astype(f32)
+        self.mean_direction_rad = rng.uniform(0.0, 2.0 * math.pi, size=(n_worlds, n)).astype(f32)
+        self.speed_mps = self.mean_speed_mps.copy()
+        self.direction_rad = self.mean_direction_rad.copy()
+        # Constant parts of the update, precomputed once: (1 - alpha) * mean.
+        self._speed_pull = (1 - self._alpha) * self.mean_speed_mps
+        self._dir_pull = (1 - self._alpha) * self.mean_direction_rad
+
+    def step(self, dt_s: float, rng: np.random.Generator) -> None:
+        """Advance every mobile user by ``dt_s`` (in place)."""
+        speed, direction = self.speed_mps, self.direction_rad
+        dist = speed * np.float32(dt_s)
+        self.xy_m[0] += dist * np.cos(direction)
+        self.xy_m[1] += dist * np.sin(direction)
+        self._reflect()
+        noise_speed, noise_dir = box_muller(rng.random((2,) + speed.shape, dtype=np.float32))
+        speed *= self._alpha
+        speed += self._speed_pull
+        noise_speed *= self._speed_noise
+        speed += noise_speed
+        np.maximum(speed, self._speed_lim[0], out=speed)
+        np.minimum(speed, self._speed_lim[1], out=speed)
+        direction *= self._alpha
+        direction += self._dir_pull
+        noise_dir *= self._dir_noise
+        direction += noise_dir
+
+    def _reflect(self) -> None:
+        """Fold positions back into the area and mirror the headings of the users that crossed an edge.
+
+        Headings change by arithmetic rather than masked stores (which run element by element): off a north/south
+        wall (x) ``d -> pi - d``, off an east/west wall (y) ``d -> -d``, off both ``d -> d - pi``; that is
+        ``d -> sign * d + offset`` with ``sign = (-1)^(hx + hy)`` and ``offset = pi hx (1 - 2 hy)``.
+        """
+        crossed = []
+        for axis in (0, 1):
+            coord = self.xy_m[axis]
+            size = self._size[axis]
+            if coord.min() >= 0 and coord.max() <= size:  # usual case: two reductions instead of the folding
+                crossed.append(np.zeros(coord.shape, dtype=bool))
+                continue
+            # Mirror at 0 (c -> -c) and at the far edge (c -> 2 size - c); users that stayed inside keep their
+            # coordinate bit for bit, so a world's history does not depend on what other worlds do. The clip
+            # catches a jump longer than the area itself.
+            low = coord < 0
+            high = coord > size
+            folded = np.where(low, -coord, coord)
+            folded = np.where(high, 2 * size - folded, folded)
+            np.maximum(folded, 0, out=folded)
+            np.minimum(folded, size, out=folded)
+            coord[...] = folded
+            crossed.append(low | high)
+        hx, hy = crossed
+        if not (hx.any() or hy.any()):
+            return
+        f32 = np.float32
+        sign = (hx ^ hy).astype(f32)
+        sign *= f32(-2.0)
+        sign += f32(1.0)
+        offset = hy.astype(f32)
+        offset *= f32(-2.0)
+        offset += f32(1.0)
+        offset *= hx
+        offset *= f32(math.pi)
+        for angle in (self.direction_rad, self.mean_direction_rad):
+            angle *= sign
+            angle += offset
+        np.multiply(1 - self._alpha, self.mean_direction_rad, out=self._dir_pull)

@@ -1,0 +1,150 @@
+"""The world of SPEC.md: UAVs, ground users, radio and energy, stepping ``B`` independent copies at once.
+
+Every array has a leading world dimension ``B``; the MAVLink vehicles and the single training environment use
+``B = 1``, Monte-Carlo evaluation uses thousands. One ``numpy.random.Generator`` drives all randomness, seeded in
+:meth:`World.reset`, so one seed gives one history whatever else runs.
+
+A step of ``dt`` (1 s by default): every UAV flies towards its position target (clamped to the UAV bounds) with the
+shared kinematics and pays propulsion energy from its battery; mobile users move; then association, SINR and rates
+are evaluated at the new positions, which is what the agents observe and are rewarded for. A UAV whose battery is
+empty stops where it is, spends nothing more and transmits nothing.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .energy import PropulsionModel
+from .kinematics import Kinematics
+from .metrics import StepMetrics
+from .radio import LinkState, RadioModel, update_user_norms
+from .scenario import Scenario, load_scenario
+from .users import GaussMarkovUsers, place_static_users
+
+__all__ = ["World"]
+
+
+class World:
+    def __init__(self, scenario: Scenario | None = None, n_worlds: int = 1, seed: int | None = None):
+        if n_worlds < 1:
+            raise ValueError(f"n_worlds must be at least 1, got {n_worlds}")
+        self.scenario = scenario if scenario is not None else load_scenario()
+        self.n_worlds = n_worlds
+        s = self.scenario
+        self.n_uavs = s.uav.count
+        self.n_users = s.n_users
+        self.dt_s = s.episode.dt_s
+        self.radio = RadioModel.from_scenario(s)
+        self.propulsion = PropulsionModel.from_scenario(s)
+        self.kinematics = Kinematics.from_scenario(s)
+        self.bounds_lo_m = np.array([s.uav.x_min_m, s.uav.y_min_m, s.uav.h_min_m])
+        self.bounds_hi_m = np.array([s.uav.x_max_m, s.uav.y_max_m, s.uav.h_max_m])
+        self.battery_capacity_j = s.battery.capacity_j
+        self.rng = np.random.default_rng(seed)
+        self.reset(seed)
+
+    # -- lifecycle -------------------------------------------------------------------------------------------
+    def reset(self, seed: int | None = None) -> LinkState:
+        """New users and start positions; ``seed`` reseeds the world's generator (None keeps its stream)."""
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+        s, rng, b, n = self.scenario, self.rng, self.n_worlds, self.n_uavs
+        pos = np.empty((b, n, 3))
+        pos[..., :2] = rng.uniform(self.bounds_lo_m[:2], self.bounds_hi_m[:2], size=(b, n, 2))
+        pos[..., 2] = s.uav.initial_altitude_m
+        self.uav_pos_m = pos
+        self.uav_vel_mps = np.zeros((b, n, 3))
+        self.battery_j = np.full((b, n), self.battery_capacity_j)
+        self.alive = np.ones((b, n), dtype=bool)
+        self.target_clamped = np.zeros((b, n), dtype=bool)
+        # Before the first step every UAV is taken to have hovered for one step.
+        self.uav_energy_j = np.full((b, n), self.propulsion.hover_power_w * self.dt_s)
+
+        n_static = s.users.static_count
+        # Users are stored as the radio's features [B, 4, U] float32, rows (x, y, x^2 + y^2, 1): the layout its
+        # matrix product wants. Rows 0-1 are the positions; only the mobile users' norms change after a step.
+        self._user_feat = np.ones((b, 4, self.n_users), dtype=np.float32)
+        self.user_xy_m = self._user_feat[:, :2]
+        self.user_xy_m[:, :, :n_static] = place_static_users(s, rng, b)
+        self.mobile = GaussMarkovUsers(s, rng, b)
+        self._mobile_feat = self._user_feat[:, :, n_static:]
+        update_user_norms(self._user_feat)
+        self._copy_mobile_users()
+        self.steps = 0
+        return self.refresh_link()
+
+    def _copy_mobile_users(self) -> None:
+        """Write the mobility model's contiguous positions (and their norms) into the radio's user features."""
+        x, y = self.mobile.xy_m
+        feat = self._mobile_feat
+        feat[:, 0] = x
+        feat[:, 1] = y
+        np.add(np.square(x), np.square(y), out=feat[:, 2])
+
+    def refresh_link(self) -> LinkState:
+        """Re-evaluate association and rates at the current positions (after editing them by hand)."""
+        self.link = self.radio.link(self.uav_pos_m, self._user_feat, self.alive)
+        return self.link
+
+    def step(self, target_pos_m: np.ndarray) -> StepMetrics:
+        """Fly every UAV towards ``target_pos_m [B, N, 3]`` (x, y, h) for one step of ``dt``."""
+        target = np.asarray(target_pos_m, dtype=float)
+        if target.shape != self.uav_pos_m.shape:
+            raise ValueError(f"target_pos_m must have shape {self.uav_pos_m.shape}, got {target.shape}")
+        clamped = np.minimum(np.maximum(target, self.bounds_lo_m), self.bounds_hi_m)
+        self.target_clamped = (clamped != target).any(axis=-1)
+        pos, vel, energy = self.kinematics.advance(self.uav_pos_m, self.uav_vel_mps, clamped, self.dt_s)
+        alive = self.alive
+        if not alive.all():
+            pos = np.where(alive[..., None], pos, self.uav_pos_m)
+            vel = np.where(alive[..., None], vel, 0.0)
+            energy = np.where(alive, energy, 0.0)
+        energy = np.minimum(energy, self.battery_j)
+        self.battery_j = self.battery_j - energy
+        self.alive = alive & (self.battery_j > 0.0)
+        self.uav_pos_m, self.uav_vel_mps, self.uav_energy_j = pos, vel, energy
+        self.mobile.step(self.dt_s, self.rng)
+        self._copy_mobile_users()
+        self.refresh_link()
+        self.steps += 1
+        return StepMetrics.compute(self.link.rate_bps, energy, self.link.served_count, self.dt_s)
+
+    # -- views -----------------------------------------------------------------------------------------------
+    @property
+    def user_pos_m(self) -> np.ndarray:
+        """User positions ``[B, U, 2]`` (x, y), a copy."""
+        return self.user_xy_m.transpose(0, 2, 1).astype(float)
+
+    def set_user_positions(self, user_pos_m: np.ndarray) -> LinkState:
+        """Place the users by hand (``[B, U, 2]`` or ``[U, 2]``) and re-evaluate the radio."""
+        pos = np.broadcast_to(np.asarray(user_pos_m, dtype=float), (self.n_worlds, self.n_users, 2))
+        self.user_xy_m[...] = pos.transpose(0, 2, 1)
+        self.mobile.xy_m[...] = self._mobile_feat[:, :2].transpose(1, 0, 2)
+        update_user_norms(self._user_feat)
+        return self.refresh_link()
+
+    @property
+    def uav_speed_mps(self) -> np.ndarray:
+        """Horizontal speed at the end of the last step, ``[B, N]``."""
+        return np.hypot(self.uav_vel_mps[..., 0], self.uav_vel_mps[..., 1])
+
+    def snapshot(self, world: int = 0) -> dict[str, Any]:
+        """Copies of one world's state: positions, speeds, last step's energy, association, SINR and rates."""
+        link = self.link
+        with np.errstate(divide="ignore"):
+            sinr_db = 10.0 * np.log10(link.sinr[world])
+        return {
+            "uav_pos_m": self.uav_pos_m[world].copy(),
+            "uav_speed_mps": self.uav_speed_mps[world].copy(),
+            "uav_energy_j": self.uav_energy_j[world].copy(),
+            "uav_battery_j": self.battery_j[world].copy(),
+            "uav_alive": self.alive[world].copy(),
+            "user_pos_m": self.user_xy_m[world].T.astype(float),
+            "served_by": link.served_by[world].copy(),
+            "served_count": link.served_count[world].copy(),
+            "sinr_db": sinr_db,
+            "rate_bps": link.rate_bps[world].copy(),
+            "step": self.steps,
+        }

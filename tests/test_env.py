@@ -1,0 +1,127 @@
+"""The PettingZoo ParallelEnv and the batched interface over the world."""
+
+import numpy as np
+import pytest
+from pettingzoo.test import parallel_api_test, parallel_seed_test
+
+from policies.env import BatchedFleetEnv, parallel_env
+from policies.mdp import neighbourhood_connectivity
+from sim_bridge.world import World
+
+
+def run(env, seed, steps, action_seed=0):
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(action_seed)
+    history = [np.stack(list(obs.values()))]
+    rewards = []
+    for _ in range(steps):
+        obs, rew, *_ = env.step({a: int(rng.integers(7)) for a in env.agents})
+        history.append(np.stack(list(obs.values())))
+        rewards.append(list(rew.values()))
+    return np.array(history), np.array(rewards)
+
+
+def test_passes_pettingzoo_parallel_api_test():
+    parallel_api_test(parallel_env(episode__max_steps=200), num_cycles=250)
+
+
+def test_passes_pettingzoo_parallel_seed_test():
+    parallel_seed_test(lambda: parallel_env(episode__max_steps=100))
+
+
+def test_unwrapped_world_is_the_world():
+    env = parallel_env(uav__count=4)
+    env.reset(seed=0)
+    assert isinstance(env.unwrapped.world, World)
+    assert env.unwrapped.world.uav_pos_m.shape == (1, 4, 3)
+    assert env.possible_agents == ["uav_0", "uav_1", "uav_2", "uav_3"]
+
+
+def test_same_seed_gives_the_same_episode_and_another_seed_a_different_one():
+    a_obs, a_rew = run(parallel_env(), seed=7, steps=60)
+    b_obs, b_rew = run(parallel_env(), seed=7, steps=60)
+    c_obs, _ = run(parallel_env(), seed=8, steps=60)
+    assert np.array_equal(a_obs, b_obs) and np.array_equal(a_rew, b_rew)
+    assert not np.array_equal(a_obs[0], c_obs[0])
+    # Users differ too, not only the start positions.
+    e1, e2 = parallel_env(), parallel_env()
+    e1.reset(seed=7)
+    e2.reset(seed=8)
+    assert not np.allclose(e1.world.user_pos_m, e2.world.user_pos_m)
+
+
+def test_reset_without_seed_continues_the_stream():
+    env = parallel_env()
+    first, _ = env.reset(seed=3)
+    second, _ = env.reset()
+    assert not np.array_equal(first["uav_0"], second["uav_0"])
+
+
+def test_episode_is_truncated_at_max_steps():
+    env = parallel_env(episode__max_steps=5)
+    env.reset(seed=0)
+    for _ in range(5):
+        assert env.agents
+        _, _, term, trunc, _ = env.step({a: 6 for a in env.agents})
+    assert all(trunc.values()) and not any(term.values())
+    assert env.agents == []
+
+
+def test_an_agent_with_an_empty_battery_terminates_and_leaves():
+    env = parallel_env(battery__capacity_mah=1.0)  # 80 J: empty within the first step
+    env.reset(seed=0)
+    _, _, term, trunc, _ = env.step({a: 6 for a in env.agents})
+    assert all(term.values()) and not any(trunc.values())
+    assert env.agents == []
+
+
+def test_reward_follows_eq_10_11_from_the_worlds_numbers():
+    env = BatchedFleetEnv(n_worlds=1, seed=11)
+    w = env.world
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        served_prev, energy_prev = w.link.served_count.copy(), w.uav_energy_j.copy()
+        nb_prev = neighbourhood_connectivity(w.uav_pos_m, served_prev, 500.0)
+        _, rew, *_ = env.step(rng.integers(0, 7, (1, 6)))
+        served, energy = w.link.served_count, w.uav_energy_j
+        nb = neighbourhood_connectivity(w.uav_pos_m, served, 500.0)
+        expected = (np.where(nb > nb_prev, 1, -1) + (energy_prev - energy) / (energy + energy_prev)
+                    + np.sign(served - served_prev))
+        assert rew == pytest.approx(expected)
+
+
+def test_batched_env_steps_many_worlds_and_tracks_episode_metrics():
+    env = BatchedFleetEnv(n_worlds=8, seed=1, episode__max_steps=20)
+    obs = env.reset(seed=1)
+    assert obs.shape == (8, 6, 5) and obs.dtype == np.float32
+    for _ in range(20):
+        obs, rew, term, trunc, info = env.step(np.full((8, 6), 4))  # everyone climbs
+        assert rew.shape == (8, 6) and term.shape == (8, 6)
+    assert trunc.all()
+    assert env.episode.steps == 20
+    assert np.all(env.episode.ee_bpj > 0)
+    assert env.world.uav_pos_m[..., 2].min() == pytest.approx(400.0)  # 210 m + 20 x 15 m, stopped at the bound
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros((2, 6), dtype=int))
+
+
+def test_batched_worlds_match_single_worlds_with_the_same_start():
+    """World b of a batch evolves exactly like a one-world env started from the same state."""
+    batched = BatchedFleetEnv(n_worlds=3, seed=5, mobility__speed_noise_std_mps=0.0,
+                              mobility__direction_noise_std_rad=0.0)
+    single = BatchedFleetEnv(n_worlds=1, seed=0, mobility__speed_noise_std_mps=0.0,
+                             mobility__direction_noise_std_rad=0.0)
+    b = 2
+    sw, bw = single.world, batched.world
+    sw.uav_pos_m = bw.uav_pos_m[b:b + 1].copy()
+    sw.set_user_positions(bw.user_pos_m[b:b + 1])
+    for attr in ("speed_mps", "direction_rad", "mean_speed_mps", "mean_direction_rad", "_speed_pull", "_dir_pull"):
+        getattr(sw.mobile, attr)[...] = getattr(bw.mobile, attr)[b:b + 1]
+    single._init_episode()
+    batched._init_episode()
+    rng = np.random.default_rng(1)
+    for _ in range(25):
+        acts = rng.integers(0, 7, (3, 6))
+        ob, rb, *_ = batched.step(acts)
+        os_, rs, *_ = single.step(acts[b:b + 1])
+        assert np.array_equal(ob[b], os_[0]) and np.array_equal(rb[b], rs[0])
