@@ -21,7 +21,9 @@ import numpy as np
 from sim_bridge.world import Scenario, ScenarioError, load_scenario, parse_override
 
 from .baselines import BASELINES, make_baseline
+from .checkpoint import CheckpointError, load_policy, shipped_policy_path
 from .env import BatchedFleetEnv
+from .mdp import AgentSpec
 
 __all__ = ["evaluate", "main"]
 
@@ -66,7 +68,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override one scenario value, e.g. --set radio.tx_power_dbm=23 (repeatable)")
     p.add_argument("--uavs", type=int, help="fleet size (same as --set uav.count=N)")
-    p.add_argument("--policy", default="random", choices=sorted(BASELINES), help="policy to evaluate")
+    p.add_argument("--policy", default="random", choices=sorted(BASELINES) + ["mad-ddqn"],
+                   help="a baseline, or mad-ddqn: the shipped policy for the fleet size (see --checkpoint)")
+    p.add_argument("--checkpoint", type=Path, help="a policy file from uav-train (implies --policy mad-ddqn)")
     p.add_argument("--episodes", type=int, default=16, help="Monte-Carlo episodes, stepped together")
     p.add_argument("--steps", type=int, help="steps per episode (default: the scenario's episode.max_steps)")
     p.add_argument("--seed", type=int, default=0, help="seed of the worlds and of the policy")
@@ -81,6 +85,16 @@ def _scenario_from_args(args: argparse.Namespace) -> Scenario:
     return load_scenario(args.scenario, overrides)
 
 
+def _policy_from_args(args: argparse.Namespace, scenario: Scenario) -> Any:
+    if args.checkpoint is None and args.policy != "mad-ddqn":
+        return make_baseline(args.policy, seed=args.seed)
+    path = args.checkpoint or shipped_policy_path(scenario.uav.count)
+    policy = load_policy(path, n_agents=scenario.uav.count)
+    if policy.spec != AgentSpec.from_scenario(scenario):
+        log.warning("note: %s was trained with other bounds, user count or steps than this scenario", path)
+    return policy
+
+
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     args = _parser().parse_args(argv)
@@ -92,10 +106,14 @@ def main(argv: list[str] | None = None) -> int:
     except ScenarioError as exc:
         print(f"uav-eval: {exc}", file=sys.stderr)
         return 2
-    policy = make_baseline(args.policy, seed=args.seed)
+    try:
+        policy = _policy_from_args(args, scenario)
+    except CheckpointError as exc:
+        print(f"uav-eval: {exc}", file=sys.stderr)
+        return 2
     started = time.perf_counter()
     result = evaluate(policy, scenario, episodes=args.episodes, steps=args.steps, seed=args.seed)
-    result["policy"] = args.policy
+    result["policy"] = "mad-ddqn" if args.checkpoint else args.policy
     result["wall_s"] = round(time.perf_counter() - started, 3)
     print(_format(result))
     if args.json:

@@ -1,0 +1,151 @@
+"""Checkpoints: the deployable policy as safetensors plus JSON metadata, loadable without torch.
+
+A policy file holds, for a fleet of N agents, the stacked online-network weights ``layer{i}.weight [N, in, out]``
+and ``layer{i}.bias [N, out]`` (float32), and in the safetensors header's metadata one JSON document (key
+``mad_ddqn``) saying what the weights mean: format and spec versions, the observation normalisation and action
+steps (:class:`policies.mdp.AgentSpec`), fleet size, layer sizes, scenario, training configuration, the budget
+actually run, seed, final metrics and package version. A ``.json`` copy of that document sits beside the file for
+people. Loading refuses, with a message saying why, any file of another format, version or shape.
+
+:class:`NumpyPolicy` runs the loaded network with numpy alone: the flying agent needs neither torch nor the
+simulator.
+"""
+
+from __future__ import annotations
+
+import json
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from safetensors import SafetensorError
+from safetensors.numpy import load_file, save_file
+
+from .mdp import N_ACTIONS, OBS_DIM, SPEC_VERSION, AgentSpec
+
+__all__ = ["CheckpointError", "NumpyPolicy", "load_policy", "save_policy", "shipped_policy_path", "FORMAT"]
+
+FORMAT = "mad-ddqn-policy"
+FORMAT_VERSION = 1
+_META_KEY = "mad_ddqn"
+
+
+class CheckpointError(ValueError):
+    """A policy file that cannot be used, and why."""
+
+
+class NumpyPolicy:
+    """Greedy MAD-DDQN fleet policy on stacked numpy weights; ``act(obs [..., N, 5]) -> actions [..., N]``."""
+
+    name = "mad-ddqn"
+
+    def __init__(self, layers: list[tuple[np.ndarray, np.ndarray]], metadata: dict[str, Any]):
+        self.layers = layers
+        self.metadata = metadata
+        self.n_agents = layers[0][0].shape[0]
+        self.spec = AgentSpec.from_dict(metadata["agent_spec"])
+
+    def q_values(self, obs: np.ndarray) -> np.ndarray:
+        """``Q [..., N, A]`` for observations ``[..., N, obs_dim]`` (agent j's row goes through network j)."""
+        obs = np.asarray(obs, dtype=np.float32)
+        if obs.shape[-2:] != (self.n_agents, OBS_DIM):
+            raise ValueError(f"observations must end in ({self.n_agents}, {OBS_DIM}), got {obs.shape}")
+        lead = obs.shape[:-2]
+        x = np.moveaxis(obs.reshape(-1, self.n_agents, OBS_DIM), 1, 0)  # [N, batch, in]
+        last = len(self.layers) - 1
+        for i, (w, b) in enumerate(self.layers):
+            x = np.matmul(x, w) + b[:, None, :]
+            if i < last:
+                np.maximum(x, 0.0, out=x)
+        return np.moveaxis(x, 0, 1).reshape(*lead, self.n_agents, -1)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return self.q_values(obs).argmax(axis=-1)
+
+    def agent(self, j: int) -> NumpyPolicy:
+        """The policy of agent ``j`` alone (a fleet of one), for a single drone's daemon."""
+        if not 0 <= j < self.n_agents:
+            raise CheckpointError(f"agent index {j} is outside this {self.n_agents}-agent policy")
+        return NumpyPolicy([(w[j:j + 1], b[j:j + 1]) for w, b in self.layers], {**self.metadata, "agent_index": j})
+
+
+def save_policy(path: str | Path, layers: list[tuple[np.ndarray, np.ndarray]], metadata: dict[str, Any]) -> Path:
+    """Write ``layers`` and ``metadata`` (format fields are added) as safetensors plus a ``.json`` copy."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    meta = {"format": FORMAT, "format_version": FORMAT_VERSION, "spec_version": SPEC_VERSION,
+            "n_agents": int(layers[0][0].shape[0]),
+            "layer_sizes": [int(layers[0][0].shape[1])] + [int(w.shape[2]) for w, _ in layers], **metadata}
+    tensors = {}
+    for i, (w, b) in enumerate(layers):
+        tensors[f"layer{i}.weight"] = np.ascontiguousarray(w, dtype=np.float32)
+        tensors[f"layer{i}.bias"] = np.ascontiguousarray(b, dtype=np.float32)
+    text = json.dumps(meta, indent=2, default=_json_default)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    save_file(tensors, str(tmp), metadata={_META_KEY: text})
+    tmp.replace(path)
+    path.with_suffix(".json").write_text(text + "\n")
+    return path
+
+
+def load_policy(path: str | Path, n_agents: int | None = None) -> NumpyPolicy:
+    """Load a policy file; ``n_agents``, if given, must match the fleet it was trained for."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"no policy file at {path}")
+    try:
+        tensors = load_file(str(path))
+        with open(path, "rb") as fh:  # the header: 8-byte length, then JSON with __metadata__
+            header = json.loads(fh.read(int.from_bytes(fh.read(8), "little")))
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise CheckpointError(f"{path} is not a safetensors policy file: {exc}") from exc
+    raw = header.get("__metadata__", {}).get(_META_KEY)
+    if raw is None:
+        raise CheckpointError(f"{path} has no MAD-DDQN metadata (not written by this project's save_policy)")
+    meta = json.loads(raw)
+    if meta.get("format") != FORMAT or meta.get("format_version") != FORMAT_VERSION:
+        raise CheckpointError(f"{path}: format {meta.get('format')!r} version {meta.get('format_version')!r}; "
+                              f"this code reads {FORMAT!r} version {FORMAT_VERSION}")
+    if meta.get("spec_version") != SPEC_VERSION:
+        raise CheckpointError(f"{path}: observation/action spec version {meta.get('spec_version')}, but this code "
+                              f"speaks version {SPEC_VERSION}; retrain or use a matching release")
+    sizes = meta["layer_sizes"]
+    if sizes[0] != OBS_DIM or sizes[-1] != N_ACTIONS:
+        raise CheckpointError(
+            f"{path}: network maps {sizes[0]} -> {sizes[-1]}, the spec needs {OBS_DIM} -> {N_ACTIONS}")
+    n = meta["n_agents"]
+    layers = []
+    for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+        w, b = tensors.get(f"layer{i}.weight"), tensors.get(f"layer{i}.bias")
+        if w is None or b is None or w.shape != (n, fan_in, fan_out) or b.shape != (n, fan_out):
+            raise CheckpointError(
+                f"{path}: layer {i} should be weight {(n, fan_in, fan_out)} and bias {(n, fan_out)}, found "
+                f"{None if w is None else w.shape} and {None if b is None else b.shape}")
+        layers.append((w, b))
+    if len(tensors) != 2 * len(layers):
+        raise CheckpointError(f"{path}: unexpected tensors {sorted(tensors)}")
+    if n_agents is not None and n_agents != n:
+        raise CheckpointError(f"{path} is a policy for {n} UAVs, not {n_agents}")
+    try:
+        return NumpyPolicy(layers, meta)
+    except (KeyError, ValueError, TypeError) as exc:
+        raise CheckpointError(f"{path}: bad agent spec in metadata: {exc}") from exc
+
+
+def shipped_policy_path(n_uavs: int) -> Path:
+    """The policy shipped in ``policies/checkpoints/`` for a fleet of ``n_uavs``; names the sizes there are."""
+    folder = resources.files("policies").joinpath("checkpoints")
+    path = Path(str(folder)) / f"mad_ddqn_n{n_uavs}.safetensors"
+    if not path.is_file():
+        have = sorted(int(p.stem.split("_n")[-1]) for p in Path(str(folder)).glob("mad_ddqn_n*.safetensors"))
+        raise CheckpointError(f"no shipped policy for {n_uavs} UAVs; shipped fleet sizes: {have or 'none'}")
+    return path
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, float | int | str):
+        return value
+    raise TypeError(f"cannot store {type(value).__name__} in policy metadata")

@@ -1,0 +1,96 @@
+"""Training configuration of MAD-DDQN: one typed dataclass, the paper's values as defaults, each with its source.
+
+Field docstrings double as the help of ``uav-train``. Sources: "paper" = the letter's section III-B and table I;
+"authors' code" = tunjiomoniwa/DMARL; "ours" = this project's choice where both are silent.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+__all__ = ["TrainConfig"]
+
+
+def _doc(text: str, **kw: Any) -> Any:
+    return field(metadata={"doc": text}, **kw)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    hidden_sizes: tuple[int, ...] = _doc("hidden layer widths, ReLU (paper: 5-128-64-7)", default=(128, 64))
+    learning_rate: float = _doc("RMSprop learning rate (paper, table I)", default=1e-4)
+    rmsprop_alpha: float = _doc("RMSprop smoothing constant (PyTorch default, as the paper's PyTorch 1.8.1)",
+                                default=0.99)
+    rmsprop_eps: float = _doc("RMSprop epsilon (PyTorch default)", default=1e-8)
+    gamma: float = _doc("discount factor (paper, table I)", default=0.95)
+    replay_capacity: int = _doc("replay memory size per agent (paper, table I)", default=10_000)
+    batch_size: int = _doc("mini-batch size (paper, table I)", default=1024)
+    learn_every: int = _doc("environment steps per learning step, once the memory holds a batch (paper)",
+                            default=1)
+    target_update_every: int = _doc(
+        "learning steps between copies of the online network to the target (paper: 100; authors' code: 1000)",
+        default=100,
+    )
+    epsilon_start: float = _doc("initial exploration rate (paper)", default=1.0)
+    epsilon_end: float = _doc("final exploration rate (paper)", default=0.01)
+    epsilon_decay_fraction: float = _doc(
+        "share of the training steps over which epsilon falls linearly, then stays at epsilon_end "
+        "(the paper says linearly, not over how long; ours)",
+        default=0.5,
+    )
+    episodes: int = _doc("training episodes (paper, table I)", default=250)
+    steps_per_episode: int = _doc("steps per episode (paper, table I)", default=1500)
+    seed: int = _doc("seed of the networks, exploration, replay sampling and the episodes' worlds", default=0)
+
+    def __post_init__(self) -> None:
+        checks = {
+            "hidden_sizes": all(h >= 1 for h in self.hidden_sizes) and len(self.hidden_sizes) >= 1,
+            "learning_rate": self.learning_rate >= 0,
+            "gamma": 0 <= self.gamma <= 1,
+            "replay_capacity": self.replay_capacity >= 1,
+            "batch_size": 1 <= self.batch_size <= self.replay_capacity,
+            "learn_every": self.learn_every >= 1,
+            "target_update_every": self.target_update_every >= 1,
+            "epsilon_start": 0 <= self.epsilon_end <= self.epsilon_start <= 1,
+            "epsilon_decay_fraction": 0 <= self.epsilon_decay_fraction <= 1,
+            "episodes": self.episodes >= 1,
+            "steps_per_episode": self.steps_per_episode >= 1,
+        }
+        bad = [name for name, ok in checks.items() if not ok]
+        if bad:
+            raise ValueError(f"invalid training configuration: {', '.join(f'{b}={getattr(self, b)!r}' for b in bad)}")
+
+    @property
+    def total_steps(self) -> int:
+        return self.episodes * self.steps_per_episode
+
+    def epsilon(self, step: int) -> float:
+        """Exploration rate at environment step ``step`` (0-based), linear from start to end."""
+        horizon = self.epsilon_decay_fraction * self.total_steps
+        if horizon <= 0:
+            return self.epsilon_end
+        frac = min(1.0, step / horizon)
+        return self.epsilon_start + frac * (self.epsilon_end - self.epsilon_start)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["hidden_sizes"] = list(self.hidden_sizes)
+        return d
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> TrainConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ValueError(f"unknown training configuration keys {sorted(unknown)}; known: {sorted(known)}")
+        values = dict(data)
+        if "hidden_sizes" in values:
+            values["hidden_sizes"] = tuple(values["hidden_sizes"])
+        return cls(**values)
+
+    @classmethod
+    def help_of(cls, name: str) -> str:
+        return next(f.metadata["doc"] for f in dataclasses.fields(cls) if f.name == name)

@@ -1,0 +1,141 @@
+"""Policy files: round trip, refusal of wrong files, loading without torch, and a real training run."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from safetensors.numpy import save_file
+
+from policies.checkpoint import CheckpointError, load_policy, save_policy
+from policies.config import TrainConfig
+from policies.learner import StackedDDQN
+from policies.mdp import AgentSpec
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def learner():
+    return StackedDDQN(4, 5, 7, TrainConfig(seed=2))
+
+
+@pytest.fixture
+def policy_file(tmp_path, learner, scenario):
+    meta = {"agent_spec": AgentSpec.from_scenario(scenario).to_dict(), "note": "test"}
+    return save_policy(tmp_path / "p.safetensors", learner.online.numpy_layers(), meta)
+
+
+def test_policy_round_trips_and_acts_like_the_torch_network(policy_file, learner):
+    policy = load_policy(policy_file, n_agents=4)
+    obs = np.random.default_rng(0).random((32, 4, 5), dtype=np.float32)
+    with torch.no_grad():
+        q_torch = learner.online(torch.from_numpy(obs.transpose(1, 0, 2).copy())).numpy().transpose(1, 0, 2)
+    assert policy.q_values(obs) == pytest.approx(q_torch, abs=1e-5)
+    assert np.array_equal(policy.act(obs), q_torch.argmax(-1))
+    assert policy.act(obs[0]).shape == (4,)
+    single = policy.agent(2)
+    assert np.array_equal(single.act(obs[:, 2:3]), policy.act(obs)[:, 2:3])
+    meta = json.loads(policy_file.with_suffix(".json").read_text())
+    assert meta["n_agents"] == 4 and meta["layer_sizes"] == [5, 128, 64, 7] and meta["note"] == "test"
+
+
+def test_wrong_fleet_size_is_refused(policy_file):
+    with pytest.raises(CheckpointError, match="policy for 4 UAVs, not 6"):
+        load_policy(policy_file, n_agents=6)
+
+
+def test_a_file_that_is_not_safetensors_is_refused(tmp_path):
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(b"\x10\x00\x00\x00\x00\x00\x00\x00not json at all, really")
+    with pytest.raises(CheckpointError, match="not a safetensors policy file"):
+        load_policy(bad)
+    with pytest.raises(CheckpointError, match="no policy file"):
+        load_policy(tmp_path / "missing.safetensors")
+
+
+def test_safetensors_without_our_metadata_is_refused(tmp_path):
+    path = tmp_path / "other.safetensors"
+    save_file({"w": np.zeros((2, 2), np.float32)}, str(path))
+    with pytest.raises(CheckpointError, match="no MAD-DDQN metadata"):
+        load_policy(path)
+
+
+def _rewrite(policy_file, tmp_path, edit_meta=None, edit_tensors=None):
+    from safetensors.numpy import load_file
+
+    tensors = load_file(str(policy_file))
+    meta = json.loads(policy_file.with_suffix(".json").read_text())
+    if edit_meta:
+        edit_meta(meta)
+    if edit_tensors:
+        edit_tensors(tensors)
+    path = tmp_path / "edited.safetensors"
+    save_file(tensors, str(path), metadata={"mad_ddqn": json.dumps(meta)})
+    return path
+
+
+def test_another_spec_version_is_refused(policy_file, tmp_path):
+    path = _rewrite(policy_file, tmp_path, edit_meta=lambda m: m.update(spec_version=99))
+    with pytest.raises(CheckpointError, match="spec version 99"):
+        load_policy(path)
+
+
+def test_another_format_is_refused(policy_file, tmp_path):
+    path = _rewrite(policy_file, tmp_path, edit_meta=lambda m: m.update(format_version=7))
+    with pytest.raises(CheckpointError, match="version 7"):
+        load_policy(path)
+
+
+def test_weights_of_the_wrong_shape_are_refused(policy_file, tmp_path):
+    def shrink(t):
+        t["layer1.weight"] = t["layer1.weight"][:, :, :32].copy()
+
+    with pytest.raises(CheckpointError, match="layer 1 should be weight"):
+        load_policy(_rewrite(policy_file, tmp_path, edit_tensors=shrink))
+
+
+def test_the_agent_side_loads_and_acts_without_torch(policy_file):
+    code = (
+        "import sys; sys.modules['torch'] = None\n"  # any import of torch now fails
+        "import numpy as np\n"
+        "from policies.checkpoint import load_policy\n"
+        f"p = load_policy({str(policy_file)!r})\n"
+        "print(p.act(np.zeros((4, 5), np.float32)).tolist())\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert len(json.loads(out.stdout)) == 4
+
+
+def test_a_short_training_run_through_uav_train_writes_a_policy_that_loads_and_acts(tmp_path):
+    out = tmp_path / "run"
+    exe = Path(sys.executable).parent / "uav-train"
+    cmd = [str(exe) if exe.exists() else sys.executable, *([] if exe.exists() else ["-m", "policies.train"]),
+           "--uavs", "3", "--episodes", "2", "--steps", "150", "--config", "batch_size=64", "--out", str(out),
+           "--no-progress"]
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+    assert done.returncode == 0, done.stderr
+    policy = load_policy(out / "policy.safetensors", n_agents=3)
+    assert policy.metadata["budget"]["env_steps"] == 300
+    assert policy.metadata["budget"]["paper_budget"] is False
+    assert policy.metadata["train_config"]["batch_size"] == 64
+    assert policy.act(np.full((3, 5), 0.5, np.float32)).shape == (3,)
+    rows = (out / "metrics.csv").read_text().splitlines()
+    assert rows[0].startswith("episode,env_steps") and len(rows) == 3
+    # Asking for more episodes resumes from the saved state instead of starting over.
+    longer = cmd[:cmd.index("--episodes") + 1] + ["3"] + cmd[cmd.index("--episodes") + 2:]
+    more = subprocess.run(longer, capture_output=True, text=True, timeout=300, env=env)
+    assert more.returncode == 0, more.stderr
+    assert "resuming" in more.stderr and "at episode 3 of 3 (2 episodes" in more.stderr
+    assert len((out / "metrics.csv").read_text().splitlines()) == 4
+    assert load_policy(out / "policy.safetensors").metadata["budget"]["env_steps"] == 450
+    # Another scenario in the same folder is refused rather than mixed in.
+    other = [*longer[:longer.index("--uavs") + 1], "4", *longer[longer.index("--uavs") + 2:]]
+    refused = subprocess.run(other, capture_output=True, text=True, timeout=300, env=env)
+    assert refused.returncode == 2 and "another scenario or configuration" in refused.stderr

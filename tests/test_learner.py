@@ -1,0 +1,146 @@
+"""The stacked fleet learner against N plain per-agent learners, and Double DQN's target."""
+
+import numpy as np
+import pytest
+import torch
+
+from policies.config import TrainConfig
+from policies.learner import PerAgentDDQN, StackedDDQN, greedy_epsilon_actions
+from policies.replay import ReplayMemory
+
+
+def filled_memory(n_agents, size, seed=0):
+    rng = np.random.default_rng(seed)
+    mem = ReplayMemory(2000, n_agents, 5, rng)
+    for _ in range(size):
+        mem.add(rng.random((n_agents, 5)), rng.integers(0, 7, n_agents), rng.normal(0, 1, n_agents),
+                rng.random((n_agents, 5)), rng.random(n_agents) < 0.05)
+    return mem
+
+
+@pytest.mark.parametrize("n_agents", [1, 3, 6])
+def test_stacked_learner_equals_separate_per_agent_learners_after_50_updates(n_agents):
+    torch.manual_seed(0)
+    config = TrainConfig(batch_size=128, target_update_every=20, learning_rate=1e-3, seed=3)
+    stacked = StackedDDQN(n_agents, 5, 7, config)
+    separate = PerAgentDDQN(n_agents, 5, 7, config, init_from=stacked.online)
+    mem = filled_memory(n_agents, 1000)
+    for _ in range(50):
+        batch = mem.sample(128)
+        loss_stacked = stacked.update(batch)
+        loss_separate = separate.update(batch)
+        assert loss_stacked == pytest.approx(loss_separate, rel=1e-4)
+    for j in range(n_agents):
+        for net, stacked_net in ((separate.online[j], stacked.online), (separate.target[j], stacked.target)):
+            linears = [m for m in net if isinstance(m, torch.nn.Linear)]
+            for lin, w, b in zip(linears, stacked_net.weights, stacked_net.biases, strict=True):
+                assert torch.allclose(lin.weight.T, w[j], atol=1e-5)
+                assert torch.allclose(lin.bias, b[j, 0], atol=1e-5)
+    # and training moved the weights (the comparison is not between two untouched copies)
+    fresh = StackedDDQN(n_agents, 5, 7, config)
+    assert not torch.allclose(fresh.online.weights[1], stacked.online.weights[1], atol=1e-4)
+
+
+def test_one_agents_batch_does_not_change_another_agents_weights():
+    config = TrainConfig(batch_size=64, seed=1)
+    a = StackedDDQN(3, 5, 7, config)
+    b = StackedDDQN(3, 5, 7, config)
+    mem = filled_memory(3, 500)
+    batch = mem.sample(64)
+    other = batch._replace(rewards=batch.rewards.copy())
+    other.rewards[2] += 10.0  # only agent 2's data differ
+    a.update(batch)
+    b.update(other)
+    for wa, wb in zip(a.online.weights, b.online.weights, strict=True):
+        assert torch.equal(wa[:2], wb[:2]) and not torch.equal(wa[2], wb[2])
+
+
+def test_double_dqn_target_uses_online_argmax_and_target_value():
+    config = TrainConfig(batch_size=1, gamma=0.5, learning_rate=0.0, seed=0)
+    learner = StackedDDQN(1, 5, 7, config)
+    with torch.no_grad():  # make the target network differ from the online one
+        for w in learner.target.weights:
+            w.mul_(-1.0)
+    rng = np.random.default_rng(0)
+    s, s2 = rng.random((1, 1, 5), dtype=np.float32), rng.random((1, 1, 5), dtype=np.float32)
+    q_online_next = learner.online(torch.from_numpy(s2))[0, 0]
+    q_target_next = learner.target(torch.from_numpy(s2))[0, 0]
+    q_now = learner.online(torch.from_numpy(s))[0, 0, 3]
+    y = 1.0 + 0.5 * q_target_next[q_online_next.argmax()]
+    from policies.replay import ReplayBatch
+    batch = ReplayBatch(s, np.array([[3]]), np.array([[1.0]], np.float32), s2, np.array([[0.0]], np.float32))
+    loss = learner.update(batch)
+    assert loss == pytest.approx(float((q_now - y) ** 2), rel=1e-5)
+    done = batch._replace(dones=np.array([[1.0]], np.float32))
+    assert learner.update(done) == pytest.approx(float((q_now - 1.0) ** 2), rel=1e-5)  # no bootstrap at the end
+
+
+def test_target_network_is_copied_every_n_learning_steps():
+    config = TrainConfig(batch_size=32, target_update_every=5, learning_rate=1e-2, seed=0)
+    learner = StackedDDQN(2, 5, 7, config)
+    mem = filled_memory(2, 200)
+    for step in range(1, 11):
+        learner.update(mem.sample(32))
+        same = torch.equal(learner.online.weights[0], learner.target.weights[0])
+        assert same == (step % 5 == 0)
+
+
+def test_epsilon_schedule_is_linear_then_flat():
+    c = TrainConfig(episodes=10, steps_per_episode=100, epsilon_decay_fraction=0.5)
+    assert c.epsilon(0) == 1.0
+    assert c.epsilon(250) == pytest.approx(1.0 - 0.5 * 0.99)
+    assert c.epsilon(500) == pytest.approx(0.01) and c.epsilon(999) == pytest.approx(0.01)
+
+
+def test_epsilon_greedy_explores_at_the_given_rate_and_is_greedy_otherwise():
+    rng = np.random.default_rng(0)
+    q = np.zeros((4, 7))
+    q[:, 5] = 1.0
+    assert (greedy_epsilon_actions(q, 0.0, rng) == 5).all()
+    draws = np.stack([greedy_epsilon_actions(q, 0.3, rng) for _ in range(5000)])
+    assert np.mean(draws != 5) == pytest.approx(0.3 * 6 / 7, abs=0.02)
+
+
+def test_replay_memory_is_a_ring_and_samples_each_agent_independently():
+    rng = np.random.default_rng(0)
+    mem = ReplayMemory(10, 2, 5, rng)
+    for i in range(15):
+        mem.add(np.full((2, 5), i), [i % 7, i % 7], [i, i], np.full((2, 5), i + 1), [False, False])
+    assert len(mem) == 10 and set(mem.rewards[:, 0]) == set(range(5, 15))
+    batch = mem.sample(8)
+    assert batch.obs.shape == (2, 8, 5) and batch.actions.shape == (2, 8)
+    assert not np.array_equal(batch.rewards[0], batch.rewards[1])  # own indices per agent
+    assert np.array_equal(batch.obs[0, :, 0], batch.rewards[0])  # rows stay whole transitions
+    with pytest.raises(ValueError, match="fewer than a batch"):
+        ReplayMemory(10, 2, 5, rng).sample(4)
+
+
+def test_invalid_configuration_is_refused_naming_the_field():
+    with pytest.raises(ValueError, match="batch_size"):
+        TrainConfig(batch_size=20_000)
+    with pytest.raises(ValueError, match="unknown training configuration keys"):
+        TrainConfig.from_dict({"batchsize": 3})
+
+
+def test_a_briefly_trained_policy_beats_random_on_held_out_seeds(tmp_path):
+    """Real training on a small fixed scenario, then paired Monte-Carlo evaluation on seeds never trained on."""
+    from policies.baselines import RandomPolicy
+    from policies.checkpoint import load_policy
+    from policies.evaluate import evaluate
+    from policies.train import Trainer, episode_seed
+    from sim_bridge.world import load_scenario
+
+    scenario = load_scenario(overrides={"uav.count": 2, "users.static_count": 150, "users.mobile_count": 50,
+                                        "episode.max_steps": 200})
+    config = TrainConfig(episodes=12, steps_per_episode=200, batch_size=128, seed=5)
+    trainer = Trainer(scenario, config, tmp_path)
+    policy = load_policy(trainer.run(progress=False))
+    trained_seeds = {episode_seed(5, e) for e in range(12)}
+    held_out = 987_654
+    assert held_out not in trained_seeds
+    ours = evaluate(policy, scenario, episodes=48, steps=200, seed=held_out)
+    rnd = evaluate(RandomPolicy(seed=1), scenario, episodes=48, steps=200, seed=held_out)
+    diff = np.array(ours["per_episode_ee_bpj"]) - np.array(rnd["per_episode_ee_bpj"])  # same worlds, paired
+    sem = diff.std(ddof=1) / np.sqrt(len(diff))
+    assert diff.mean() > 3 * sem, f"trained {ours['ee_bpj']:.0f} vs random {rnd['ee_bpj']:.0f} bit/J"
+    assert ours["energy_j"] < rnd["energy_j"]
