@@ -90,7 +90,13 @@ class Trainer:
             raise ValueError(f"{path} is not a version-1 MAD-DDQN training state")
         # The number of episodes may grow on resume (train longer); everything else must match.
         mine = {**self.config.to_dict(), "episodes": None}
-        if {**state["config"], "episodes": None} != mine or state["scenario"] != self.scenario.to_dict():
+        # The saved scenario is read through load_scenario, so that keys added to the defaults since (with their
+        # default values) do not count as a change.
+        try:
+            same_scenario = load_scenario(state["scenario"]) == self.scenario
+        except ScenarioError:
+            same_scenario = False
+        if {**state["config"], "episodes": None} != mine or not same_scenario:
             raise ValueError(f"{path} was written for another scenario or configuration; use another --out or "
                              f"--restart to start over")
         self.learner.load_state_dict(state["learner"])

@@ -82,3 +82,14 @@ agent:
   vertical_step_m: 15.0         # m, length of a +-z move; authors' code
   broadcast_range_m: 500.0      # m, neighbours heard for the cooperative factor of eq. 11; SPEC.md
   energy_scale_j: 500.0         # J, divides the last step's energy in the observation (about [0, 1]); ours
+
+vehicle:                        # the built-in MAVLink vehicles (uav-sim), behaving like ArduPilot Copter
+  home_lat_deg: 53.3438         # deg, latitude of the local origin (area corner); SPEC.md
+  home_lon_deg: -6.2546         # deg, longitude of the local origin; SPEC.md
+  home_amsl_m: 20.0             # m, ground altitude above mean sea level at home; ours
+  controller_timeout_s: 3.0     # s of vehicle time without a controller's message before the failsafe; ours
+  controller_failsafe: brake    # brake, rtl or land when the controller is lost in GUIDED; SPEC.md
+  low_battery_fraction: 0.15    # share of capacity left that starts RTL, then LAND; ours (ArduPilot BATT_LOW)
+  rtl_altitude_m: 210.0         # m, minimum altitude of the flight home; ours (the lowest allowed altitude)
+  peer_timeout_s: 5.0           # s of wall time after which a silent client no longer gets telemetry; ours (as ArduPilot SITL)
+  lockstep_timeout_s: 1.0       # s of wall time a lockstep step waits for every controller's target; ours

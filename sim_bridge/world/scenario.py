@@ -138,6 +138,19 @@ class Agent:
 
 
 @dataclass(frozen=True)
+class Vehicle:
+    home_lat_deg: float = _num(-90, 90)
+    home_lon_deg: float = _num(-180, 180)
+    home_amsl_m: float = _num(-500, 9000)
+    controller_timeout_s: float = _num(0, lo_open=True)
+    controller_failsafe: str = _choice("brake", "rtl", "land")
+    low_battery_fraction: float = _num(0, 1)
+    rtl_altitude_m: float = _num(0)
+    peer_timeout_s: float = _num(0, lo_open=True)
+    lockstep_timeout_s: float = _num(0, lo_open=True)
+
+
+@dataclass(frozen=True)
 class Scenario:
     """The whole scenario; sections mirror the YAML file. Build it with :func:`load_scenario`."""
 
@@ -152,6 +165,7 @@ class Scenario:
     kinematics: Kinematics
     episode: Episode
     agent: Agent
+    vehicle: Vehicle
 
     @property
     def n_users(self) -> int:

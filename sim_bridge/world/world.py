@@ -58,6 +58,8 @@ class World:
         self.uav_vel_mps = np.zeros((b, n, 3))
         self.battery_j = np.full((b, n), self.battery_capacity_j)
         self.alive = np.ones((b, n), dtype=bool)
+        # Which UAVs are up and radiating; the MAVLink vehicles clear it while on the ground.
+        self.transmitting = np.ones((b, n), dtype=bool)
         self.target_clamped = np.zeros((b, n), dtype=bool)
         # Before the first step every UAV is taken to have hovered for one step.
         self.uav_energy_j = np.full((b, n), self.propulsion.hover_power_w * self.dt_s)
@@ -75,6 +77,12 @@ class World:
         self.steps = 0
         return self.refresh_link()
 
+    def move_users(self) -> LinkState:
+        """Advance the mobile users by one step of ``dt`` and re-evaluate the radio (the UAVs stay put)."""
+        self.mobile.step(self.dt_s, self.rng)
+        self._copy_mobile_users()
+        return self.refresh_link()
+
     def _copy_mobile_users(self) -> None:
         """Write the mobility model's contiguous positions (and their norms) into the radio's user features."""
         x, y = self.mobile.xy_m
@@ -85,7 +93,8 @@ class World:
 
     def refresh_link(self) -> LinkState:
         """Re-evaluate association and rates at the current positions (after editing them by hand)."""
-        self.link = self.radio.link(self.uav_pos_m, self._user_feat, self.alive)
+        active = self.alive if self.transmitting.all() else self.alive & self.transmitting
+        self.link = self.radio.link(self.uav_pos_m, self._user_feat, active)
         return self.link
 
     def step(self, target_pos_m: np.ndarray) -> StepMetrics:
@@ -105,9 +114,7 @@ class World:
         self.battery_j = self.battery_j - energy
         self.alive = alive & (self.battery_j > 0.0)
         self.uav_pos_m, self.uav_vel_mps, self.uav_energy_j = pos, vel, energy
-        self.mobile.step(self.dt_s, self.rng)
-        self._copy_mobile_users()
-        self.refresh_link()
+        self.move_users()
         self.steps += 1
         return StepMetrics.compute(self.link.rate_bps, energy, self.link.served_count, self.dt_s)
 

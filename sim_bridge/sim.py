@@ -1,0 +1,112 @@
+"""``uav-sim`` (also ``python -m sim_bridge``): host the simulated fleet, one MAVLink 2 endpoint per vehicle."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import logging
+import signal
+import sys
+from pathlib import Path
+
+from sim_bridge.mavlink import FleetError, SimFleet
+from sim_bridge.world import ScenarioError, load_scenario, parse_override
+
+__all__ = ["main"]
+
+log = logging.getLogger("uav-sim")
+
+
+def _udp(text: str) -> tuple[str, int]:
+    body = text.removeprefix("udp:").removeprefix("udpout:")
+    host, sep, port = body.rpartition(":")
+    if not sep or not port.isdigit() or not 0 < int(port) < 65536:
+        raise argparse.ArgumentTypeError(f"{text!r} is not udp:HOST:PORT")
+    return host or "127.0.0.1", int(port)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="uav-sim", description="Simulated ArduPilot-like quadrotors over MAVLink/UDP, "
+                                "flying in the MAD-DDQN world.")
+    p.add_argument("--uavs", type=int, help="number of vehicles (same as --set uav.count=N)")
+    p.add_argument("--scenario", type=Path, help="scenario YAML (defaults: sim_bridge/scenarios/default.yaml)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a scenario value (repeatable)")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on [127.0.0.1]")
+    p.add_argument("--base-port", type=int, default=14560, help="UDP port of the first vehicle [14560]")
+    p.add_argument("--port-stride", type=int, default=10, help="port step between vehicles, as SITL [10]")
+    p.add_argument("--sysid-base", type=int, default=1, help="system id of the first vehicle [1]")
+    p.add_argument("--sysids", help="explicit comma-separated system ids, one per vehicle")
+    p.add_argument("--out", action="append", type=_udp, default=[], metavar="udp:HOST:PORT",
+                   help="also stream every vehicle to this address (e.g. a ground station on 14550); repeatable")
+    p.add_argument("--speedup", type=float, default=1.0, help="vehicle time per wall second [1]")
+    p.add_argument("--lockstep", action="store_true",
+                   help="advance one world step when every controller has sent its target (or on timeout)")
+    p.add_argument("--signing-key", type=Path, help="file holding the 32-byte MAVLink 2 signing key (raw, or hex)")
+    p.add_argument("--record", type=Path, help="write one JSON line per world step to this file")
+    p.add_argument("--duration", type=float, help="stop after this many seconds of vehicle time")
+    p.add_argument("--seed", type=int, default=0, help="seed of the world (start positions, users)")
+    p.add_argument("-v", "--verbose", action="store_true")
+    return p
+
+
+def read_signing_key(path: Path) -> bytes:
+    raw = path.read_bytes().strip()
+    try:
+        key = bytes.fromhex(raw.decode("ascii"))
+    except (UnicodeDecodeError, ValueError):
+        key = raw
+    if len(key) != 32:
+        raise ValueError(f"signing key in {path} must be 32 bytes (or 64 hex digits), got {len(key)}")
+    return key
+
+
+async def _serve(fleet: SimFleet, duration: float | None) -> None:
+    try:
+        lines = await fleet.start()
+    except FleetError as exc:
+        print(f"uav-sim: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+    for line in lines:
+        print(line, flush=True)
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, fleet.stop)
+    try:
+        await fleet.run(duration)
+    finally:
+        counters = fleet.counters()
+        await fleet.close()
+        log.info("stopped at t=%.1f s (%d steps); datagrams %d, accepted %d, malformed %d, unknown %d, other system "
+                 "%d, refused signature %d", fleet.vehicle_s, fleet.steps, counters["datagrams"],
+                 counters["accepted"], counters["malformed"], counters["unknown"], counters["other_system"],
+                 counters["refused_signature"])
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(name)s: %(message)s")
+    try:
+        overrides = dict(parse_override(t) for t in args.overrides)
+        if args.uavs is not None:
+            overrides["uav.count"] = args.uavs
+        scenario = load_scenario(args.scenario, overrides)
+        n = scenario.uav.count
+        sysids = ([int(s) for s in args.sysids.split(",")] if args.sysids
+                  else list(range(args.sysid_base, args.sysid_base + n)))
+        key = read_signing_key(args.signing_key) if args.signing_key else None
+        fleet = SimFleet(scenario, host=args.host, base_port=args.base_port, port_stride=args.port_stride,
+                         sysids=sysids, speedup=args.speedup, lockstep=args.lockstep, outs=args.out,
+                         signing_key=key, record=args.record, seed=args.seed)
+    except (ScenarioError, FleetError, ValueError, OSError) as exc:
+        print(f"uav-sim: {exc}", file=sys.stderr)
+        return 2
+    try:
+        asyncio.run(_serve(fleet, args.duration))
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

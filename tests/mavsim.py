@@ -1,0 +1,122 @@
+"""Helpers for tests over real UDP: start ``uav-sim`` as its own process, talk to it with pymavlink."""
+
+from __future__ import annotations
+
+import os
+import random
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from pymavlink import mavutil
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def free_base_port(n: int, stride: int = 10) -> int:
+    for _ in range(200):
+        base = random.randrange(20000, 60000 - n * stride)
+        socks = []
+        try:
+            for i in range(n):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                s.bind(("127.0.0.1", base + i * stride))
+                socks.append(s)
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free UDP ports")
+
+
+class Sim:
+    """A running ``uav-sim``; ``ports[sysid]`` is where vehicle ``sysid`` listens."""
+
+    def __init__(self, *args: str, n: int = 2):
+        self.base = free_base_port(n)
+        cmd = [sys.executable, "-m", "sim_bridge", "--uavs", str(n), "--base-port", str(self.base), *args]
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
+                                     env={**os.environ, "PYTHONPATH": str(REPO)})
+        self.ports: dict[int, int] = {}
+        deadline = time.monotonic() + 30
+        while len(self.ports) < n:
+            line = self.proc.stdout.readline()
+            if not line:
+                raise RuntimeError(f"uav-sim exited: {self.proc.stderr.read()}")
+            parts = line.split()
+            if parts and parts[0] == "vehicle":
+                self.ports[int(parts[1])] = int(parts[2].rsplit(":", 1)[1])
+            if time.monotonic() > deadline:
+                raise RuntimeError("uav-sim did not start")
+
+    def connect(self, sysid: int, source_system: int = 255) -> mavutil.mavfile:
+        conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{self.ports[sysid]}", source_system=source_system,
+                                          dialect="ardupilotmega")
+        conn.target_system, conn.target_component = sysid, 1
+        conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        return conn
+
+    def close(self) -> str:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        err = self.proc.stderr.read()
+        self.proc.stdout.close()
+        self.proc.stderr.close()
+        return err
+
+
+def wait_for(conn, kind: str, timeout: float = 10.0, cond=lambda m: True):
+    """The next message of ``kind`` meeting ``cond`` (sending a heartbeat now and then, as a client would)."""
+    deadline = time.monotonic() + timeout
+    last_hb = 0.0
+    while time.monotonic() < deadline:
+        if time.monotonic() - last_hb > 1.0:
+            conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            last_hb = time.monotonic()
+        msg = conn.recv_match(type=kind, blocking=True, timeout=0.2)
+        if msg is not None and cond(msg):
+            return msg
+    raise AssertionError(f"no {kind} within {timeout} s")
+
+
+def command(conn, cmd: int, *params: float, timeout: float = 5.0, tries: int = 3):
+    """COMMAND_LONG and its ACK, resent (confirmation 1, 2, ...) when lost, as MAVSDK and QGroundControl do."""
+    p = list(params) + [0.0] * (7 - len(params))
+    for attempt in range(tries):
+        conn.mav.command_long_send(conn.target_system, conn.target_component, cmd, attempt, *p)
+        try:
+            return wait_for(conn, "COMMAND_ACK", timeout / tries, lambda m: m.command == cmd)
+        except AssertionError:
+            continue
+    raise AssertionError(f"no COMMAND_ACK for command {cmd} after {tries} tries")
+
+
+def guided_takeoff(conn, alt_m: float = 210.0, timeout: float = 20.0):
+    m = mavutil.mavlink
+    assert command(conn, m.MAV_CMD_DO_SET_MODE, m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4).result == m.MAV_RESULT_ACCEPTED
+    assert command(conn, m.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == m.MAV_RESULT_ACCEPTED
+    assert command(conn, m.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt_m).result == m.MAV_RESULT_ACCEPTED
+    return wait_for(conn, "GLOBAL_POSITION_INT", timeout, lambda g: g.relative_alt >= alt_m * 1000 - 50)
+
+
+def fly_to(conn, target_ned, timeout: float = 20.0, tol_m: float = 0.5):
+    """Stream a LOCAL_NED position target (as an offboard controller does) until the vehicle is there."""
+    m = mavutil.mavlink
+    deadline = time.monotonic() + timeout
+    local = None
+    while time.monotonic() < deadline:
+        conn.mav.set_position_target_local_ned_send(0, conn.target_system, 1, m.MAV_FRAME_LOCAL_NED, 0x0DF8,
+                                                    *target_ned, 0, 0, 0, 0, 0, 0, 0, 0)
+        local = wait_for(conn, "LOCAL_POSITION_NED")
+        if max(abs(a - b) for a, b in zip((local.x, local.y, local.z), target_ned)) < tol_m:
+            return local
+    return local
