@@ -117,6 +117,6 @@ def fly_to(conn, target_ned, timeout: float = 20.0, tol_m: float = 0.5):
         conn.mav.set_position_target_local_ned_send(0, conn.target_system, 1, m.MAV_FRAME_LOCAL_NED, 0x0DF8,
                                                     *target_ned, 0, 0, 0, 0, 0, 0, 0, 0)
         local = wait_for(conn, "LOCAL_POSITION_NED")
-        if max(abs(a - b) for a, b in zip((local.x, local.y, local.z), target_ned)) < tol_m:
+        if max(abs(a - b) for a, b in zip((local.x, local.y, local.z), target_ned, strict=True)) < tol_m:
             return local
     return local

@@ -110,7 +110,7 @@ def test_message_interval_changes_a_stream_rate(sim):
     assert command(conn, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, 1_000_000).result == 0
     wait_for(conn, "ATTITUDE")
     boots = [wait_for(conn, "ATTITUDE").time_boot_ms for _ in range(3)]
-    assert min(b - a for a, b in zip(boots, boots[1:])) >= 900  # 1 Hz of vehicle time now, not 10 Hz
+    assert min(b - a for a, b in zip(boots, boots[1:], strict=False)) >= 900  # 1 Hz of vehicle time now, not 10 Hz
     command(conn, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, 0)  # back to the default
     conn.close()
 
