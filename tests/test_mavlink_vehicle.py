@@ -1,5 +1,6 @@
 """The built-in vehicles over real UDP on loopback, with pymavlink as the client (as a ground station would be)."""
 
+import json
 import os
 import random
 import socket
@@ -218,3 +219,106 @@ def test_a_duplicated_system_id_is_refused_at_start():
                           capture_output=True, text=True, cwd=REPO, timeout=60,
                           env={**os.environ, "PYTHONPATH": str(REPO)})
     assert done.returncode == 2 and "system id 2 is used by more than one vehicle" in done.stderr
+
+
+def test_lockstep_advances_one_world_step_per_round_of_targets_and_records_it(tmp_path):
+    record = tmp_path / "run.jsonl"
+    sim = Sim("--lockstep", "--record", str(record), "--set", "vehicle.lockstep_timeout_s=30", n=1)
+    try:
+        conn = sim.connect(1)
+        command(conn, M.MAV_CMD_DO_SET_MODE, 1, 4)
+        command(conn, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        command(conn, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 210)
+        # Before any position target there is no controller: the clock runs on its timeout... here 30 s, so
+        # take-off time passes only as steps are granted. Become the controller and drive the steps.
+        local = wait_for(conn, "LOCAL_POSITION_NED")
+        served = []
+        for _ in range(60):
+            conn.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0x0DF8, local.x, local.y,
+                                                        -210.0, 0, 0, 0, 0, 0, 0, 0, 0)
+            served.append(wait_for(conn, "NAMED_VALUE_INT", cond=lambda m: m.name == "SERVED"))
+        times = [m.time_boot_ms for m in served]
+        assert all(b - a == 1000 for a, b in zip(times[1:], times[2:], strict=False))  # one 1 s step per round
+    finally:
+        sim.close()
+    rows = [json.loads(line) for line in record.read_text().splitlines()]
+    assert len(rows) >= 59
+    last = rows[-1]
+    assert set(last) >= {"t_s", "ee_bpj", "outage", "energy_j", "vehicles"}
+    assert set(last["vehicles"][0]) >= {"sysid", "x_m", "y_m", "h_m", "mode", "served", "power_w", "energy_j"}
+    assert last["vehicles"][0]["mode"] == "GUIDED" and last["vehicles"][0]["h_m"] == pytest.approx(210.0)
+    assert last["vehicles"][0]["energy_j"] == pytest.approx(168.49, rel=1e-3)  # hovering for the whole step
+
+
+def test_out_address_gets_telemetry_without_asking():
+    listener = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    listener.bind(("127.0.0.1", 0))
+    listener.settimeout(5)
+    port = listener.getsockname()[1]
+    sim = Sim("--out", f"udp:127.0.0.1:{port}", n=2)
+    try:
+        mav = mavutil.mavlink.MAVLink(None)
+        systems = set()
+        deadline = time.monotonic() + 5
+        while len(systems) < 2 and time.monotonic() < deadline:
+            data = listener.recv(4096)
+            for msg in mav.parse_buffer(data) or []:
+                if msg.get_type() == "HEARTBEAT":
+                    systems.add(msg.get_srcSystem())
+        assert systems == {1, 2}
+    finally:
+        sim.close()
+        listener.close()
+
+
+def test_signing_refuses_forged_and_replayed_packets(tmp_path):
+    key = bytes(range(32))
+    (tmp_path / "key").write_text(key.hex())
+    sim = Sim("--signing-key", str(tmp_path / "key"), n=1)
+    try:
+        forger = sim.connect(1, source_system=250)
+        forger.setup_signing(bytes(32), sign_outgoing=True)  # the wrong key
+        forger.mav.command_long_send(1, 1, 31999, 0, 0, 0, 0, 0, 0, 0, 0)
+        with pytest.raises(AssertionError):
+            wait_for(forger, "COMMAND_ACK", timeout=1.5)
+        good = sim.connect(1, source_system=251)
+        good.setup_signing(key, sign_outgoing=True)
+        packet = good.mav.command_long_encode(1, 1, 31999, 0, 0, 0, 0, 0, 0, 0, 0).pack(good.mav)
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.sendto(packet, ("127.0.0.1", sim.ports[1]))
+        time.sleep(0.3)
+        sock.sendto(packet, ("127.0.0.1", sim.ports[1]))  # the same bytes again: a replay
+        sock.close()
+        assert command(good, 31999).result == M.MAV_RESULT_UNSUPPORTED  # the real owner of the key still flies
+        forger.close()
+        good.close()
+    finally:
+        err = sim.close()
+    refused = int(err.split("refused signature ")[1].split()[0])
+    assert refused >= 2  # the forged command and the replayed one
+
+
+def test_low_battery_sends_the_vehicle_home_and_lands_it():
+    # 600 mAh x 22.2 V = 48 kJ, low at half: about two minutes of flight, then enough to land from 210 m.
+    sim = Sim("--speedup", "20", "--set", "battery.capacity_mah=600", "--set", "vehicle.low_battery_fraction=0.5",
+              n=1)
+    try:
+        conn = sim.connect(1)
+        guided_takeoff(conn, 210, timeout=30)
+        for stream in (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                       M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_VFR_HUD):  # keep this client's socket current
+            command(conn, M.MAV_CMD_SET_MESSAGE_INTERVAL, stream, -1)
+        texts, modes = [], []
+        deadline = time.monotonic() + 40
+        while time.monotonic() < deadline and not (9 in modes and any("Landed" in t for t in texts)):
+            conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)  # stay a live peer
+            msg = conn.recv_match(type=["HEARTBEAT", "STATUSTEXT"], blocking=True, timeout=0.5)
+            if msg is not None and msg.get_type() == "HEARTBEAT":
+                modes.append(msg.custom_mode)
+            elif msg is not None:
+                texts.append(msg.text)
+        assert 6 in modes and 9 in modes  # RTL, then LAND
+        assert any("Battery low" in t for t in texts) and any("Landed" in t for t in texts)
+        conn.close()
+    finally:
+        sim.close()
