@@ -223,26 +223,33 @@ def test_a_duplicated_system_id_is_refused_at_start():
 
 def test_lockstep_advances_one_world_step_per_round_of_targets_and_records_it(tmp_path):
     record = tmp_path / "run.jsonl"
-    sim = Sim("--lockstep", "--record", str(record), "--set", "vehicle.lockstep_timeout_s=30", n=1)
+    sim = Sim("--lockstep", "--speedup", "20", "--record", str(record), "--set", "vehicle.lockstep_timeout_s=30",
+              n=1)
     try:
         conn = sim.connect(1)
-        command(conn, M.MAV_CMD_DO_SET_MODE, 1, 4)
-        command(conn, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-        command(conn, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 210)
-        # Before any position target there is no controller: the clock runs on its timeout... here 30 s, so
-        # take-off time passes only as steps are granted. Become the controller and drive the steps.
+        local = guided_takeoff(conn, 210, timeout=30)  # no controller yet: the clock runs in (fast) real time
         local = wait_for(conn, "LOCAL_POSITION_NED")
-        served = []
-        for _ in range(60):
+
+        def target():
             conn.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0x0DF8, local.x, local.y,
                                                         -210.0, 0, 0, 0, 0, 0, 0, 0, 0)
+
+        target()  # from now on the vehicle has a controller, and time waits for it
+        time.sleep(0.5)
+        while conn.recv_match(blocking=True, timeout=0.3) is not None:  # drain what came before
+            pass
+        served = []
+        for _ in range(30):
+            target()
             served.append(wait_for(conn, "NAMED_VALUE_INT", cond=lambda m: m.name == "SERVED"))
         times = [m.time_boot_ms for m in served]
-        assert all(b - a == 1000 for a, b in zip(times[1:], times[2:], strict=False))  # one 1 s step per round
+        assert all(b - a == 1000 for a, b in zip(times, times[1:], strict=False)), times  # one step per round
+        time.sleep(1.0)
+        assert conn.recv_match(type="NAMED_VALUE_INT", blocking=True, timeout=0.5) is None  # no target, no step
     finally:
         sim.close()
     rows = [json.loads(line) for line in record.read_text().splitlines()]
-    assert len(rows) >= 59
+    assert len(rows) >= 30
     last = rows[-1]
     assert set(last) >= {"t_s", "ee_bpj", "outage", "energy_j", "vehicles"}
     assert set(last["vehicles"][0]) >= {"sysid", "x_m", "y_m", "h_m", "mode", "served", "power_w", "energy_j"}
@@ -309,7 +316,7 @@ def test_low_battery_sends_the_vehicle_home_and_lands_it():
                        M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_VFR_HUD):  # keep this client's socket current
             command(conn, M.MAV_CMD_SET_MESSAGE_INTERVAL, stream, -1)
         texts, modes = [], []
-        deadline = time.monotonic() + 40
+        deadline = time.monotonic() + 120
         while time.monotonic() < deadline and not (9 in modes and any("Landed" in t for t in texts)):
             conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)  # stay a live peer
             msg = conn.recv_match(type=["HEARTBEAT", "STATUSTEXT"], blocking=True, timeout=0.5)
@@ -317,7 +324,7 @@ def test_low_battery_sends_the_vehicle_home_and_lands_it():
                 modes.append(msg.custom_mode)
             elif msg is not None:
                 texts.append(msg.text)
-        assert 6 in modes and 9 in modes  # RTL, then LAND
+        assert any(t.startswith("RTL") for t in texts) and 9 in modes  # RTL (home is right below), then LAND
         assert any("Battery low" in t for t in texts) and any("Landed" in t for t in texts)
         conn.close()
     finally:

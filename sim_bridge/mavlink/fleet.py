@@ -4,7 +4,7 @@ Clocks. ``realtime``: vehicle time runs ``speedup`` times faster than the wall c
 ticking the physics at ``kinematics.physics_rate_hz`` of vehicle time. ``lockstep``: the world advances one step of
 ``episode.dt_s`` as soon as every vehicle that has a controller has received a position target since the last step
 (or ``vehicle.lockstep_timeout_s`` of wall time has passed), for fast and deterministic runs through the real
-MAVLink path.
+MAVLink path; until some vehicle has a controller it runs like ``realtime``.
 
 Every ``dt_s`` of vehicle time the mobile users move and the radio is evaluated with the airborne vehicles; each
 vehicle then sends its served users as NAMED_VALUE_INT ``SERVED``, and the record gets one JSON line.
@@ -155,23 +155,39 @@ class SimFleet:
                 await asyncio.sleep(0)  # let the sockets in even when behind
 
     async def _run_lockstep(self, duration_s: float | None) -> None:
+        """Per world step: wait for a target from every controlled vehicle (or the timeout), then run the step.
+
+        While no vehicle has a controller (booting, a ground station alone), the clock runs in real time times
+        ``speedup``, so that vehicles can be armed and watched before an agent takes over.
+        """
         timeout = self.scenario.vehicle.lockstep_timeout_s
+        tick = 0
+        start_wall = time.monotonic()
         while not self._stop.is_set() and (duration_s is None or self.vehicle_s < duration_s - 1e-9):
-            controlled = {c.index for c in self.copters if c.armed and c.airborne and np.isfinite(c.last_controller_s)}
-            deadline = time.monotonic() + timeout
-            while controlled - self._fresh and not self._stop.is_set():
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    break
-                self._fresh_event.clear()
-                try:
-                    await asyncio.wait_for(self._fresh_event.wait(), remaining)
-                except TimeoutError:
-                    break
-            self._fresh.clear()
-            for _ in range(self.ticks_per_step):
+            controlled = {c.index for c in self.copters
+                          if c.armed and c.airborne and np.isfinite(c.last_controller_s)}
+            if not controlled:
                 self._tick()
-                await asyncio.sleep(0)
+                tick += 1
+                delay = start_wall + tick * self.tick_s / self.speedup - time.monotonic()
+                await asyncio.sleep(max(0.0, delay))
+                continue
+            if tick % self.ticks_per_step == 0:
+                deadline = time.monotonic() + timeout
+                while controlled - self._fresh and not self._stop.is_set():
+                    remaining = deadline - time.monotonic()
+                    if remaining <= 0:
+                        break
+                    self._fresh_event.clear()
+                    try:
+                        await asyncio.wait_for(self._fresh_event.wait(), remaining)
+                    except TimeoutError:
+                        break
+                self._fresh.clear()
+            self._tick()
+            tick += 1
+            await asyncio.sleep(0)
+            start_wall = time.monotonic() - tick * self.tick_s / self.speedup  # real-time pacing resumes from here
 
     def _control_received(self, copter: SimCopter) -> None:
         self._fresh.add(copter.index)
