@@ -329,3 +329,26 @@ def test_low_battery_sends_the_vehicle_home_and_lands_it():
         conn.close()
     finally:
         sim.close()
+
+
+def test_global_int_and_velocity_targets_and_set_mode(sim):
+    conn = sim.connect(6)
+    conn.mav.set_mode_send(6, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4)
+    assert wait_for(conn, "COMMAND_ACK", cond=lambda m: m.command == M.MAVLINK_MSG_ID_SET_MODE).result == 0
+    assert command(conn, M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
+    assert command(conn, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 230).result == M.MAV_RESULT_ACCEPTED
+    g = wait_for(conn, "GLOBAL_POSITION_INT", timeout=20, cond=lambda m: m.relative_alt >= 229_900)
+    lat, lon = g.lat + (3000 if g.lat < 533480000 else -3000), g.lon  # about 33 m north or south
+    deadline, pos = time.monotonic() + 20, g
+    while time.monotonic() < deadline and abs(pos.lat - lat) > 20:
+        conn.mav.set_position_target_global_int_send(0, 6, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0x0DF8, lat, lon,
+                                                     250.0, 0, 0, 0, 0, 0, 0, 0, 0)
+        pos = wait_for(conn, "GLOBAL_POSITION_INT")
+    assert abs(pos.lat - lat) <= 20 and pos.lon == pytest.approx(lon, abs=20)
+    start = wait_for(conn, "LOCAL_POSITION_NED")
+    for _ in range(40):  # velocity only (type_mask 3527): 5 m/s east
+        conn.mav.set_position_target_local_ned_send(0, 6, 1, M.MAV_FRAME_LOCAL_NED, 3527, 0, 0, 0, 0, 5.0, 0,
+                                                    0, 0, 0, 0, 0)
+        now = wait_for(conn, "LOCAL_POSITION_NED")
+    assert now.y > start.y + 1.0 and now.x == pytest.approx(start.x, abs=0.5)
+    conn.close()

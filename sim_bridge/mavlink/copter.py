@@ -285,11 +285,13 @@ class SimCopter:
         kind = msg.get_type()
         if kind in ("COMMAND_LONG", "COMMAND_INT"):
             return self._command(msg, mav, now_s)
-        if kind == "SET_MODE":
+        if kind == "SET_MODE":  # ArduPilot acknowledges it with the message id in the command field
             ok, why = self.set_mode(int(msg.custom_mode))
             if not ok:
                 self.say(why, mavlink.MAV_SEVERITY_WARNING)
-            return []
+            result = mavlink.MAV_RESULT_ACCEPTED if ok else mavlink.MAV_RESULT_FAILED
+            return [mav.command_ack_encode(mavlink.MAVLINK_MSG_ID_SET_MODE, result, 0, 0, msg.get_srcSystem(),
+                                           msg.get_srcComponent())]
         if kind == "SET_POSITION_TARGET_LOCAL_NED":
             return self._local_target(msg, now_s)
         if kind == "SET_POSITION_TARGET_GLOBAL_INT":
