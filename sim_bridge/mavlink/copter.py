@@ -153,11 +153,8 @@ class SimCopter:
             return False, f"Mode {mode} not supported"
         if self.flight_over:
             return False, "Battery empty: flight over"
-        if mode in (CopterMode.RTL, CopterMode.LAND, CopterMode.BRAKE, CopterMode.LOITER) and not self.airborne:
-            if mode in (CopterMode.LAND, CopterMode.BRAKE, CopterMode.LOITER):
-                pass  # ArduPilot allows these on the ground; nothing moves
-            else:
-                return False, "RTL needs the vehicle airborne"
+        if mode == CopterMode.RTL and not self.airborne:  # (LAND, BRAKE, LOITER are allowed on the ground)
+            return False, "RTL needs the vehicle airborne"
         self.taking_off, self.pending_target_m = False, None
         if mode != self.mode:
             self.mode = mode
