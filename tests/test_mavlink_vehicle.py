@@ -352,3 +352,21 @@ def test_global_int_and_velocity_targets_and_set_mode(sim):
         now = wait_for(conn, "LOCAL_POSITION_NED")
     assert now.y > start.y + 1.0 and now.x == pytest.approx(start.x, abs=0.5)
     conn.close()
+
+
+def test_non_finite_command_parameters_are_refused_and_fly_nothing(quiet_sim):
+    conn = quiet_sim.connect(1)
+    nan, inf = float("nan"), float("inf")
+    for cmd, params in ((M.MAV_CMD_DO_SET_MODE, (1, nan)), (M.MAV_CMD_COMPONENT_ARM_DISARM, (inf,)),
+                        (M.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, nan)),
+                        (M.MAV_CMD_SET_MESSAGE_INTERVAL, (M.MAVLINK_MSG_ID_ATTITUDE, nan)),
+                        (M.MAV_CMD_REQUEST_MESSAGE, (nan,))):
+        assert command(conn, cmd, *params).result == M.MAV_RESULT_DENIED
+    assert command(conn, M.MAV_CMD_DO_SET_MODE, 1, 4).result == M.MAV_RESULT_ACCEPTED
+    assert command(conn, M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
+    assert command(conn, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, inf).result == M.MAV_RESULT_DENIED
+    conn.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0x0DF8, nan, 0, -300, 0, 0, 0,
+                                                0, 0, 0, 0, 0)
+    pos = wait_for(conn, "LOCAL_POSITION_NED")
+    assert all(map(lambda v: v == v, (pos.x, pos.y, pos.z))) and pos.z == 0.0  # finite, still on the ground
+    conn.close()

@@ -317,7 +317,12 @@ class SimCopter:
             p += [msg.x, msg.y, msg.z]
         result, why, extra = mavlink.MAV_RESULT_ACCEPTED, "", []
         c = mavlink
-        if cmd == c.MAV_CMD_COMPONENT_ARM_DISARM:
+        # Parameters that are read as numbers must be numbers: NaN or infinity is refused, never flown.
+        needed = {c.MAV_CMD_COMPONENT_ARM_DISARM: (0, 1), c.MAV_CMD_DO_SET_MODE: (1,), c.MAV_CMD_NAV_TAKEOFF: (6,),
+                  c.MAV_CMD_SET_MESSAGE_INTERVAL: (0, 1), c.MAV_CMD_REQUEST_MESSAGE: (0,)}.get(cmd, ())
+        if any(not math.isfinite(p[i]) for i in needed):
+            result, why = c.MAV_RESULT_DENIED, f"Command {cmd}: parameter not a finite number"
+        elif cmd == c.MAV_CMD_COMPONENT_ARM_DISARM:
             ok, why = self.arm(p[0] >= 0.5, force=abs(p[1] - 21196) < 0.5)
             result = c.MAV_RESULT_ACCEPTED if ok else c.MAV_RESULT_FAILED
         elif cmd == c.MAV_CMD_DO_SET_MODE:
