@@ -55,3 +55,16 @@ def test_uav_eval_prints_and_writes_the_fleet_energy_efficiency(tmp_path, capsys
 def test_uav_eval_refuses_a_bad_override_with_the_reason(capsys):
     assert main(["--set", "radio.tx_power_dbm=loud", "--episodes", "1", "--steps", "1"]) == 2
     assert "radio.tx_power_dbm must be a number" in capsys.readouterr().err
+
+
+def test_learning_curve_svg_draws_every_episode(tmp_path):
+    import xml.dom.minidom
+
+    from policies.curves import learning_curve_svg
+
+    csv_path = tmp_path / "metrics.csv"
+    rows = "".join(f"{i},{1 - i / 20},{1e6 + 1e5 * i}\n" for i in range(1, 21))
+    csv_path.write_text("episode,epsilon,ee_bpj\n" + rows)
+    svg = xml.dom.minidom.parseString(learning_curve_svg(csv_path, "test"))
+    lines = svg.getElementsByTagName("polyline")
+    assert len(lines) == 3 and all(len(p.getAttribute("points").split()) == 20 for p in lines)
