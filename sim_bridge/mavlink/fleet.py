@@ -147,12 +147,16 @@ class SimFleet:
         start_wall = time.monotonic() - self.vehicle_s / self.speedup
         while not self._stop.is_set() and (duration_s is None or self.vehicle_s < duration_s - 1e-9):
             self._tick()
-            delay = start_wall + self.vehicle_s / self.speedup - time.monotonic()
-            if delay > 0:
-                await asyncio.sleep(delay)
-            else:
-                self.overruns += 1
-                await asyncio.sleep(0)  # let the sockets in even when behind
+            await self._keep_pace(start_wall)
+
+    async def _keep_pace(self, start_wall: float) -> None:
+        """Sleep until the wall clock catches up with vehicle time / speed-up (counting the times it cannot)."""
+        delay = start_wall + self.vehicle_s / self.speedup - time.monotonic()
+        if delay > 0:
+            await asyncio.sleep(delay)
+        else:
+            self.overruns += 1
+            await asyncio.sleep(0)  # let the sockets in even when behind
 
     async def _run_lockstep(self, duration_s: float | None) -> None:
         """Per world step: wait for a target from every controlled vehicle (or the timeout), then run the step.
@@ -162,15 +166,14 @@ class SimFleet:
         """
         timeout = self.scenario.vehicle.lockstep_timeout_s
         tick = 0
-        start_wall = time.monotonic()
+        start_wall = time.monotonic() - self.vehicle_s / self.speedup
         while not self._stop.is_set() and (duration_s is None or self.vehicle_s < duration_s - 1e-9):
             controlled = {c.index for c in self.copters
                           if c.armed and c.airborne and np.isfinite(c.last_controller_s)}
             if not controlled:
                 self._tick()
                 tick += 1
-                delay = start_wall + tick * self.tick_s / self.speedup - time.monotonic()
-                await asyncio.sleep(max(0.0, delay))
+                await self._keep_pace(start_wall)
                 continue
             if tick % self.ticks_per_step == 0:
                 deadline = time.monotonic() + timeout
@@ -187,7 +190,7 @@ class SimFleet:
             self._tick()
             tick += 1
             await asyncio.sleep(0)
-            start_wall = time.monotonic() - tick * self.tick_s / self.speedup  # real-time pacing resumes from here
+            start_wall = time.monotonic() - self.vehicle_s / self.speedup  # real-time pacing resumes from here
 
     def _control_received(self, copter: SimCopter) -> None:
         self._fresh.add(copter.index)

@@ -224,8 +224,10 @@ def parse_override(text: str) -> tuple[str, Any]:
         raise ScenarioError(f"override {text!r}: value is not valid YAML: {exc}") from exc
 
 
-_SECTIONS: dict[str, type] = {f.name: f.type for f in dataclasses.fields(Scenario)}
-_SECTION_TYPES = {name: globals()[tname] if isinstance(tname, str) else tname for name, tname in _SECTIONS.items()}
+# Section name -> its dataclass (annotations are strings under `from __future__ import annotations`).
+_SECTION_TYPES: dict[str, type] = {
+    f.name: globals()[f.type] if isinstance(f.type, str) else f.type for f in dataclasses.fields(Scenario)
+}
 
 
 def _nest(overrides: Mapping[str, Any]) -> dict[str, Any]:

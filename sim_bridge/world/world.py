@@ -60,7 +60,6 @@ class World:
         self.alive = np.ones((b, n), dtype=bool)
         # Which UAVs are up and radiating; the MAVLink vehicles clear it while on the ground.
         self.transmitting = np.ones((b, n), dtype=bool)
-        self.target_clamped = np.zeros((b, n), dtype=bool)
         # Before the first step every UAV is taken to have hovered for one step.
         self.uav_energy_j = np.full((b, n), self.propulsion.hover_power_w * self.dt_s)
 
@@ -103,7 +102,6 @@ class World:
         if target.shape != self.uav_pos_m.shape:
             raise ValueError(f"target_pos_m must have shape {self.uav_pos_m.shape}, got {target.shape}")
         clamped = np.minimum(np.maximum(target, self.bounds_lo_m), self.bounds_hi_m)
-        self.target_clamped = (clamped != target).any(axis=-1)
         pos, vel, energy = self.kinematics.advance(self.uav_pos_m, self.uav_vel_mps, clamped, self.dt_s)
         alive = self.alive
         if not alive.all():
