@@ -36,8 +36,8 @@ def free_base_port(n: int, stride: int = 10) -> int:
 class Sim:
     """A running ``uav-sim``; ``ports[sysid]`` is where vehicle ``sysid`` listens."""
 
-    def __init__(self, *args: str, n: int = 2):
-        self.base = free_base_port(n)
+    def __init__(self, *args: str, n: int = 2, base_port: int | None = None):
+        self.base = free_base_port(n) if base_port is None else base_port
         cmd = [sys.executable, "-m", "sim_bridge", "--uavs", str(n), "--base-port", str(self.base), *args]
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
                                      env={**os.environ, "PYTHONPATH": str(REPO)})
@@ -120,3 +120,46 @@ def fly_to(conn, target_ned, timeout: float = 20.0, tol_m: float = 0.5):
         if max(abs(a - b) for a, b in zip((local.x, local.y, local.z), target_ned, strict=True)) < tol_m:
             return local
     return local
+
+
+STREAMS = ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "ATTITUDE", "VFR_HUD", "SYS_STATUS", "BATTERY_STATUS",
+           "GPS_RAW_INT", "EXTENDED_SYS_STATE")
+
+
+def set_streams(conn, intervals_s: dict[str, float]):
+    """Each default stream at ``intervals_s[name]`` seconds, the others off (a test client reads only what it needs)."""
+    m = mavutil.mavlink
+    for name in STREAMS:
+        interval_us = intervals_s[name] * 1e6 if name in intervals_s else -1
+        msg_id = getattr(m, f"MAVLINK_MSG_ID_{name}")
+        assert command(conn, m.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us).result == m.MAV_RESULT_ACCEPTED
+
+
+def drain(conn) -> None:
+    """Drop whatever the socket holds (a client that was busy elsewhere)."""
+    while conn.recv_match(blocking=False) is not None:
+        pass
+
+
+def take_off(conn, alt_m: float = 210.0):
+    """GUIDED, arm and NAV_TAKEOFF, each acknowledged (the climb is not awaited)."""
+    m = mavutil.mavlink
+    assert command(conn, m.MAV_CMD_DO_SET_MODE, m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4).result == m.MAV_RESULT_ACCEPTED
+    assert command(conn, m.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == m.MAV_RESULT_ACCEPTED
+    assert command(conn, m.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt_m).result == m.MAV_RESULT_ACCEPTED
+
+
+def wait_at_altitude(conn, alt_m: float = 210.0, timeout: float = 30.0):
+    """The first LOCAL_POSITION_NED at ``alt_m`` (within 1 cm)."""
+    return wait_for(conn, "LOCAL_POSITION_NED", timeout, lambda p: abs(-p.z - alt_m) < 0.01)
+
+
+def send_target(conn, x_m: float, y_m: float, h_m: float) -> None:
+    """A position-only LOCAL_NED target (type_mask 3576), as the agent daemon sends once per step."""
+    conn.mav.set_position_target_local_ned_send(0, conn.target_system, 1, mavutil.mavlink.MAV_FRAME_LOCAL_NED, 3576,
+                                                x_m, y_m, -h_m, 0, 0, 0, 0, 0, 0, 0, 0)
+
+
+def hold_here(conn, local) -> None:
+    """Take control with a target at the position ``local`` (a LOCAL_POSITION_NED) reports: hover there."""
+    send_target(conn, local.x, local.y, -local.z)

@@ -1,0 +1,274 @@
+"""The agent daemon with real processes on loopback: uav-sim's vehicles, uav-agent processes, the neighbour bus."""
+
+import hashlib
+import hmac
+import json
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from agentfleet import AgentProc, random_bus, steps_of, wait_until, write_checkpoint
+from broker import Mosquitto
+from mavsim import REPO, Sim, command, wait_for
+from pymavlink import mavutil
+
+from policies.mdp import AgentSpec, action_targets
+from sim_bridge.world import load_scenario
+
+M = mavutil.mavlink
+SPEEDUP = "20"
+
+
+@pytest.fixture
+def checkpoint(tmp_path):
+    return write_checkpoint(tmp_path / "policy.safetensors", load_scenario(), 3)
+
+
+def _fleet(tmp_path, sim, checkpoint, *extra, n=3):
+    return [AgentProc(tmp_path, sim.ports[s], checkpoint, *extra, sysid=s) for s in range(1, n + 1)]
+
+
+def _stop_all(agents, sim=None):
+    codes = [a.stop() for a in agents]
+    if sim is not None:
+        sim.close()
+    return codes
+
+
+def _contiguous(decisions, n):
+    steps = steps_of(decisions)[:n]
+    return len(steps) == n and np.allclose(np.diff(steps), 1.0)
+
+
+def _mode(sim, sysid):
+    conn = sim.connect(sysid)
+    try:
+        return wait_for(conn, "HEARTBEAT", cond=lambda m: m.get_srcSystem() == sysid).custom_mode
+    finally:
+        conn.close()
+
+
+def test_a_fleet_of_three_over_udp_decides_every_step_and_leaves_the_vehicles_in_brake(tmp_path, checkpoint):
+    sim = Sim("--speedup", SPEEDUP, n=3)
+    agents = _fleet(tmp_path, sim, checkpoint, "--bus", random_bus())
+    try:
+        wait_until(lambda: all(len(a.decisions()) >= 31 for a in agents), 90, "31 decisions each", procs=agents)
+        spec = AgentSpec.from_scenario(load_scenario())
+        for a in agents:
+            d = a.decisions()
+            assert _contiguous(d, 31), steps_of(d)[:31]  # one decision per world step, none missed
+            for row in d[:31]:
+                assert len(row["obs"]) == 5 and len(row["q"]) == 7 and row["mode"] == "GUIDED"
+                assert row["action"] == int(np.argmax(row["q"]))
+                expected = action_targets(spec, np.array(row["pos_m"]), np.int64(row["action"]))
+                assert row["target_m"] == pytest.approx(expected, abs=2e-3)
+            assert d[0]["reward"] is None and all(r["reward"] is not None for r in d[1:31])
+        # Each agent hears the others over the bus (and not itself as a neighbour).
+        time.sleep(1.5)
+        for a in agents:
+            bus = a.summary()["bus"]
+            assert bus["rx_accepted"] >= 2 * 25 and bus["sent"] >= 31
+            assert all(n["sysid"] != a.decisions()[0]["sysid"] for row in a.decisions() for n in row["neighbours"])
+        assert _stop_all(agents) == [0, 0, 0]
+        for s in (1, 2, 3):
+            assert _mode(sim, s) == 17  # BRAKE
+        summaries = [a.summary() for a in agents]
+        assert all(s["missed"] == 0 and s["decisions"] >= 31 for s in summaries)
+    finally:
+        _stop_all(agents, sim)
+
+
+def test_a_fleet_over_mqtt_with_a_real_mosquitto_decides_every_step(tmp_path, checkpoint):
+    with Mosquitto(users={"fleet": "s3cret"}) as broker:
+        sim = Sim("--speedup", SPEEDUP, n=3)
+        url = f"mqtt://fleet:s3cret@127.0.0.1:{broker.port}"
+        agents = _fleet(tmp_path, sim, checkpoint, "--bus", url)
+        try:
+            wait_until(lambda: all(len(a.decisions()) >= 31 for a in agents), 90, "31 decisions", procs=agents)
+            time.sleep(1.5)
+            for a in agents:
+                assert _contiguous(a.decisions(), 31)
+                assert a.summary()["bus"]["rx_accepted"] >= 2 * 25
+        finally:
+            _stop_all(agents, sim)
+
+
+def test_the_agents_reconnect_and_fly_on_when_uav_sim_is_killed_and_restarted(tmp_path, checkpoint):
+    sim = Sim("--speedup", SPEEDUP, n=2)
+    agents = _fleet(tmp_path, sim, checkpoint, "--bus", random_bus(), n=2)
+    try:
+        wait_until(lambda: all(len(a.decisions()) >= 5 for a in agents), 90, "first decisions", procs=agents)
+        sim.proc.kill()
+        sim.close()
+        before = [len(a.decisions()) for a in agents]
+        time.sleep(4)  # longer than the agents' 3 s telemetry watchdog
+        sim = Sim("--speedup", SPEEDUP, n=2, base_port=sim.base)
+        wait_until(lambda: all(len(a.decisions()) >= b + 10 for a, b in zip(agents, before, strict=True)), 90,
+                   "decisions after the restart", procs=agents)
+        for a in agents:
+            s = a.summary()
+            assert s["reconnects"] >= 1 and s["startups"] >= 2
+            assert "telemetry silent" in a.stderr()
+    finally:
+        _stop_all(agents, sim)
+
+
+def test_a_killed_agent_leaves_its_vehicle_to_the_controller_failsafe(tmp_path, checkpoint):
+    sim = Sim("--speedup", SPEEDUP, n=1)
+    agent = AgentProc(tmp_path, sim.ports[1], checkpoint, "--bus", random_bus(), sysid=1)
+    try:
+        wait_until(lambda: len(agent.decisions()) >= 3, 90, "decisions", procs=[agent])
+        assert _mode(sim, 1) == 4  # GUIDED while the agent flies it
+        agent.stop(signal.SIGKILL)
+        conn = sim.connect(1)
+        hb = wait_for(conn, "HEARTBEAT", timeout=10, cond=lambda m: m.get_srcSystem() == 1 and m.custom_mode != 4)
+        assert hb.custom_mode == 17  # vehicle.controller_failsafe: brake
+        conn.close()
+    finally:
+        _stop_all([agent], sim)
+
+
+def test_a_bad_checkpoint_swapped_in_flight_is_refused_and_a_good_one_is_taken(tmp_path, checkpoint):
+    sim = Sim("--speedup", SPEEDUP, n=1)
+    live = tmp_path / "live.safetensors"
+    live.write_bytes(checkpoint.read_bytes())
+    agent = AgentProc(tmp_path, sim.ports[1], live, "--bus", random_bus(), sysid=1)
+    try:
+        wait_until(lambda: len(agent.decisions()) >= 3, 90, "decisions", procs=[agent])
+        live.write_bytes(b"not a checkpoint")  # the file watcher sees it
+        wait_until(lambda: agent.records("event") and any(e["event"] == "swap_refused" for e in agent.records("event")),
+                   10, "the refusal", procs=[agent])
+        n = len(agent.decisions())
+        wait_until(lambda: len(agent.decisions()) >= n + 5, 30, "decisions after the refusal", procs=[agent])
+        refusals = [line for line in agent.stderr().splitlines() if "swap refused" in line]
+        assert len(refusals) == 1 and "not a safetensors policy file" in refusals[0]
+        # NaN weights, swapped by SIGHUP: refused too.
+        nan = write_checkpoint(tmp_path / "nan.safetensors", load_scenario(), 3, scale=float("nan"))
+        live.write_bytes(nan.read_bytes())
+        agent.proc.send_signal(signal.SIGHUP)
+        wait_until(lambda: sum(e["event"] == "swap_refused" for e in agent.records("event")) >= 2, 10,
+                   "the second refusal", procs=[agent])
+        # A good checkpoint of another seed is taken between two decisions and flies from then on.
+        other = write_checkpoint(tmp_path / "other.safetensors", load_scenario(), 3, seed=7)
+        live.write_bytes(other.read_bytes())
+        wait_until(lambda: any(e["event"] == "swap" for e in agent.records("event")), 10, "the swap", procs=[agent])
+        n = len(agent.decisions())
+        wait_until(lambda: len(agent.decisions()) >= n + 3, 30, "decisions after the swap", procs=[agent])
+        from policies.checkpoint import load_policy
+        new = load_policy(other).agent(0)
+        row = agent.decisions()[-1]
+        assert np.array(row["q"]) == pytest.approx(new.q_values(np.array(row["obs"], dtype=np.float32)[None, None])
+                                                   [0, 0], abs=1e-4)
+        assert agent.summary()["swaps"] == 1 and agent.summary()["swaps_refused"] == 2
+    finally:
+        _stop_all([agent], sim)
+
+
+def test_malformed_unsigned_and_forged_neighbour_messages_are_dropped_and_counted(tmp_path, checkpoint):
+    from uav_ctrl.bus import NeighbourMessage, encode
+
+    key = tmp_path / "bus.key"
+    key.write_text("11" * 32)
+    bus = random_bus()
+    group, port = bus.removeprefix("udp://").split(":")
+    sim = Sim("--speedup", SPEEDUP, n=2)
+    agents = _fleet(tmp_path, sim, checkpoint, "--bus", bus, "--bus-key", str(key), n=2)
+    try:
+        wait_until(lambda: all(len(a.decisions()) >= 3 for a in agents), 90, "decisions", procs=agents)
+        pos = agents[0].decisions()[-1]["pos_m"]
+        stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        stranger.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton("127.0.0.1"))
+        stranger.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 1)
+        forged = NeighbourMessage(sysid=9, seq=0, boot="ab" * 8, t_s=1.0, pos_m=tuple(pos), served=400)
+        body = b'{"v": 1, "sysid": "nine"}'  # signed with the fleet's key but not a neighbour message
+        signed_garbage = body + b"#" + hmac.new(bytes.fromhex("11" * 32), body, hashlib.sha256).hexdigest().encode()
+        for payload in (b"\x00garbage{", encode(forged), encode(forged, b"\x22" * 32), b"{" * 5000, signed_garbage):
+            for _ in range(3):
+                stranger.sendto(payload, (group, int(port)))
+        stranger.close()
+        n = len(agents[0].decisions())
+        wait_until(lambda: len(agents[0].decisions()) >= n + 5, 30, "decisions after the attack", procs=agents)
+        time.sleep(1.5)
+        for a in agents:
+            b = a.summary()["bus"]
+            # With a key nothing is parsed before its signature checks out: garbage counts as unsigned.
+            assert b["rx_unsigned"] >= 6 and b["rx_forged"] >= 3 and b["rx_malformed"] >= 3
+            assert b["rx_oversized"] >= 3 and b["rx_accepted"] >= 3
+            assert all(nb["sysid"] != 9 for row in a.decisions() for nb in row["neighbours"])
+            assert a.proc.poll() is None
+    finally:
+        _stop_all(agents, sim)
+
+
+def test_the_agent_is_a_guest_it_stops_commanding_outside_guided_and_resumes_in_guided(tmp_path, checkpoint):
+    sim = Sim("--speedup", SPEEDUP, n=1)
+    agent = AgentProc(tmp_path, sim.ports[1], checkpoint, "--bus", random_bus(), sysid=1)
+    try:
+        wait_until(lambda: len(agent.decisions()) >= 3, 90, "decisions", procs=[agent])
+        gcs = sim.connect(1)
+        assert command(gcs, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 5).result == 0  # LOITER
+        wait_until(lambda: any(e["event"] == "guest" for e in agent.records("event")), 10, "guest", procs=[agent])
+        n = len(agent.decisions())
+        time.sleep(1.0)  # 20 s of vehicle time in LOITER: no decision, no target
+        assert len(agent.decisions()) == n
+        assert command(gcs, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4).result == 0  # GUIDED
+        wait_until(lambda: len(agent.decisions()) >= n + 5, 30, "decisions after GUIDED", procs=[agent])
+        assert any(e["event"] == "resume" for e in agent.records("event"))
+        gcs.close()
+    finally:
+        _stop_all([agent], sim)
+
+
+def test_bad_command_lines_are_refused_with_a_clear_message(tmp_path, checkpoint):
+    def run(*args):
+        return subprocess.run([sys.executable, "-m", "uav_ctrl", *args], capture_output=True, text=True, cwd=REPO,
+                              timeout=60)
+
+    r = run("--connect", "udpout:127.0.0.1:1", "--fleet-size", "5")
+    assert r.returncode == 2 and "no shipped policy for 5 UAVs" in r.stderr and "2, 4, 6" in r.stderr
+    r = run("--connect", "serial:/dev/null")
+    assert r.returncode == 2 and "udpout:HOST:PORT" in r.stderr
+    r = run("--connect", "udpout:127.0.0.1:1", "--policy", str(tmp_path / "missing.safetensors"))
+    assert r.returncode == 2 and "no such file" in r.stderr
+    sim = Sim("--speedup", SPEEDUP, n=1)
+    try:
+        r = run("--connect", f"udpout:127.0.0.1:{sim.ports[1]}", "--policy", str(checkpoint), "--agent-index", "3",
+                "--bus", random_bus())
+        assert r.returncode == 2 and "agent index 3 is outside this 3-agent policy" in r.stderr
+    finally:
+        sim.close()
+
+
+def test_uav_ctrl_imports_neither_the_simulator_nor_torch():
+    code = ("import sys, uav_ctrl.cli, uav_ctrl.agent, uav_ctrl.fleet; "
+            "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('sim_bridge', 'torch')); "
+            "print(bad); sys.exit(1 if bad else 0)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=60)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_the_agents_numpy_network_gives_the_torch_networks_actions(tmp_path):
+    import torch
+
+    from policies.config import TrainConfig
+    from policies.learner import StackedDDQN
+    from uav_ctrl.policy import load_agent_policy
+
+    scenario = load_scenario()
+    learner = StackedDDQN(4, 5, 7, TrainConfig(seed=3))
+    from policies.checkpoint import save_policy
+    path = save_policy(tmp_path / "p.safetensors", learner.online.numpy_layers(),
+                       {"agent_spec": AgentSpec.from_scenario(scenario).to_dict(), "scenario": scenario.to_dict()})
+    obs = np.random.default_rng(1).random((256, 4, 5), dtype=np.float32)
+    with torch.no_grad():
+        q_torch = learner.online(torch.from_numpy(obs.transpose(1, 0, 2).copy())).numpy()  # [N, batch, A]
+    for j in range(4):
+        agent = load_agent_policy(path, j)
+        q = np.stack([agent.q_values(o) for o in obs[:, j]])
+        assert q == pytest.approx(q_torch[j], abs=1e-5)
+        assert np.array_equal(q.argmax(-1), q_torch[j].argmax(-1))
+    json.loads(path.with_suffix(".json").read_text())

@@ -1,0 +1,108 @@
+"""``uav-agent`` (also ``python -m uav_ctrl``): the MAD-DDQN agent daemon of one UAV, flying it over MAVLink."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import logging
+import sys
+from pathlib import Path
+
+from .agent import Agent, AgentOptions
+from .bus import open_bus, read_bus_key
+from .link import LinkError, parse_address, read_signing_key
+from .policy import CheckpointError, resolve_policy_path
+
+__all__ = ["main"]
+
+
+def _origin(text: str) -> tuple[float, float]:
+    try:
+        lat, lon = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not LAT,LON in degrees") from None
+    if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+        raise argparse.ArgumentTypeError(f"{text!r}: latitude must lie in [-90, 90], longitude in [-180, 180]")
+    return lat, lon
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a positive number of seconds")
+    return value
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="uav-agent", description="MAD-DDQN agent of one UAV: flies its vehicle over "
+                                "MAVLink with a DDQN policy and shares its connectivity with its neighbours.")
+    p.add_argument("--connect", required=True, metavar="ADDRESS",
+                   help="vehicle address as pymavlink writes it: udpout:HOST:PORT, udpin:HOST:PORT or tcp:HOST:PORT")
+    p.add_argument("--policy", type=Path, help="checkpoint (.safetensors); default: the shipped one for --fleet-size")
+    p.add_argument("--fleet-size", type=int, default=6, help="fleet size of the shipped checkpoint to fly [6]")
+    p.add_argument("--agent-index", type=int, help="network of the stacked checkpoint to fly [system id - 1]")
+    p.add_argument("--sysid", type=int, help="fly only the vehicle with this system id [the first autopilot heard]")
+    p.add_argument("--bus", default="udp", metavar="URL",
+                   help="neighbour bus: udp (multicast 239.255.76.68:14499 on loopback), udp://GROUP:PORT[?iface=IP]"
+                        " or mqtt://[USER:PASSWORD@]HOST:PORT [udp]")
+    p.add_argument("--bus-key", type=Path, help="file with the key that signs neighbour messages (HMAC-SHA256)")
+    p.add_argument("--bus-user", help="MQTT user name (or in the URL)")
+    p.add_argument("--bus-password-file", type=Path, help="MQTT password, read from this file (or in the URL)")
+    p.add_argument("--neighbour-timeout", type=_positive, default=2.0,
+                   help="seconds (wall clock) after which a silent neighbour is dropped [2]")
+    p.add_argument("--signing-key", type=Path, help="MAVLink 2 signing key file (32 bytes raw, or 64 hex digits)")
+    p.add_argument("--origin", type=_origin, metavar="LAT,LON",
+                   help="latitude,longitude of the area's corner, for a vehicle whose local frame is not the area's")
+    p.add_argument("--on-exit", choices=("brake", "land"), default="brake", help="mode to leave the vehicle in [brake]")
+    p.add_argument("--decide-on", choices=("served", "time"), default="served",
+                   help="what closes a world step: the radio payload's SERVED message, or the vehicle clock alone "
+                        "(a vehicle without the payload) [served]")
+    p.add_argument("--heartbeat-timeout", type=_positive, default=5.0, help="seconds per heartbeat wait [5]")
+    p.add_argument("--connect-tries", type=int, default=0, help="heartbeat waits before giving up (0: forever) [0]")
+    p.add_argument("--log", type=Path, help="decision log: one JSON line per decision and event")
+    p.add_argument("--summary", type=Path, help="JSON summary, refreshed every few seconds and written at exit")
+    p.add_argument("-v", "--verbose", action="store_true")
+    return p
+
+
+def options_from_args(args: argparse.Namespace) -> AgentOptions:
+    """Check everything that can be checked before the network: addresses, keys, the checkpoint file."""
+    parse_address(args.connect)
+    if args.agent_index is not None and args.agent_index < 0:
+        raise ValueError(f"--agent-index must be 0 or more, got {args.agent_index}")
+    if args.sysid is not None and not 1 <= args.sysid <= 255:
+        raise ValueError(f"--sysid must lie in 1..255, got {args.sysid}")
+    policy = resolve_policy_path(args.policy, args.fleet_size)
+    if not policy.is_file():
+        raise CheckpointError(f"--policy {policy}: no such file")
+    password = args.bus_password_file.read_text().strip() if args.bus_password_file is not None else None
+    open_bus(args.bus, own_sysid=1, username=args.bus_user, password=password)  # refuses a bad URL now
+    return AgentOptions(
+        connect=args.connect, policy_path=policy, agent_index=args.agent_index, sysid=args.sysid, bus_url=args.bus,
+        bus_key=read_bus_key(args.bus_key) if args.bus_key else None, bus_stale_s=args.neighbour_timeout,
+        bus_username=args.bus_user, bus_password=password,
+        signing_key=read_signing_key(args.signing_key) if args.signing_key else None, origin_deg=args.origin,
+        on_exit=args.on_exit, decide_on=args.decide_on, log_path=args.log, summary_path=args.summary,
+        heartbeat_timeout_s=args.heartbeat_timeout, connect_tries=args.connect_tries)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(asctime)s uav-agent: %(message)s", datefmt="%H:%M:%S")
+    try:
+        opts = options_from_args(args)
+    except (LinkError, CheckpointError, ValueError, OSError) as exc:
+        print(f"uav-agent: {exc}", file=sys.stderr)
+        return 2
+    try:
+        return asyncio.run(Agent(opts).run())
+    except KeyboardInterrupt:
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

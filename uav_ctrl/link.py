@@ -1,0 +1,256 @@
+"""MAVLink 2 over asyncio for the agent: pymavlink's generated codec fed from a transport, no ``mavutil`` thread.
+
+Addresses are written as pymavlink writes them:
+
+- ``udpout:HOST:PORT`` send to a vehicle listening there (uav-sim, SITL's ``--out`` ports); it answers to our
+  source port, so we speak first (our heartbeat).
+- ``udpin:HOST:PORT`` (or ``udp:``) listen there; replies go to the last address we heard a vehicle from.
+- ``tcp:HOST:PORT`` connect to a TCP server (ArduPilot SITL's 5760).
+
+A MAVLink frame never spans UDP datagrams, so each datagram is parsed on its own: a truncated or garbage datagram
+cannot swallow the next valid one. A TCP stream keeps its partial frame across segments, as it must.
+
+Signing (``signing_key``): outgoing frames are signed; incoming unsigned or forged frames are refused. The
+signature is checked *before* the stream's timestamp advances (pymavlink 2.4's ``check_signature`` stores the
+timestamp first, so one forged frame with a timestamp near 2^48 would lock out every later genuine one).
+Nothing the vehicle side sends can raise out of here: what cannot be used is counted in :attr:`MavLink.counters`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hashlib
+import hmac
+import logging
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+__all__ = ["LinkAddress", "LinkError", "MavLink", "parse_address", "read_signing_key", "mavlink_timestamp_now"]
+
+log = logging.getLogger(__name__)
+
+_EPOCH_2015 = 1_420_070_400
+# A new signed stream may start at most this far behind our clock (MAVLink 2 signing spec: one minute).
+_NEW_STREAM_SLACK = 6_000_000
+
+
+class LinkError(ValueError):
+    """An address or key that cannot be used, and why."""
+
+
+def mavlink_timestamp_now() -> int:
+    """MAVLink 2 signing timestamp: units of 10 microseconds since 2015-01-01 UTC."""
+    return int((time.time() - _EPOCH_2015) * 100_000)
+
+
+@dataclass(frozen=True)
+class LinkAddress:
+    kind: str  # "udpout", "udpin" or "tcp"
+    host: str
+    port: int
+
+    def __str__(self) -> str:
+        return f"{self.kind}:{self.host}:{self.port}"
+
+
+def parse_address(text: str) -> LinkAddress:
+    """``udpout:HOST:PORT``, ``udpin:HOST:PORT`` (``udp:`` too) or ``tcp:HOST:PORT``."""
+    kind, sep, rest = text.partition(":")
+    kind = {"udp": "udpin"}.get(kind, kind)
+    host, sep2, port = rest.rpartition(":")
+    if not sep or not sep2 or kind not in ("udpout", "udpin", "tcp") or not port.isdigit() \
+            or not 0 < int(port) < 65536:
+        raise LinkError(f"{text!r} is not a MAVLink address; use udpout:HOST:PORT, udpin:HOST:PORT or tcp:HOST:PORT")
+    return LinkAddress(kind, host or ("0.0.0.0" if kind == "udpin" else "127.0.0.1"), int(port))
+
+
+def read_signing_key(path: Any) -> bytes:
+    """A 32-byte MAVLink 2 signing key from a file: 64 hex digits (whitespace around them allowed) or 32 raw bytes."""
+    raw = open(path, "rb").read()
+    try:
+        text = raw.decode("ascii").strip()
+        if len(text) == 64:
+            return bytes.fromhex(text)
+    except (UnicodeDecodeError, ValueError):
+        pass
+    if len(raw) == 32:
+        return raw
+    raise LinkError(f"signing key in {path} must be 32 raw bytes or 64 hex digits, got {len(raw)} bytes")
+
+
+class _Codec(mavlink.MAVLink):
+    """pymavlink's codec with verify-then-advance signature checks, per stream (link id, system, component)."""
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+        signing = self.signing
+        expected = hashlib.sha256(signing.secret_key + bytes(msgbuf[:-6])).digest()[:6]
+        if not hmac.compare_digest(expected, bytes(msgbuf[-6:])):
+            return False
+        tlow, thigh = self.mav_sign_unpacker.unpack(msgbuf[-12:-6])
+        timestamp = tlow + (thigh << 32)
+        stream = (msgbuf[-13], srcSystem, srcComponent)
+        last = signing.stream_timestamps.get(stream)
+        if last is not None and timestamp <= last:
+            return False  # replayed or reordered
+        if last is None and timestamp + _NEW_STREAM_SLACK < signing.timestamp:
+            return False  # a "new" stream from long ago: a replay
+        signing.stream_timestamps[stream] = timestamp
+        signing.timestamp = max(signing.timestamp, timestamp)
+        return True
+
+
+class MavLink:
+    """One MAVLink connection to a vehicle; every decoded message goes to ``on_message(msg, rx_ns)``.
+
+    ``rx_ns`` is ``time.perf_counter_ns()`` when the datagram holding the message arrived (the agent measures its
+    decision latency from it). ``send`` packs and writes at once and returns the ``perf_counter_ns`` after the write.
+    """
+
+    def __init__(self, address: LinkAddress | str, on_message: Callable[[Any, int], None], *,
+                 source_system: int = 255, source_component: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER,
+                 signing_key: bytes | None = None, link_id: int = 0):
+        self.address = parse_address(address) if isinstance(address, str) else address
+        self.on_message = on_message
+        self.counters: Counter[str] = Counter()
+        self.signing_key = signing_key
+        self.mav = self._codec(source_system, source_component)
+        if signing_key is not None:
+            self.mav.signing.sign_outgoing = True
+            self.mav.signing.link_id = link_id
+        self._transport: asyncio.BaseTransport | None = None
+        self._peer: tuple[str, int] | None = None
+        self._errors_logged = 0
+
+    def _codec(self, source_system: int, source_component: int) -> _Codec:
+        codec = _Codec(None, srcSystem=source_system, srcComponent=source_component)
+        codec.robust_parsing = True
+        if self.signing_key is not None:
+            codec.signing.secret_key = self.signing_key
+            codec.signing.timestamp = mavlink_timestamp_now()
+            codec.signing.allow_unsigned_callback = lambda mav, msg_id: False
+        return codec
+
+    def set_source(self, system: int, component: int) -> None:
+        """Our identity on the link (an onboard computer takes its vehicle's system id once it knows it)."""
+        self.mav.srcSystem, self.mav.srcComponent = system, component
+
+    @property
+    def is_open(self) -> bool:
+        return self._transport is not None and not self._transport.is_closing()
+
+    # -- lifecycle -------------------------------------------------------------------------------------------
+    async def open(self) -> None:
+        loop = asyncio.get_running_loop()
+        a = self.address
+        self._parser = self._codec(self.mav.srcSystem, self.mav.srcComponent)  # fresh replay state per connection
+        if a.kind == "tcp":
+            self._transport, _ = await loop.create_connection(lambda: _StreamProtocol(self), a.host, a.port)
+        elif a.kind == "udpout":
+            self._peer = (a.host, a.port)
+            self._transport, _ = await loop.create_datagram_endpoint(lambda: _DatagramProtocol(self),
+                                                                     local_addr=("0.0.0.0", 0))
+        else:
+            self._peer = None
+            self._transport, _ = await loop.create_datagram_endpoint(lambda: _DatagramProtocol(self),
+                                                                     local_addr=(a.host, a.port))
+
+    def close(self) -> None:
+        if self._transport is not None:
+            self._transport.close()
+        self._transport = None
+
+    # -- receiving -------------------------------------------------------------------------------------------
+    def _datagram(self, data: bytes, addr: tuple[str, int], rx_ns: int) -> None:
+        self.counters["datagrams"] += 1
+        parser = self._parser
+        parser.buf, parser.buf_index = bytearray(), 0  # a frame never spans datagrams
+        messages = self._parse(data, rx_ns)
+        if messages and self.address.kind == "udpin":
+            self._peer = addr  # answer where the vehicle speaks from
+
+    def _stream(self, data: bytes, rx_ns: int) -> None:
+        self.counters["segments"] += 1
+        self._parse(data, rx_ns)
+
+    def _parse(self, data: bytes, rx_ns: int) -> int:
+        try:
+            messages = self._parser.parse_buffer(data) or []
+        except Exception:  # pymavlink raises on some corrupt input even in robust mode
+            self.counters["malformed"] += 1
+            self._parser.buf, self._parser.buf_index = bytearray(), 0
+            return 0
+        used = 0
+        for msg in messages:
+            kind = msg.get_type()
+            if kind == "BAD_DATA":
+                reason = str(getattr(msg, "reason", "")).lower()
+                self.counters["refused_signature" if "signature" in reason else "malformed"] += 1
+                continue
+            if kind.startswith("UNKNOWN"):
+                self.counters["unknown"] += 1
+                continue
+            self.counters["messages"] += 1
+            used += 1
+            try:
+                self.on_message(msg, rx_ns)
+            except Exception:  # the agent's handler must never take the link down
+                self.counters["handler_errors"] += 1
+                if self._errors_logged < 5:
+                    self._errors_logged += 1
+                    log.exception("error handling %s", kind)
+        return used
+
+    def _error(self, exc: Exception) -> None:
+        self.counters["socket_errors"] += 1
+
+    # -- sending ---------------------------------------------------------------------------------------------
+    def send(self, msg: Any) -> int:
+        """Pack ``msg`` (a ``MAVLink_*_message``) and write it; returns ``perf_counter_ns`` after the write."""
+        t = self._transport
+        if t is None or t.is_closing():
+            self.counters["send_dropped"] += 1
+            return time.perf_counter_ns()
+        if self.signing_key is not None:
+            self.mav.signing.timestamp = max(self.mav.signing.timestamp, mavlink_timestamp_now())
+        buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        try:
+            if self.address.kind != "tcp":
+                if self._peer is None:
+                    self.counters["send_dropped"] += 1  # udpin: nobody heard yet
+                else:
+                    t.sendto(buf, self._peer)
+            else:
+                t.write(buf)  # type: ignore[attr-defined]
+        except OSError:
+            self.counters["socket_errors"] += 1
+        self.counters["sent"] += 1
+        return time.perf_counter_ns()
+
+
+class _DatagramProtocol(asyncio.DatagramProtocol):
+    def __init__(self, link: MavLink):
+        self.link = link
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        self.link._datagram(data, addr, time.perf_counter_ns())
+
+    def error_received(self, exc: Exception) -> None:  # ICMP port unreachable while the vehicle is down
+        self.link._error(exc)
+
+
+class _StreamProtocol(asyncio.Protocol):
+    def __init__(self, link: MavLink):
+        self.link = link
+
+    def data_received(self, data: bytes) -> None:
+        self.link._stream(data, time.perf_counter_ns())
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self.link.counters["disconnects"] += 1
+        self.link._transport = None

@@ -1,0 +1,109 @@
+"""The agent's policy: one network of a stacked MAD-DDQN checkpoint, run with numpy, swapped safely in flight.
+
+A checkpoint holds N agents' networks; a drone flies network ``agent_index``. Loading goes through
+:func:`policies.checkpoint.load_policy` (format, spec version, shapes) and then checks what a flying agent needs on
+top: the index is inside the fleet, every weight is finite, and the stored scenario gives the start altitude, the
+step length and the physics rate. Numpy only: no torch, no simulator.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from policies.checkpoint import CheckpointError, NumpyPolicy, load_policy, shipped_policy_path
+from policies.mdp import AgentSpec
+
+__all__ = ["AgentPolicy", "CheckpointError", "PolicyFile", "load_agent_policy", "resolve_policy_path"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class AgentPolicy:
+    path: Path
+    agent_index: int
+    n_agents: int
+    network: NumpyPolicy  # a fleet of one: agent_index's weights
+    metadata: dict[str, Any]
+
+    @property
+    def spec(self) -> AgentSpec:
+        return self.network.spec
+
+    @property
+    def scenario(self) -> dict[str, Any]:
+        return self.metadata.get("scenario", {})
+
+    @property
+    def start_altitude_m(self) -> float:
+        return float(self.scenario["uav"]["initial_altitude_m"])
+
+    @property
+    def dt_s(self) -> float:
+        return float(self.scenario["episode"]["dt_s"])
+
+    @property
+    def physics_rate_hz(self) -> float:
+        return float(self.scenario["kinematics"]["physics_rate_hz"])
+
+    def q_values(self, obs: np.ndarray) -> np.ndarray:
+        """``Q [7]`` of this agent's network for one observation ``[5]``."""
+        return self.network.q_values(np.asarray(obs, dtype=np.float32).reshape(1, 1, -1))[0, 0]
+
+    def describe(self) -> str:
+        return f"{self.path.name} (agent {self.agent_index} of {self.n_agents})"
+
+
+def resolve_policy_path(policy: str | Path | None, fleet_size: int) -> Path:
+    """``policy`` as given, or the shipped checkpoint for ``fleet_size`` (refused, listing the sizes shipped)."""
+    return Path(policy) if policy is not None else shipped_policy_path(fleet_size)
+
+
+def load_agent_policy(path: str | Path, agent_index: int) -> AgentPolicy:
+    """Load and validate the checkpoint for agent ``agent_index``; raises :class:`CheckpointError` saying why."""
+    path = Path(path)
+    fleet = load_policy(path)
+    if not 0 <= agent_index < fleet.n_agents:
+        raise CheckpointError(f"{path}: agent index {agent_index} is outside this {fleet.n_agents}-agent policy "
+                              f"(allowed 0..{fleet.n_agents - 1})")
+    for i, (w, b) in enumerate(fleet.layers):
+        if not (np.isfinite(w).all() and np.isfinite(b).all()):
+            raise CheckpointError(f"{path}: layer {i} holds non-finite weights (NaN or infinity)")
+    meta = fleet.metadata
+    try:
+        s = meta["scenario"]
+        values = (s["uav"]["initial_altitude_m"], s["episode"]["dt_s"], s["kinematics"]["physics_rate_hz"])
+        if not all(np.isfinite(float(v)) and float(v) > 0 for v in values):
+            raise ValueError(f"non-positive value in {values}")
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"{path}: the stored scenario lacks a usable start altitude, step or physics rate "
+                              f"({exc})") from exc
+    return AgentPolicy(path, agent_index, fleet.n_agents, fleet.agent(agent_index), meta)
+
+
+class PolicyFile:
+    """Tells when the checkpoint file changed on disk (modification time, size and inode)."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self._stamp = self._read()
+
+    def _read(self) -> tuple[int, int, int] | None:
+        try:
+            st = os.stat(self.path)
+        except OSError:
+            return None
+        return st.st_mtime_ns, st.st_size, st.st_ino
+
+    def changed(self) -> bool:
+        stamp = self._read()
+        if stamp is None or stamp == self._stamp:
+            return False
+        self._stamp = stamp
+        return True

@@ -1,0 +1,323 @@
+"""One vehicle seen over MAVLink, in the spirit of MAVSDK's ``System``: connect, commands that wait for their ACK
+and raise with the result code, position targets, and the latest telemetry.
+
+Frames: the vehicle's LOCAL_NED (x north, y east, z down) is turned into the area frame of the agent
+(x north, y east, h up) at this edge: ``pos_m = (x, y, -z)``, or, with an ``origin`` (latitude, longitude of the
+area's corner), from GLOBAL_POSITION_INT by a flat-earth conversion, for a real vehicle whose EKF origin is not the
+area's corner. Position targets go out as SET_POSITION_TARGET_LOCAL_NED in the vehicle's own local frame.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from .link import LinkAddress, MavLink
+
+__all__ = ["CommandRefused", "CommandTimeout", "EnergyMeter", "Telemetry", "Vehicle", "mode_name", "result_name",
+           "COPTER_MODES", "POSITION_ONLY_MASK"]
+
+log = logging.getLogger(__name__)
+
+# ArduPilot Copter's custom_mode numbers.
+COPTER_MODES = {"STABILIZE": 0, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9,
+                "POSHOLD": 16, "BRAKE": 17, "SMART_RTL": 21}
+_MODE_NAMES = {v: k for k, v in COPTER_MODES.items()}
+# SET_POSITION_TARGET type_mask: ignore velocity, acceleration, yaw and yaw rate (position only) = 0x0DF8.
+POSITION_ONLY_MASK = 3576
+EARTH_RADIUS_M = 6_378_137.0
+
+
+def mode_name(custom_mode: int | None) -> str:
+    return "?" if custom_mode is None else _MODE_NAMES.get(custom_mode, f"MODE{custom_mode}")
+
+
+def result_name(result: int) -> str:
+    entry = mavlink.enums["MAV_RESULT"].get(result)
+    return entry.name if entry is not None else str(result)
+
+
+def command_name(command: int) -> str:
+    entry = mavlink.enums["MAV_CMD"].get(command)
+    return entry.name if entry is not None else str(command)
+
+
+class CommandRefused(RuntimeError):
+    """A COMMAND_ACK other than ACCEPTED, with the vehicle's STATUSTEXT lines that came with it."""
+
+    def __init__(self, command: int, result: int, text: str = ""):
+        self.command, self.result, self.text = command, result, text
+        why = f": {text}" if text else ""
+        super().__init__(f"{command_name(command)} refused with {result_name(result)}{why}")
+
+
+class CommandTimeout(TimeoutError):
+    def __init__(self, command: int, tries: int):
+        self.command = command
+        super().__init__(f"no COMMAND_ACK for {command_name(command)} after {tries} tries")
+
+
+class EnergyMeter:
+    """Propulsion energy from voltage x current samples, on the vehicle clock.
+
+    Each SYS_STATUS reports the power of the interval that ended when it was sent, so energy grows by
+    ``P * (t - t_previous_sample)`` (exact when samples come at the physics rate, as the agent asks for).
+    :meth:`energy_between` answers the energy spent between two vehicle times from the recent history.
+    """
+
+    def __init__(self, history: int = 256):
+        self._samples: deque[tuple[float, float]] = deque(maxlen=history)  # (t_s, cumulative J)
+        self.total_j = 0.0
+
+    def reset(self) -> None:
+        self._samples.clear()
+        self.total_j = 0.0
+
+    def add(self, t_s: float, power_w: float) -> None:
+        if self._samples:
+            t_prev = self._samples[-1][0]
+            if t_s <= t_prev:
+                return  # the same tick again (or a clock that went back: the vehicle handles that)
+            if t_s - t_prev <= 5.0:  # a long gap (the link was down) is unknown energy, not a ramp
+                self.total_j += max(0.0, power_w) * (t_s - t_prev)
+        self._samples.append((t_s, self.total_j))
+
+    def cumulative_at(self, t_s: float) -> float | None:
+        """Energy counter at vehicle time ``t_s`` (the last sample at or before it), None if not in the history."""
+        samples = self._samples
+        if not samples or t_s < samples[0][0] - 1e-6:
+            return None
+        for t, cum in reversed(samples):
+            if t <= t_s + 1e-6:
+                return cum
+        return None
+
+    def energy_between(self, t0_s: float, t1_s: float) -> float | None:
+        e0, e1 = self.cumulative_at(t0_s), self.cumulative_at(t1_s)
+        return None if e0 is None or e1 is None else e1 - e0
+
+
+@dataclass
+class Telemetry:
+    """What the agent knows of its vehicle: from the vehicle's own messages (mode and arming also from ACKs)."""
+
+    sysid: int | None = None
+    mav_type: int | None = None
+    autopilot: int | None = None
+    custom_mode: int | None = None
+    armed: bool = False
+    heartbeats: int = 0  # autopilot heartbeats heard
+    landed_state: int | None = None
+    time_boot_s: float = -math.inf  # latest time_boot_ms seen, in seconds
+    pos_m: tuple[float, float, float] | None = None  # area frame (x north, y east, h up)
+    pos_t_s: float = -math.inf
+    local_ned_m: tuple[float, float, float] | None = None
+    served: int | None = None
+    served_t_s: float = -math.inf
+    power_w: float = 0.0
+    last_rx_wall_s: float = -math.inf  # time.monotonic() of the last message from the vehicle
+    statustext: deque[tuple[float, str]] = field(default_factory=lambda: deque(maxlen=16))
+
+    @property
+    def mode(self) -> str:
+        return mode_name(self.custom_mode)
+
+    @property
+    def in_guided(self) -> bool:
+        return self.custom_mode == COPTER_MODES["GUIDED"]
+
+    @property
+    def on_ground(self) -> bool:
+        return self.landed_state in (None, mavlink.MAV_LANDED_STATE_ON_GROUND) and not self.armed
+
+
+class Vehicle:
+    """A MAVLink vehicle on one link. Callbacks (set by the agent) run synchronously on the receive path:
+
+    - ``on_served(t_s, rx_ns)``: the radio payload's NAMED_VALUE_INT ``SERVED``, which closes a world step;
+    - ``on_position(t_s, rx_ns)``: a new position report;
+    - ``on_reboot(old_t_s, new_t_s)``: ``time_boot_ms`` jumped back.
+    """
+
+    def __init__(self, address: LinkAddress | str, *, signing_key: bytes | None = None,
+                 origin_deg: tuple[float, float] | None = None, sysid: int | None = None):
+        self.link = MavLink(address, self._on_message, signing_key=signing_key)
+        self.t = Telemetry()
+        self.energy = EnergyMeter()
+        self.expected_sysid = sysid
+        self.origin_deg = origin_deg
+        if origin_deg is not None:
+            self._lat0, self._lon0 = math.radians(origin_deg[0]), math.radians(origin_deg[1])
+        self._local_minus_area: tuple[float, float] = (0.0, 0.0)
+        self._acks: dict[int, asyncio.Future] = {}
+        self._changed = asyncio.Event()
+        self.on_served: Callable[[float, int], None] | None = None
+        self.on_position: Callable[[float, int], None] | None = None
+        self.on_reboot: Callable[[float, float], None] | None = None
+
+    # -- connection ------------------------------------------------------------------------------------------
+    async def open(self) -> None:
+        await self.link.open()
+        self.send_heartbeat()  # over udpout the vehicle learns our address from it
+
+    def close(self) -> None:
+        self.link.close()
+
+    def send_heartbeat(self) -> None:
+        self.link.send(self.link.mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                                                      mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE))
+
+    async def wait_heartbeat(self, timeout_s: float) -> bool:
+        """True once a new autopilot heartbeat has been heard (sending ours every second meanwhile)."""
+        deadline = time.monotonic() + timeout_s
+        heard = self.t.heartbeats
+        while self.t.heartbeats == heard:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return False
+            self.send_heartbeat()
+            await self.wait_change(min(1.0, remaining))
+        return True
+
+    async def wait_change(self, timeout_s: float) -> None:
+        self._changed.clear()
+        try:
+            await asyncio.wait_for(self._changed.wait(), timeout_s)
+        except TimeoutError:
+            pass
+
+    async def wait_until(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while not predicate():
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return False
+            await self.wait_change(min(0.5, remaining))
+        return True
+
+    # -- commands --------------------------------------------------------------------------------------------
+    async def command(self, command: int, *params: float, timeout_s: float = 1.0, tries: int = 3) -> None:
+        """COMMAND_LONG, resent with confirmation 1, 2, ... until its ACK; raises CommandRefused/CommandTimeout."""
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        loop = asyncio.get_running_loop()
+        since = time.monotonic()
+        for attempt in range(tries):
+            future = self._acks[command] = loop.create_future()
+            self.link.send(self.link.mav.command_long_encode(self.t.sysid or 1, 1, command, attempt, *p))
+            try:
+                result = await asyncio.wait_for(asyncio.shield(future), timeout_s)
+            except TimeoutError:
+                continue
+            finally:
+                self._acks.pop(command, None)
+            if result == mavlink.MAV_RESULT_ACCEPTED:
+                return
+            if result == mavlink.MAV_RESULT_IN_PROGRESS:
+                continue
+            await asyncio.sleep(0.05)  # the STATUSTEXT that explains a refusal may follow the ACK
+            text = "; ".join(t for wall, t in self.t.statustext if wall >= since)
+            raise CommandRefused(command, result, text)
+        raise CommandTimeout(command, tries)
+
+    # The ACK confirms the change before the next heartbeat (1 Hz) shows it: take it as the state until then.
+    async def set_mode(self, mode: str) -> None:
+        await self.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_MODES[mode])
+        self.t.custom_mode = COPTER_MODES[mode]
+
+    async def arm(self) -> None:
+        await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        self.t.armed = True
+
+    async def takeoff(self, alt_m: float) -> None:
+        await self.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, alt_m)
+
+    async def set_message_interval(self, message_id: int, interval_s: float) -> None:
+        await self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, message_id, interval_s * 1e6)
+
+    def send_position_target(self, target_m: Any, t_s: float) -> int:
+        """One SET_POSITION_TARGET_LOCAL_NED (position only) to an area-frame target; returns the send time (ns)."""
+        dx, dy = self._local_minus_area
+        msg = self.link.mav.set_position_target_local_ned_encode(
+            int(t_s * 1000) & 0xFFFFFFFF, self.t.sysid or 1, 1, mavlink.MAV_FRAME_LOCAL_NED, POSITION_ONLY_MASK,
+            float(target_m[0]) + dx, float(target_m[1]) + dy, -float(target_m[2]), 0, 0, 0, 0, 0, 0, 0, 0)
+        return self.link.send(msg)
+
+    # -- telemetry -------------------------------------------------------------------------------------------
+    def _on_message(self, msg: Any, rx_ns: int) -> None:
+        kind = msg.get_type()
+        src = msg.get_srcSystem()
+        t = self.t
+        if kind == "HEARTBEAT":
+            if msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID or msg.get_srcComponent() != 1:
+                return  # a ground station or companion on the same link, not the autopilot
+            if t.sysid is None:
+                if self.expected_sysid is not None and src != self.expected_sysid:
+                    return
+                t.sysid = src
+                self.link.set_source(src, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
+            elif src != t.sysid:
+                return
+            t.mav_type, t.autopilot, t.custom_mode = msg.type, msg.autopilot, msg.custom_mode
+            t.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            t.heartbeats += 1
+        elif t.sysid is None or src != t.sysid:
+            return
+        t.last_rx_wall_s = time.monotonic()
+        boot_ms = getattr(msg, "time_boot_ms", None)
+        if boot_ms is not None:
+            now_s = boot_ms / 1000.0
+            if now_s < t.time_boot_s - 1.0:  # the clock went back: the vehicle rebooted
+                old, t.time_boot_s = t.time_boot_s, now_s
+                self.energy.reset()
+                if self.on_reboot is not None:
+                    self.on_reboot(old, now_s)
+            elif now_s > t.time_boot_s:
+                t.time_boot_s = now_s
+        if kind == "LOCAL_POSITION_NED":
+            t.local_ned_m = (msg.x, msg.y, msg.z)
+            if self.origin_deg is None:
+                t.pos_m, t.pos_t_s = (msg.x, msg.y, -msg.z), msg.time_boot_ms / 1000.0
+                if self.on_position is not None:
+                    self.on_position(t.pos_t_s, rx_ns)
+        elif kind == "GLOBAL_POSITION_INT" and self.origin_deg is not None:
+            x = (math.radians(msg.lat / 1e7) - self._lat0) * EARTH_RADIUS_M
+            y = (math.radians(msg.lon / 1e7) - self._lon0) * EARTH_RADIUS_M * math.cos(self._lat0)
+            t.pos_m, t.pos_t_s = (x, y, msg.relative_alt / 1000.0), msg.time_boot_ms / 1000.0
+            if t.local_ned_m is not None:
+                self._local_minus_area = (t.local_ned_m[0] - x, t.local_ned_m[1] - y)
+            if self.on_position is not None:
+                self.on_position(t.pos_t_s, rx_ns)
+        elif kind == "SYS_STATUS":
+            if msg.voltage_battery not in (0, 65535) and msg.current_battery >= 0:
+                t.power_w = msg.voltage_battery / 1000.0 * msg.current_battery / 100.0
+                self.energy.add(t.time_boot_s, t.power_w)
+        elif kind == "NAMED_VALUE_INT":
+            if _text(msg.name) == "SERVED":
+                t.served, t.served_t_s = int(msg.value), msg.time_boot_ms / 1000.0
+                if self.on_served is not None:
+                    self.on_served(t.served_t_s, rx_ns)
+        elif kind == "EXTENDED_SYS_STATE":
+            t.landed_state = msg.landed_state
+        elif kind == "COMMAND_ACK":
+            future = self._acks.get(msg.command)
+            if future is not None and not future.done():
+                future.set_result(msg.result)
+        elif kind == "STATUSTEXT":
+            text = _text(msg.text)
+            t.statustext.append((time.monotonic(), text))
+            log.debug("vehicle %s says: %s", t.sysid, text)
+        self._changed.set()
+
+
+def _text(raw: Any) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", "replace")
+    return str(raw).split("\x00", 1)[0]
