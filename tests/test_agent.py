@@ -272,3 +272,36 @@ def test_the_agents_numpy_network_gives_the_torch_networks_actions(tmp_path):
         assert q == pytest.approx(q_torch[j], abs=1e-5)
         assert np.array_equal(q.argmax(-1), q_torch[j].argmax(-1))
     json.loads(path.with_suffix(".json").read_text())
+
+
+def test_a_lockstep_fleet_flies_the_environments_episode_step_by_step(tmp_path):
+    """Same seed and policy: through MAVLink and the bus, the agents see the in-process environment's observations
+    (within 1e-3) and take its actions, step by step, for 200 steps."""
+    from policies.checkpoint import load_policy, shipped_policy_path
+    from policies.env import BatchedFleetEnv
+
+    n, steps, seed = 2, 200, 11
+    policy_path = shipped_policy_path(n)
+    sim = Sim("--lockstep", "--speedup", "40", "--seed", str(seed), "--set", "vehicle.lockstep_timeout_s=20", n=n)
+    agents = [AgentProc(tmp_path, sim.ports[s], policy_path, "--bus", random_bus(), sysid=s) for s in (1, 2)]
+    try:
+        wait_until(lambda: all(len(a.decisions()) >= steps for a in agents), 240, f"{steps} decisions", procs=agents)
+    finally:
+        _stop_all(agents, sim)
+    logs = [a.decisions()[:steps] for a in agents]
+    assert all(_contiguous(d, steps) for d in logs)
+    assert len({row["action"] for d in logs for row in d}) >= 3  # a flight, not a fleet hovering in place
+    env = BatchedFleetEnv(load_scenario(None, {"uav.count": n}), n_worlds=1, seed=seed)
+    fleet = load_policy(policy_path, n_agents=n)
+    obs = env.reset(seed)[0]
+    for k in range(steps):
+        flown = np.array([logs[j][k]["obs"] for j in range(n)])
+        assert flown == pytest.approx(obs, abs=1e-3), f"step {k}: observations differ"
+        q = fleet.q_values(obs)
+        actions = np.array([logs[j][k]["action"] for j in range(n)])
+        for j in range(n):
+            if actions[j] != q[j].argmax():
+                gap = q[j].max() - q[j][actions[j]]
+                raise AssertionError(f"step {k}, agent {j}: flew {actions[j]}, environment picks {q[j].argmax()} "
+                                     f"(Q gap {gap:.2e})")
+        obs = env.step(actions[None])[0][0]

@@ -271,6 +271,11 @@ class Agent:
             await v.takeoff(alt)
             if not await self._wait_takeoff(alt):
                 return
+            # Settle: hover one step at the start before taking control, so that the first observation's energy
+            # is a hover step, as the training environment's episodes begin.
+            reached_s = t.time_boot_s
+            if not await v.wait_until(lambda: t.time_boot_s >= reached_s + p.dt_s or not t.in_guided, 30.0):
+                return
             pos = np.array(t.pos_m)
             pos[2] = alt
             self.needs_startup = False
