@@ -5,7 +5,8 @@ and ``layer{i}.bias [N, out]`` (float32), and in the safetensors header's metada
 ``mad_ddqn``) saying what the weights mean: format and spec versions, the observation normalisation and action
 steps (:class:`policies.mdp.AgentSpec`), fleet size, layer sizes, scenario, training configuration, the budget
 actually run, seed, final metrics and package version. A ``.json`` copy of that document sits beside the file for
-people. Loading refuses, with a message saying why, any file of another format, version or shape.
+people. Loading refuses, with a message saying why, any file of another format, version or shape, or with a
+NaN or infinite weight.
 
 :class:`NumpyPolicy` runs the loaded network with numpy alone: the flying agent needs neither torch nor the
 simulator.
@@ -122,6 +123,11 @@ def load_policy(path: str | Path, n_agents: int | None = None) -> NumpyPolicy:
             raise CheckpointError(
                 f"{path}: layer {i} should be weight {(n, fan_in, fan_out)} and bias {(n, fan_out)}, found "
                 f"{None if w is None else w.shape} and {None if b is None else b.shape}")
+        for name, tensor in ((f"layer{i}.weight", w), (f"layer{i}.bias", b)):
+            bad = int(tensor.size - np.count_nonzero(np.isfinite(tensor)))
+            if bad:  # a diverged training run or a damaged file: such a network acts on garbage
+                raise CheckpointError(f"{path}: tensor {name} holds {bad} non-finite values (NaN or infinite) of "
+                                      f"{tensor.size}; every weight must be finite")
         layers.append((w, b))
     if len(tensors) != 2 * len(layers):
         raise CheckpointError(f"{path}: unexpected tensors {sorted(tensors)}")

@@ -2,6 +2,16 @@
 
 Field docstrings double as the help of ``uav-train``. Sources: "paper" = the letter's section III-B and table I;
 "authors' code" = tunjiomoniwa/DMARL; "ours" = this project's choice where both are silent.
+
+The length of an episode is not here: it is the environment's truncation, ``episode.max_steps`` of the scenario,
+so that the loop and the environment cannot disagree about it.
+
+Epsilon falls linearly over ``epsilon_decay_fraction`` of the steps planned at a run's *first* start (episodes x
+``episode.max_steps``); the trainer records that number of steps in its state and keeps it on every resume. A
+resume that grows ``--episodes`` therefore continues the schedule where it stopped (a horizon recomputed from the
+new budget would send epsilon back up: 0.21 -> 0.80 for 250 -> 1000 episodes). A fixed number of decay steps
+would be continuous too, but with the paper's budget's number a short trial run would hardly stop exploring; the
+fraction of the first plan keeps "epsilon falls over the first half of the steps" true for every fresh run.
 """
 
 from __future__ import annotations
@@ -37,13 +47,13 @@ class TrainConfig:
     epsilon_start: float = _doc("initial exploration rate (paper)", default=1.0)
     epsilon_end: float = _doc("final exploration rate (paper)", default=0.01)
     epsilon_decay_fraction: float = _doc(
-        "share of the training steps over which epsilon falls linearly, then stays at epsilon_end "
-        "(the paper says linearly, not over how long; ours)",
+        "share of the training steps planned at the first start over which epsilon falls linearly, then stays at "
+        "epsilon_end; kept when a resume adds episodes (the paper says linearly, not over how long; ours)",
         default=0.5,
     )
     episodes: int = _doc("training episodes (paper, table I)", default=250)
-    steps_per_episode: int = _doc("steps per episode (paper, table I)", default=1500)
-    seed: int = _doc("seed of the networks, exploration, replay sampling and the episodes' worlds", default=0)
+    seed: int = _doc("seed of the networks, and (through independent streams) of exploration, replay sampling and "
+                     "the episodes' worlds", default=0)
 
     def __post_init__(self) -> None:
         checks = {
@@ -57,22 +67,21 @@ class TrainConfig:
             "epsilon_start": 0 <= self.epsilon_end <= self.epsilon_start <= 1,
             "epsilon_decay_fraction": 0 <= self.epsilon_decay_fraction <= 1,
             "episodes": self.episodes >= 1,
-            "steps_per_episode": self.steps_per_episode >= 1,
+            "seed": self.seed >= 0,
         }
         bad = [name for name, ok in checks.items() if not ok]
         if bad:
             raise ValueError(f"invalid training configuration: {', '.join(f'{b}={getattr(self, b)!r}' for b in bad)}")
 
-    @property
-    def total_steps(self) -> int:
-        return self.episodes * self.steps_per_episode
+    def epsilon_decay_steps(self, planned_steps: int) -> int:
+        """Steps over which epsilon falls in a run that plans ``planned_steps`` environment steps at its start."""
+        return round(self.epsilon_decay_fraction * planned_steps)
 
-    def epsilon(self, step: int) -> float:
-        """Exploration rate at environment step ``step`` (0-based), linear from start to end."""
-        horizon = self.epsilon_decay_fraction * self.total_steps
-        if horizon <= 0:
+    def epsilon(self, step: int, decay_steps: int) -> float:
+        """Exploration rate at environment step ``step`` (0-based): linear from start to end over ``decay_steps``."""
+        if decay_steps <= 0:
             return self.epsilon_end
-        frac = min(1.0, step / horizon)
+        frac = min(1.0, step / decay_steps)
         return self.epsilon_start + frac * (self.epsilon_end - self.epsilon_start)
 
     def to_dict(self) -> dict[str, Any]:

@@ -3,6 +3,12 @@
 Every policy is run on the same seeded worlds, so policies can be compared episode for episode. Reported (means
 over the episodes, with standard errors): episode energy efficiency (total bits / total joules, bit/J), the mean
 of per-step EE (eq. 6-7), outage, total energy, Jain's fairness of the users' bits.
+
+The worlds and a baseline's own draws come from independent streams of the one ``--seed``
+(:mod:`policies.seeding`): seeded with the same integer, the random baseline would replay the world's draws.
+A checkpoint observes and moves through the agent spec it was trained with (its normalisation, its step lengths),
+as the flying agent does, whatever the scenario's; it is refused when the scenario lets UAVs reach positions
+outside the bounds it was trained in, which its observation cannot represent.
 """
 
 from __future__ import annotations
@@ -24,8 +30,9 @@ from .baselines import BASELINES, make_baseline
 from .checkpoint import CheckpointError, load_policy, shipped_policy_path
 from .env import BatchedFleetEnv
 from .mdp import AgentSpec
+from .seeding import derive_seed
 
-__all__ = ["evaluate", "main"]
+__all__ = ["evaluate", "main", "policy_spec"]
 
 log = logging.getLogger(__name__)
 
@@ -37,10 +44,16 @@ def evaluate(
     steps: int | None = None,
     seed: int = 0,
 ) -> dict[str, Any]:
-    """Run ``episodes`` independent episodes (one batched world each) of ``steps`` steps under ``policy``."""
+    """Run ``episodes`` independent episodes (one batched world each) of ``steps`` steps under ``policy``.
+
+    The worlds come from the world stream of ``seed``; a policy with a ``spec`` (a checkpoint) sees and moves
+    through it (:func:`policy_spec`), others through the scenario's.
+    """
     steps = scenario.episode.max_steps if steps is None else steps
-    env = BatchedFleetEnv(scenario, n_worlds=episodes, seed=seed)
-    obs = env.reset(seed)
+    world_seed = derive_seed(seed, "world")
+    env = BatchedFleetEnv(scenario, n_worlds=episodes, seed=world_seed)
+    env.spec = policy_spec(policy, scenario)  # the environment encodes and moves with .spec at every reset and step
+    obs = env.reset(world_seed)
     for _ in range(steps):
         obs, *_ = env.step(policy.act(obs))
     ep = env.episode
@@ -59,6 +72,38 @@ def evaluate(
     return result
 
 
+def policy_spec(policy: Any, scenario: Scenario) -> AgentSpec:
+    """The spec ``policy`` observes and acts through in ``scenario``: its own if it has one, else the scenario's.
+
+    Raises :class:`CheckpointError` when the scenario's UAV bounds reach outside the policy's, naming each side and
+    the ``--set`` that would fit it.
+    """
+    spec = getattr(policy, "spec", None)
+    if spec is None:
+        return AgentSpec.from_scenario(scenario)
+    u, outside, fixes = scenario.uav, [], []
+    for axis in ("x", "y", "h"):
+        lo, hi = getattr(u, f"{axis}_min_m"), getattr(u, f"{axis}_max_m")
+        own_lo, own_hi = getattr(spec, f"{axis}_min_m"), getattr(spec, f"{axis}_max_m")
+        if lo < own_lo:
+            fixes.append(f"--set uav.{axis}_min_m={own_lo:g}")
+        if hi > own_hi:
+            fixes.append(f"--set uav.{axis}_max_m={own_hi:g}")
+        if lo < own_lo or hi > own_hi:
+            outside.append(f"{axis} {lo:g}..{hi:g} m (policy: {own_lo:g}..{own_hi:g} m)")
+    if outside:
+        raise CheckpointError(
+            f"the scenario lets UAVs reach positions outside the bounds the policy was trained in: "
+            f"{'; '.join(outside)}; its observations cannot represent them. Evaluate it in bounds within its own, "
+            f"e.g. {' '.join(fixes)}")
+    return spec
+
+
+def _spec_differences(own: AgentSpec, scenario_spec: AgentSpec) -> list[str]:
+    return [f"{name} {getattr(own, name):g} (scenario: {getattr(scenario_spec, name):g})"
+            for name in own.to_dict() if getattr(own, name) != getattr(scenario_spec, name)]
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="uav-eval",
@@ -73,7 +118,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint", type=Path, help="a policy file from uav-train (implies --policy mad-ddqn)")
     p.add_argument("--episodes", type=int, default=16, help="Monte-Carlo episodes, stepped together")
     p.add_argument("--steps", type=int, help="steps per episode (default: the scenario's episode.max_steps)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the worlds and of the policy")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the worlds and (an independent stream of it) of a random baseline")
     p.add_argument("--json", type=Path, help="also write the result as JSON to this file")
     return p
 
@@ -87,11 +133,16 @@ def _scenario_from_args(args: argparse.Namespace) -> Scenario:
 
 def _policy_from_args(args: argparse.Namespace, scenario: Scenario) -> Any:
     if args.checkpoint is None and args.policy != "mad-ddqn":
-        return make_baseline(args.policy, seed=args.seed)
+        return make_baseline(args.policy, seed=derive_seed(args.seed, "baseline"))
     path = args.checkpoint or shipped_policy_path(scenario.uav.count)
     policy = load_policy(path, n_agents=scenario.uav.count)
-    if policy.spec != AgentSpec.from_scenario(scenario):
-        log.warning("note: %s was trained with other bounds, user count or steps than this scenario", path)
+    try:
+        policy_spec(policy, scenario)
+    except CheckpointError as exc:
+        raise CheckpointError(f"{path}: {exc}") from None
+    differences = _spec_differences(policy.spec, AgentSpec.from_scenario(scenario))
+    if differences:
+        log.info("note: %s observes and moves with the spec it was trained with: %s", path, ", ".join(differences))
     return policy
 
 
@@ -100,6 +151,9 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.episodes < 1 or (args.steps is not None and args.steps < 1):
         print("uav-eval: --episodes and --steps must be at least 1", file=sys.stderr)
+        return 2
+    if args.seed < 0:
+        print(f"uav-eval: --seed must be a non-negative integer, got {args.seed}", file=sys.stderr)
         return 2
     try:
         scenario = _scenario_from_args(args)

@@ -1,7 +1,9 @@
-"""Replay memory of the fleet: one preallocated ring buffer ``[capacity, N, ...]``, sampled per agent.
+"""Replay memory of the fleet: one preallocated array ``[capacity, N, ...]`` holding every agent's own ring buffer.
 
-Every agent is an independent learner with its own memory; storing the fleet's transitions of a step in one row
-keeps that cheap, and each agent draws its own indices when sampling, so no agent's batch depends on another's.
+Every agent is an independent learner with its own memory. The fleet's transitions of a step share a call, each
+agent writes at its own cursor, and each draws its own indices when sampling, so no agent's batch depends on
+another's. An agent keeps its own count because it stops storing when its episode ends for it: a UAV whose battery
+is empty stores its terminal transition once, and nothing while the others fly on.
 """
 
 from __future__ import annotations
@@ -30,43 +32,55 @@ class ReplayMemory:
         self.actions = np.zeros((capacity, n_agents), dtype=np.int64)
         self.rewards = np.zeros((capacity, n_agents), dtype=np.float32)
         self.dones = np.zeros((capacity, n_agents), dtype=np.float32)
-        self.size = 0
-        self.cursor = 0
-        self._agent_index = np.arange(n_agents)[:, None]
+        self.sizes = np.zeros(n_agents, dtype=np.int64)  # transitions held by each agent
+        self.cursors = np.zeros(n_agents, dtype=np.int64)  # each agent's next row
+        self._all_agents = np.arange(n_agents)
 
     def __len__(self) -> int:
-        return self.size
+        """Transitions that every agent holds (the smallest agent memory): what a fleet's batch is drawn from."""
+        return int(self.sizes.min())
 
-    def add(self, obs, actions, rewards, next_obs, dones) -> None:
-        """Store one step of the fleet: arrays ``[N, obs_dim]`` and ``[N]``."""
-        i = self.cursor
-        self.obs[i] = obs
-        self.actions[i] = actions
-        self.rewards[i] = rewards
-        self.next_obs[i] = next_obs
-        self.dones[i] = dones
-        self.cursor = (i + 1) % self.capacity
-        self.size = min(self.size + 1, self.capacity)
+    def add(self, obs, actions, rewards, next_obs, dones, store=None) -> None:
+        """Store one step of the fleet (arrays ``[N, obs_dim]`` and ``[N]``) for the agents where ``store [N]`` is
+        true (default: all), each in its own ring."""
+        agents = self._all_agents if store is None else np.flatnonzero(np.asarray(store, dtype=bool))
+        if agents.size == 0:
+            return
+        rows = self.cursors[agents]
+        self.obs[rows, agents] = np.asarray(obs)[agents]
+        self.actions[rows, agents] = np.asarray(actions)[agents]
+        self.rewards[rows, agents] = np.asarray(rewards)[agents]
+        self.next_obs[rows, agents] = np.asarray(next_obs)[agents]
+        self.dones[rows, agents] = np.asarray(dones)[agents]
+        self.cursors[agents] = (rows + 1) % self.capacity
+        self.sizes[agents] = np.minimum(self.sizes[agents] + 1, self.capacity)
 
     def sample(self, batch_size: int) -> ReplayBatch:
-        """``batch_size`` transitions for each agent, drawn uniformly and independently per agent."""
-        if self.size < batch_size:
-            raise ValueError(f"the memory holds {self.size} transitions, fewer than a batch of {batch_size}")
-        idx = self.rng.integers(0, self.size, size=(self.n_agents, batch_size))
-        a = self._agent_index
+        """``batch_size`` transitions for each agent, drawn uniformly from its own memory, independently per agent."""
+        if len(self) < batch_size:
+            raise ValueError(f"the memory holds {len(self)} transitions for some agent, fewer than a batch of "
+                             f"{batch_size}")
+        idx = self.rng.integers(0, self.sizes[:, None], size=(self.n_agents, batch_size))
+        a = self._all_agents[:, None]
         return ReplayBatch(self.obs[idx, a], self.actions[idx, a], self.rewards[idx, a], self.next_obs[idx, a],
                            self.dones[idx, a])
 
     def state_dict(self) -> dict[str, Any]:
-        n = self.size
+        n = int(self.sizes.max())
         return {"obs": self.obs[:n].copy(), "next_obs": self.next_obs[:n].copy(), "actions": self.actions[:n].copy(),
-                "rewards": self.rewards[:n].copy(), "dones": self.dones[:n].copy(), "cursor": self.cursor}
+                "rewards": self.rewards[:n].copy(), "dones": self.dones[:n].copy(), "sizes": self.sizes.copy(),
+                "cursors": self.cursors.copy()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         n = len(state["actions"])
-        if n > self.capacity or tuple(np.shape(state["obs"])[1:]) != (self.n_agents, self.obs_dim):
+        sizes, cursors = np.asarray(state["sizes"], dtype=np.int64), np.asarray(state["cursors"], dtype=np.int64)
+        if (n > self.capacity or tuple(np.shape(state["obs"])[1:]) != (self.n_agents, self.obs_dim)
+                or sizes.shape != (self.n_agents,) or cursors.shape != (self.n_agents,)):
             raise ValueError(f"replay state of shape {np.shape(state['obs'])} does not fit a memory of "
                              f"{self.capacity} x {self.n_agents} agents x {self.obs_dim}")
+        if sizes.max(initial=0) != n or (sizes < 0).any() or (cursors < 0).any() or (cursors >= self.capacity).any():
+            raise ValueError(f"replay state with counts {sizes.tolist()} and cursors {cursors.tolist()} does not "
+                             f"match its {n} rows")
         for key in ("obs", "next_obs", "actions", "rewards", "dones"):
             getattr(self, key)[:n] = np.asarray(state[key])
-        self.size, self.cursor = n, int(state["cursor"])
+        self.sizes[:], self.cursors[:] = sizes, cursors

@@ -1,10 +1,17 @@
 """MAD-DDQN training loop and the ``uav-train`` command.
 
 Reads top to bottom: build the environment, the stacked learner and the replay memory; for each episode, act
-epsilon-greedily, store, learn every step once the memory holds a batch; after each episode log its metrics and
-save the training state, so that a run stopped anywhere (Ctrl-C, SIGTERM, the end of a session) resumes where it
-was with ``uav-train --out DIR`` again. An episode cut short is run again from its start on resume, with the
-learner and memory as they were when it stopped; the budget in the metadata counts every step actually run.
+epsilon-greedily, store, learn every step once the memory holds a batch, until the environment ends the episode
+(``episode.max_steps``, or every battery empty); after each episode log its metrics and save the training state,
+so that a run stopped anywhere (Ctrl-C, SIGTERM, the end of a session) resumes where it was with ``uav-train --out
+DIR`` again. A stop request (:meth:`Trainer.request_stop`, which is all the signal handlers do) is honoured between
+two steps: the step under way finishes (its replay write and learning step included), then the state is saved, so
+a saved state is never half-written. An episode cut short is run again from its start on resume, with the learner
+and memory as they were when it stopped; the budget in the metadata counts every step actually run.
+
+Randomness: the networks from ``seed``; the worlds, exploration and replay sampling from independent streams
+derived from it (:mod:`policies.seeding`). The epsilon schedule's length is fixed at the first start and kept on
+resume (:mod:`policies.config`).
 
 Outputs in ``--out DIR``: ``policy.safetensors`` (+ ``policy.json``, the deployable policy, refreshed every
 ``--save-every`` episodes and at the end), ``train_state.pt`` (everything needed to resume: networks, optimiser,
@@ -15,6 +22,7 @@ TensorBoard event files under ``tb/`` when tensorboard is installed.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import ctypes
 import logging
@@ -36,20 +44,22 @@ from .config import TrainConfig
 from .env import BatchedFleetEnv
 from .learner import StackedDDQN
 from .replay import ReplayMemory
+from .seeding import derive_seed
 
-__all__ = ["Trainer", "main"]
+__all__ = ["Trainer", "episode_seed", "main", "stop_on_signals"]
 
 log = logging.getLogger(__name__)
 
 METRIC_FIELDS = ["episode", "env_steps", "learning_steps", "epsilon", "ee_bpj", "mean_step_ee_bpj", "outage",
                  "energy_j", "jain", "mean_reward", "loss", "wall_s"]
 STATE_FILE = "train_state.pt"
+STATE_FORMAT, STATE_VERSION = "mad-ddqn-train-state", 2
 POLICY_FILE = "policy.safetensors"
 
 
 def episode_seed(seed: int, episode: int) -> int:
-    """The world seed of training episode ``episode``: distinct per episode and per run seed."""
-    return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0])
+    """The world seed of training episode ``episode``: the world stream's sub-stream ``episode`` of run ``seed``."""
+    return derive_seed(seed, "world", episode)
 
 
 class Trainer:
@@ -59,22 +69,32 @@ class Trainer:
         self.env = BatchedFleetEnv(scenario, n_worlds=1)
         n = self.env.n_agents
         self.learner = StackedDDQN(n, self.env.obs_dim, self.env.n_actions, config)
-        self.rng = np.random.default_rng(config.seed)
-        self.memory = ReplayMemory(config.replay_capacity, n, self.env.obs_dim, self.rng)
+        self.exploration_rng = np.random.default_rng(derive_seed(config.seed, "exploration"))
+        replay_rng = np.random.default_rng(derive_seed(config.seed, "replay"))
+        self.memory = ReplayMemory(config.replay_capacity, n, self.env.obs_dim, replay_rng)
         self.episode = 0  # next episode to run
         self.env_steps = 0
+        # Fixed from the budget planned at the first start; a resumed state brings its own (see policies.config).
+        self.epsilon_decay_steps = config.epsilon_decay_steps(config.episodes * self.env.max_steps)
         self.rows: list[dict[str, float]] = []
         self.wall_s = 0.0
+        self.stop_requested = False
         self.interrupted = False
+
+    def request_stop(self) -> None:
+        """Stop after the step under way and save (safe to call from a signal handler: it only sets a flag)."""
+        self.stop_requested = True
 
     # -- state ----------------------------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
         replay = {k: (torch.from_numpy(v) if isinstance(v, np.ndarray) else v)
                   for k, v in self.memory.state_dict().items()}
-        return {"format": "mad-ddqn-train-state", "version": 1, "config": self.config.to_dict(),
+        return {"format": STATE_FORMAT, "version": STATE_VERSION, "config": self.config.to_dict(),
                 "scenario": self.scenario.to_dict(), "learner": self.learner.state_dict(), "replay": replay,
-                "rng": self.rng.bit_generator.state, "episode": self.episode, "env_steps": self.env_steps,
-                "rows": self.rows, "wall_s": self.wall_s}
+                "exploration_rng": self.exploration_rng.bit_generator.state,
+                "replay_rng": self.memory.rng.bit_generator.state, "episode": self.episode,
+                "env_steps": self.env_steps, "epsilon_decay_steps": self.epsilon_decay_steps, "rows": self.rows,
+                "wall_s": self.wall_s}
 
     def save_state(self) -> Path:
         self.out.mkdir(parents=True, exist_ok=True)
@@ -86,8 +106,13 @@ class Trainer:
 
     def load_state(self, path: Path) -> None:
         state = torch.load(path, weights_only=True)
-        if state.get("format") != "mad-ddqn-train-state" or state.get("version") != 1:
-            raise ValueError(f"{path} is not a version-1 MAD-DDQN training state")
+        if state.get("format") != STATE_FORMAT:
+            raise ValueError(f"{path} is not a MAD-DDQN training state")
+        if state.get("version") != STATE_VERSION:
+            # Version 1 had one random stream for exploration and replay, one replay count for the whole fleet and
+            # the episode length in the configuration: it cannot be continued as the run it was.
+            raise ValueError(f"{path} is a version-{state.get('version')} training state; this uav-train resumes "
+                             f"version {STATE_VERSION} only: use --restart to start over, or another --out")
         # The number of episodes may grow on resume (train longer); everything else must match.
         mine = {**self.config.to_dict(), "episodes": None}
         # The saved scenario is read through load_scenario, so that keys added to the defaults since (with their
@@ -101,8 +126,10 @@ class Trainer:
                              f"--restart to start over")
         self.learner.load_state_dict(state["learner"])
         self.memory.load_state_dict({k: (v.numpy() if torch.is_tensor(v) else v) for k, v in state["replay"].items()})
-        self.rng.bit_generator.state = state["rng"]
+        self.exploration_rng.bit_generator.state = state["exploration_rng"]
+        self.memory.rng.bit_generator.state = state["replay_rng"]
         self.episode, self.env_steps = int(state["episode"]), int(state["env_steps"])
+        self.epsilon_decay_steps = int(state["epsilon_decay_steps"])
         self.rows, self.wall_s = list(state["rows"]), float(state["wall_s"])
 
     def save_policy(self) -> Path:
@@ -114,9 +141,10 @@ class Trainer:
             "scenario": self.scenario.to_dict(),
             "train_config": c.to_dict(),
             "budget": {"episodes_run": self.episode, "episodes_planned": c.episodes,
-                       "steps_per_episode": c.steps_per_episode, "env_steps": self.env_steps,
+                       "steps_per_episode": self.env.max_steps, "env_steps": self.env_steps,
                        "learning_steps": self.learner.learning_steps,
-                       "paper_budget": self.episode >= 250 and c.steps_per_episode >= 1500,
+                       "epsilon_decay_steps": self.epsilon_decay_steps,
+                       "paper_budget": self.episode >= 250 and self.env.max_steps >= 1500,
                        "wall_s": round(self.wall_s, 1)},
             "seed": c.seed,
             "final_metrics": {"window_episodes": len(last), **final},
@@ -127,20 +155,28 @@ class Trainer:
 
     # -- the loop -------------------------------------------------------------------------------------------
     def run(self, save_every: int = 10, progress: bool = True) -> Path:
+        """Train up to ``config.episodes``, or until :meth:`request_stop`; returns the policy file.
+
+        A ``KeyboardInterrupt`` (no :func:`stop_on_signals` around the call) is not caught: the state on disk stays
+        the one saved at the end of the last whole episode.
+        """
         c, env, learner, memory = self.config, self.env, self.learner, self.memory
         self.out.mkdir(parents=True, exist_ok=True)
         writer = _tensorboard(self.out / "tb")
-        bar = _progress(c.total_steps, self.env_steps, progress)
+        bar = _progress(c.episodes * env.max_steps, self.env_steps, progress)
         started = time.perf_counter() - self.wall_s
         try:
-            while self.episode < c.episodes:
+            while self.episode < c.episodes and not self.stop_requested:
                 obs = env.reset(episode_seed(c.seed, self.episode))[0]
+                # UAVs whose episode goes on: a UAV stores its terminal transition, then nothing more.
+                flying = np.ones(env.n_agents, dtype=bool)
                 rewards, losses = [], []
-                for _ in range(c.steps_per_episode):
-                    epsilon = c.epsilon(self.env_steps)
-                    actions = learner.act(obs, epsilon, self.rng)
-                    next_obs, reward, terminated, _, _ = env.step(actions[None])
-                    memory.add(obs, actions, reward[0], next_obs[0], terminated[0])
+                while True:
+                    epsilon = c.epsilon(self.env_steps, self.epsilon_decay_steps)
+                    actions = learner.act(obs, epsilon, self.exploration_rng)
+                    next_obs, reward, terminated, truncated, _ = env.step(actions[None])
+                    memory.add(obs, actions, reward[0], next_obs[0], terminated[0], store=flying)
+                    flying = ~terminated[0]
                     self.env_steps += 1
                     rewards.append(reward[0].mean())
                     if len(memory) >= c.batch_size and self.env_steps % c.learn_every == 0:
@@ -150,8 +186,12 @@ class Trainer:
                         bar.update(100)
                         bar.set_postfix(ep=self.episode, ee_kbpj=f"{env.episode.ee_bpj[0] / 1e3:.0f}",
                                         eps=f"{epsilon:.2f}")
-                    if terminated.all():
+                    # The environment alone says when an episode ends (truncation or every battery empty).
+                    ended = bool(truncated.all() or terminated.all())
+                    if ended or self.stop_requested:
                         break
+                if not ended:
+                    break  # stopped between two steps of this episode: it runs again from its start on resume
                 self.episode += 1
                 self.wall_s = time.perf_counter() - started
                 row = self._log_episode(env, rewards, losses, epsilon, writer)
@@ -159,12 +199,12 @@ class Trainer:
                 self.save_state()
                 if self.episode % save_every == 0 or self.episode == c.episodes:
                     self.save_policy()
-        except KeyboardInterrupt:
-            self.interrupted = True
-            self.wall_s = time.perf_counter() - started
-            log.warning("interrupted during episode %d of %d: saving the training state and the policy",
-                        self.episode + 1, c.episodes)
-            self.save_state()
+            if self.stop_requested:
+                self.interrupted = True
+                self.wall_s = time.perf_counter() - started
+                log.warning("stopped after step %d (episode %d of %d): saving the training state and the policy",
+                            self.env_steps, self.episode + 1, c.episodes)
+                self.save_state()
         finally:
             if bar is not None:
                 bar.close()
@@ -233,7 +273,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="override a scenario value (repeatable)")
     p.add_argument("--uavs", type=int, help="fleet size (same as --set uav.count=N)")
     p.add_argument("--episodes", type=int, help=TrainConfig.help_of("episodes") + " [250]")
-    p.add_argument("--steps", type=int, help=TrainConfig.help_of("steps_per_episode") + " [1500]")
+    p.add_argument("--steps", type=int, help="steps per episode: the environment's truncation (same as --set "
+                   "episode.max_steps=N) [1500]")
     p.add_argument("--seed", type=int, help=TrainConfig.help_of("seed") + " [0]")
     p.add_argument("--target-update-every", type=int, help=TrainConfig.help_of("target_update_every") + " [100]")
     p.add_argument("--config", dest="config_overrides", action="append", default=[], metavar="FIELD=VALUE",
@@ -253,9 +294,11 @@ def main(argv: list[str] | None = None) -> int:
         overrides = dict(parse_override(t) for t in args.overrides)
         if args.uavs is not None:
             overrides["uav.count"] = args.uavs
+        if args.steps is not None:
+            overrides["episode.max_steps"] = args.steps
         scenario = load_scenario(args.scenario, overrides)
         fields = dict(parse_override(t) for t in args.config_overrides)
-        for name, value in (("episodes", args.episodes), ("steps_per_episode", args.steps), ("seed", args.seed),
+        for name, value in (("episodes", args.episodes), ("seed", args.seed),
                             ("target_update_every", args.target_update_every)):
             if value is not None:
                 fields[name] = value
@@ -276,13 +319,8 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         log.info("resuming %s at episode %d of %d (%d episodes, %d steps done)", args.out, trainer.episode + 1,
                  config.episodes, trainer.episode, trainer.env_steps)
-    # Both stop like Ctrl-C, saving first (SIGINT explicitly too: a shell starts background jobs ignoring it).
-    previous = {sig: signal.signal(sig, _raise_interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
+    with stop_on_signals(trainer):
         path = trainer.run(save_every=max(1, args.save_every), progress=not args.no_progress)
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
     last = trainer.rows[-1] if trainer.rows else {}
     log.info("%s after %d episodes (%d env steps, %.0f s): policy %s%s", "stopped" if trainer.interrupted else "done",
              trainer.episode, trainer.env_steps, trainer.wall_s, path,
@@ -290,8 +328,22 @@ def main(argv: list[str] | None = None) -> int:
     return 130 if trainer.interrupted else 0
 
 
-def _raise_interrupt(signum, frame):
-    raise KeyboardInterrupt
+@contextlib.contextmanager
+def stop_on_signals(trainer: Trainer, signals: tuple[int, ...] = (signal.SIGINT, signal.SIGTERM)):
+    """Within the block, SIGINT and SIGTERM ask ``trainer`` to stop after its current step (then it saves).
+
+    The handler only sets the flag: raising from it would interrupt the replay write or the optimiser step and
+    leave half of it done. SIGINT is set explicitly too, since a shell starts background jobs ignoring it.
+    """
+    def handle(signum, frame):
+        trainer.request_stop()
+
+    previous = {sig: signal.signal(sig, handle) for sig in signals}
+    try:
+        yield trainer
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 if __name__ == "__main__":

@@ -99,6 +99,15 @@ def test_weights_of_the_wrong_shape_are_refused(policy_file, tmp_path):
         load_policy(_rewrite(policy_file, tmp_path, edit_tensors=shrink))
 
 
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_a_checkpoint_with_a_non_finite_weight_is_refused_naming_the_tensor(policy_file, tmp_path, bad):
+    def poison(t):
+        t["layer1.bias"][2, 5] = bad
+
+    with pytest.raises(CheckpointError, match=r"tensor layer1\.bias holds 1 non-finite values \(NaN or infinite\)"):
+        load_policy(_rewrite(policy_file, tmp_path, edit_tensors=poison))
+
+
 def test_the_agent_side_loads_and_acts_without_torch(policy_file):
     code = (
         "import sys; sys.modules['torch'] = None\n"  # any import of torch now fails

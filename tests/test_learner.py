@@ -86,10 +86,12 @@ def test_target_network_is_copied_every_n_learning_steps():
 
 
 def test_epsilon_schedule_is_linear_then_flat():
-    c = TrainConfig(episodes=10, steps_per_episode=100, epsilon_decay_fraction=0.5)
-    assert c.epsilon(0) == 1.0
-    assert c.epsilon(250) == pytest.approx(1.0 - 0.5 * 0.99)
-    assert c.epsilon(500) == pytest.approx(0.01) and c.epsilon(999) == pytest.approx(0.01)
+    c = TrainConfig(episodes=10, epsilon_decay_fraction=0.5)
+    decay = c.epsilon_decay_steps(10 * 100)
+    assert decay == 500
+    assert c.epsilon(0, decay) == 1.0
+    assert c.epsilon(250, decay) == pytest.approx(1.0 - 0.5 * 0.99)
+    assert c.epsilon(500, decay) == pytest.approx(0.01) and c.epsilon(999, decay) == pytest.approx(0.01)
 
 
 def test_epsilon_greedy_explores_at_the_given_rate_and_is_greedy_otherwise():
@@ -115,6 +117,25 @@ def test_replay_memory_is_a_ring_and_samples_each_agent_independently():
         ReplayMemory(10, 2, 5, rng).sample(4)
 
 
+def test_replay_memory_keeps_a_ring_per_agent_and_stores_only_the_agents_asked_for():
+    mem = ReplayMemory(4, 2, 5, np.random.default_rng(0))
+    for i in range(6):  # agent 1 stops storing after its third transition (its episode ended)
+        mem.add(np.full((2, 5), i), [1, 2], [i, i], np.full((2, 5), i + 1), [i == 5, i == 2], store=[True, i < 3])
+    assert mem.sizes.tolist() == [4, 3] and len(mem) == 3
+    assert sorted(mem.rewards[:, 0]) == [2, 3, 4, 5] and sorted(mem.rewards[:3, 1]) == [0, 1, 2]
+    batches = [mem.sample(3) for _ in range(50)]
+    rewards_1 = np.concatenate([b.rewards[1] for b in batches])
+    assert set(rewards_1) == {0, 1, 2}  # agent 1 draws from its own three transitions only
+    assert np.array_equal(np.concatenate([b.dones[1] for b in batches]), rewards_1 == 2)  # rows stay whole
+    # a saved memory loads back into the same per-agent rings
+    copy = ReplayMemory(4, 2, 5, np.random.default_rng(0))
+    copy.load_state_dict(mem.state_dict())
+    assert copy.sizes.tolist() == [4, 3] and copy.cursors.tolist() == mem.cursors.tolist()
+    assert np.array_equal(copy.rewards, mem.rewards)
+    with pytest.raises(ValueError, match="does not fit a memory"):
+        ReplayMemory(2, 2, 5, np.random.default_rng(0)).load_state_dict(mem.state_dict())
+
+
 def test_invalid_configuration_is_refused_naming_the_field():
     with pytest.raises(ValueError, match="batch_size"):
         TrainConfig(batch_size=20_000)
@@ -127,17 +148,18 @@ def test_a_briefly_trained_policy_beats_random_on_held_out_seeds(tmp_path):
     from policies.baselines import RandomPolicy
     from policies.checkpoint import load_policy
     from policies.evaluate import evaluate
+    from policies.seeding import derive_seed
     from policies.train import Trainer, episode_seed
     from sim_bridge.world import load_scenario
 
     scenario = load_scenario(overrides={"uav.count": 2, "users.static_count": 150, "users.mobile_count": 50,
                                         "episode.max_steps": 200})
-    config = TrainConfig(episodes=12, steps_per_episode=200, batch_size=128, seed=5)
+    config = TrainConfig(episodes=12, batch_size=128, seed=5)
     trainer = Trainer(scenario, config, tmp_path)
     policy = load_policy(trainer.run(progress=False))
     trained_seeds = {episode_seed(5, e) for e in range(12)}
     held_out = 987_654
-    assert held_out not in trained_seeds
+    assert derive_seed(held_out, "world") not in trained_seeds
     ours = evaluate(policy, scenario, episodes=48, steps=200, seed=held_out)
     rnd = evaluate(RandomPolicy(seed=1), scenario, episodes=48, steps=200, seed=held_out)
     diff = np.array(ours["per_episode_ee_bpj"]) - np.array(rnd["per_episode_ee_bpj"])  # same worlds, paired
