@@ -27,6 +27,7 @@ from policies.env import BatchedFleetEnv  # noqa: E402
 from policies.learner import PerAgentDDQN, StackedDDQN, layer_sizes  # noqa: E402
 from policies.replay import ReplayMemory  # noqa: E402
 from policies.train import tune_malloc  # noqa: E402
+from sim_bridge.world import load_scenario  # noqa: E402
 
 
 def flops_per_learning_step(n_agents: int, batch: int, sizes: list[int]) -> float:
@@ -114,7 +115,7 @@ def main() -> None:
               f"{stacked / plain:4.2f}; {flops / 1e9:.3f} GFLOP/step -> {stacked * flops / 1e9:5.1f} GFLOP/s, "
               f"{100 * share:4.1f} % of the measured {peak:.0f} GFLOP/s batched matmul")
     env_s = env_and_act_seconds_per_step(config)
-    steps = config.total_steps
+    steps = config.episodes * load_scenario().episode.max_steps  # the paper's budget: 250 x 1500
     learning = steps - (config.batch_size - 1)
     n6 = figures["n6"]
     projected = {"env_and_act_ms_per_step": 1e3 * env_s,
