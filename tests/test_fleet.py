@@ -1,0 +1,339 @@
+"""``uav-fleet up``: its summary and plots from a real ``uav-sim`` record, the whole fleet as real processes over
+loopback (simulator, agents, multicast bus), a child that dies mid-flight, and options refused before anything
+starts."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from matplotlib.image import imread
+from mavsim import REPO, Sim, free_base_port, guided_takeoff, wait_for
+from pymavlink import mavutil
+
+from policies.checkpoint import load_policy, save_policy, shipped_policy_path
+from sim_bridge.world import load_scenario
+from uav_ctrl.fleet import main
+from uav_ctrl.fleet_plan import DEFAULT_BASE_PORT, make_plan, parser
+from uav_ctrl.jsonl import read_jsonl
+from uav_ctrl.plots import split_users, write_plots
+from uav_ctrl.runsummary import episode_rows, fleet_figures
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+ENV = {**os.environ, "PYTHONPATH": str(REPO)}
+
+
+def _assert_png(path: Path) -> None:
+    assert path.read_bytes()[:8] == PNG_SIGNATURE, f"{path} is not a PNG"
+    image = imread(path)
+    assert image.shape[0] > 200 and image.shape[1] > 200
+    assert float(np.std(image[..., :3])) > 0.01, f"{path} is blank"
+
+
+def _processes_mentioning(text: str) -> list[int]:
+    """Live processes whose command line contains ``text`` (our run folder): there must be none after a run."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            state = next((line for line in (entry / "status").read_text().splitlines() if line.startswith("State")),
+                         "")
+        except OSError:
+            continue
+        if text in cmdline and "zombie" not in state:
+            found.append(int(entry.name))
+    return found
+
+
+def _policy_for(n: int, path: Path) -> Path:
+    """A real policy for ``n`` UAVs: the first ``n`` trained networks of the shipped 6-UAV checkpoint."""
+    shipped = load_policy(shipped_policy_path(6))
+    meta = {k: v for k, v in shipped.metadata.items()
+            if k not in ("format", "format_version", "spec_version", "n_agents", "layer_sizes", "agent_index")}
+    meta["scenario"] = {**meta["scenario"], "uav": {**meta["scenario"]["uav"], "count": n}}
+    return save_policy(path, [(w[:n], b[:n]) for w, b in shipped.layers], meta)
+
+
+def _fleet_cmd(out: Path, *args: str, bus: str | None = None) -> list[str]:
+    # By default a multicast group port of its own, so that no other test's agents hear this fleet.
+    bus = bus or f"udp://239.255.76.68:{random.randrange(20000, 60000)}"
+    return [sys.executable, "-m", "uav_ctrl.fleet", "up", "--out", str(out), "--bus", bus, "--no-status", *args]
+
+
+# -- (1) summary and plots from a real record ------------------------------------------------------------------
+def test_summary_figures_and_plots_come_from_a_real_uav_sim_record(tmp_path):
+    record = tmp_path / "record.jsonl"
+    sim = Sim("--speedup", "20", "--record", str(record), n=2)
+    try:
+        conns = {sysid: sim.connect(sysid) for sysid in (1, 2)}
+        starts = {}
+        for sysid, conn in conns.items():
+            guided_takeoff(conn, 210.0)
+            starts[sysid] = wait_for(conn, "LOCAL_POSITION_NED")
+        # Take control at the start position (that releases the episode), then fly apart and up, as agents would.
+        deadline = time.monotonic() + 40
+        rows: list[dict] = []
+        while len([r for r in rows if r["step"] >= 1]) < 25:
+            assert time.monotonic() < deadline, f"only {len(rows)} record rows"
+            released = bool(rows)
+            for sysid, conn in conns.items():
+                p = starts[sysid]
+                dx = (60.0 if p.x < 500 else -60.0) if released else 0.0
+                conn.mav.set_position_target_local_ned_send(0, sysid, 1, mavutil.mavlink.MAV_FRAME_LOCAL_NED, 3576,
+                                                            p.x + dx, p.y, -240.0 if released else p.z,
+                                                            0, 0, 0, 0, 0, 0, 0, 0)
+                while conn.recv_match(blocking=False) is not None:
+                    pass
+            time.sleep(0.05)
+            rows = read_jsonl(record)[0]
+        for conn in conns.values():
+            conn.close()
+    finally:
+        sim.close()
+
+    rows, bad = read_jsonl(record)
+    assert bad == 0
+    rows = episode_rows(rows)
+    steps = [r for r in rows if r["step"] >= 1]
+    figures = fleet_figures(rows)
+    assert figures["steps"] == len(steps) >= 25
+    assert figures["bits"] == pytest.approx(sum(r["bits"] for r in steps))
+    assert figures["energy_j"] == pytest.approx(sum(r["energy_j"] for r in steps))
+    assert figures["energy_j"] > 0
+    assert figures["ee_bpj"] == pytest.approx(figures["bits"] / figures["energy_j"])
+    assert figures["outage"] == pytest.approx(np.mean([r["outage"] for r in steps]))
+    first10 = fleet_figures(rows, max_step=10)  # what the launcher counts for a 10-step episode
+    assert first10["steps"] == 10
+    assert first10["energy_j"] == pytest.approx(sum(r["energy_j"] for r in steps if r["step"] <= 10))
+
+    if any("users" in r for r in rows):  # the record carries the users' positions: static ones never move
+        static, mobile = split_users(rows)
+        users = load_scenario().users
+        assert (len(static), len(mobile)) == (users.static_count, users.mobile_count)
+    plots = write_plots(rows, tmp_path / "plots")
+    assert sorted(plots) == ["3d", "ee_outage", "top"]
+    for path in plots.values():
+        _assert_png(path)
+
+
+# -- (2) the real fleet, end to end --------------------------------------------------------------------------
+def test_fleet_up_flies_three_agents_and_writes_the_run_folder_then_leaves_no_process(tmp_path):
+    policy = _policy_for(3, tmp_path / "n3.safetensors")
+    out = tmp_path / "run"
+    base = free_base_port(3)
+    done = subprocess.run(_fleet_cmd(out, "--uavs", "3", "--duration", "20", "--speedup", "20", "--policy",
+                                     str(policy), "--base-port", str(base)),
+                          capture_output=True, text=True, timeout=150, cwd=REPO, env=ENV)
+    assert done.returncode == 0, done.stderr
+    assert "completed" in done.stdout
+
+    summary = json.loads((out / "summary.json").read_text())
+    run = summary["run"]
+    assert run["outcome"] == "completed" and run["uavs"] == 3 and run["steps"] == 20
+    assert set(run["exit_codes"]) == {"uav-sim", "agent-1", "agent-2", "agent-3"}
+    assert all(code == 0 for code in run["exit_codes"].values()), run["exit_codes"]
+
+    rows = [r for r in read_jsonl(out / "record.jsonl")[0] if 1 <= r["step"] <= 20]
+    assert len(rows) == 20
+    fleet = summary["fleet"]
+    assert fleet["steps"] == 20
+    assert fleet["bits"] == pytest.approx(sum(r["bits"] for r in rows))
+    assert fleet["energy_j"] == pytest.approx(sum(r["energy_j"] for r in rows))
+    assert fleet["ee_bpj"] == pytest.approx(fleet["bits"] / fleet["energy_j"])
+    assert fleet["outage"] == pytest.approx(np.mean([r["outage"] for r in rows]))
+
+    assert sorted(a["sysid"] for a in summary["agents"]) == [1, 2, 3]
+    for agent in summary["agents"]:
+        j = agent["agent_index"]
+        decisions = [d for d in read_jsonl(out / "agents" / f"agent-{j + 1}.jsonl")[0] if d.get("type") == "decision"]
+        assert agent["decisions"] >= 1 and decisions, f"agent {j} never decided"
+        assert {d["sysid"] for d in decisions} == {agent["sysid"]}
+        assert (out / "agents" / f"agent-{j + 1}.summary.json").is_file()
+        assert agent["exit_code"] == 0 and "missed" in agent
+    for name in ("trajectories_top.png", "trajectories_3d.png", "ee_outage.png"):
+        _assert_png(out / "plots" / name)
+    assert summary["missing"] == [] or summary["missing"] == [
+        "users in plots/trajectories_top.png (the record has no user positions)"]
+    for name in ("uav-sim.log", "agent-1.log", "agent-2.log", "agent-3.log"):
+        assert (out / "logs" / name).is_file()
+
+    assert _processes_mentioning(str(out)) == []
+    for i in range(3):  # the vehicles' ports are free again
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", base + 10 * i))
+
+
+def test_fleet_up_with_bus_mqtt_runs_a_private_password_protected_broker_and_stops_it(tmp_path):
+    out = tmp_path / "run"
+    done = subprocess.run(_fleet_cmd(out, "--uavs", "2", "--duration", "10", "--speedup", "20", "--base-port",
+                                     str(free_base_port(2)), bus="mqtt"),
+                          capture_output=True, text=True, timeout=120, cwd=REPO, env=ENV)
+    assert done.returncode == 0, done.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["run"]["exit_codes"]["mosquitto"] == 0
+    assert summary["run"]["bus"].startswith("mqtt://fleet:***@127.0.0.1:")
+    for agent in summary["agents"]:
+        assert agent["decisions"] >= 1
+        assert agent["bus"]["connects"] >= 1 and agent["bus"]["rx_accepted"] >= 1  # they heard each other
+    config = (out / "broker" / "mosquitto.conf").read_text()
+    assert "allow_anonymous false" in config and "listener" in config and "127.0.0.1" in config
+    argv = next(p["argv"] for p in summary["run"]["processes"] if p["name"] == "agent-1")
+    password = argv[argv.index("--bus") + 1].split(":")[2].split("@")[0]
+    assert password == "***"  # the run folder keeps no password
+    assert _processes_mentioning(str(out)) == []
+
+
+def test_fleet_up_flies_vehicles_that_are_already_running_and_lists_what_it_lacks(tmp_path):
+    sim = Sim("--speedup", "20", n=2)
+    out = tmp_path / "run"
+    try:
+        vehicles = ",".join(f"udpout:127.0.0.1:{sim.ports[s]}" for s in sorted(sim.ports))
+        done = subprocess.run(_fleet_cmd(out, "--vehicles", vehicles, "--duration", "8"),
+                              capture_output=True, text=True, timeout=120, cwd=REPO, env=ENV)
+    finally:
+        sim.close()
+    assert done.returncode == 0, done.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["record"] is None and not (out / "record.jsonl").exists()
+    assert all(v is None for v in summary["fleet"].values())
+    assert {"fleet.ee_bpj", "fleet.outage", "fleet.energy_j", "plots/ee_outage.png"} <= set(summary["missing"])
+    assert sorted(a["sysid"] for a in summary["agents"]) == [1, 2]
+    assert all(a["decisions"] >= 8 for a in summary["agents"])
+    for name in ("trajectories_top.png", "trajectories_3d.png"):  # drawn from the agents' own positions
+        _assert_png(out / "plots" / name)
+    assert summary["run"]["vehicles"] == vehicles.split(",")
+    assert _processes_mentioning(str(out)) == []
+
+
+def _wait_for_decision(proc: subprocess.Popen, log: Path, timeout_s: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not (log.is_file() and '"decision"' in log.read_text()):
+        assert proc.poll() is None, f"uav-fleet exited: {proc.communicate()[1]}"
+        assert time.monotonic() < deadline, f"no decision in {log}"
+        time.sleep(0.2)
+
+
+def test_ctrl_c_stops_the_agents_first_so_the_vehicles_are_left_in_brake_and_keeps_the_run(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen(_fleet_cmd(out, "--uavs", "2", "--duration", "600", "--speedup", "20", "--base-port",
+                                       str(free_base_port(2))),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO, env=ENV)
+    try:
+        _wait_for_decision(proc, out / "agents" / "agent-2.jsonl")
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 128 + signal.SIGINT, stderr
+    assert "interrupted" in stdout
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["run"]["outcome"] == "interrupted"
+    assert all(code == 0 for code in summary["run"]["exit_codes"].values()), summary["run"]["exit_codes"]
+    assert 1 <= summary["fleet"]["steps"] < 600
+    last = read_jsonl(out / "record.jsonl")[0][-1]  # the simulator outlived the agents and saw them brake
+    assert [v["mode"] for v in last["vehicles"]] == ["BRAKE", "BRAKE"]
+    assert _processes_mentioning(str(out)) == []
+
+
+def test_an_agent_that_dies_mid_flight_is_named_with_its_last_lines_and_the_rest_are_stopped(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen(_fleet_cmd(out, "--uavs", "2", "--duration", "600", "--speedup", "20", "--base-port",
+                                       str(free_base_port(2))),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO, env=ENV)
+    try:
+        log = out / "agents" / "agent-2.jsonl"
+        _wait_for_decision(proc, log)
+        victims = _processes_mentioning(f"--log {log}")
+        assert len(victims) == 1
+        os.kill(victims[0], signal.SIGKILL)
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 1
+    assert f"agent-2 (pid {victims[0]}) stopped early (killed by SIGKILL)" in stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["run"]["outcome"] == "failed" and "agent-2" in summary["run"]["failure"]
+    assert summary["run"]["exit_codes"]["agent-1"] == 0 and summary["run"]["exit_codes"]["uav-sim"] == 0
+    assert _processes_mentioning(str(out)) == []
+
+
+# -- (3) bad options are refused before anything starts --------------------------------------------------------
+@pytest.fixture
+def busy_udp_port():
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    yield s.getsockname()[1]
+    s.close()
+
+
+def _refused(capsys, tmp_path, *argv: str) -> str:
+    out = tmp_path / "never"
+    assert main(["up", "--out", str(out), *argv]) == 2
+    assert not out.exists()  # nothing started, nothing written
+    return capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("argv", "expected"), [
+    (["--uavs", "3"], ["--uavs 3", "shipped fleet sizes: [2, 4, 6]"]),
+    (["--uavs", "0"], ["--uavs 0", "1..255"]),
+    (["--speedup", "0"], ["--speedup"]),
+    (["--speedup", "nan"], ["--speedup", "positive"]),
+    (["--duration", "-5"], ["--duration", "positive"]),
+    (["--duration", "0.5"], ["--duration", "one decision step"]),
+    (["--bus", "ftp://broker:21"], ["--bus ftp://broker:21", "mqtt"]),
+    (["--vehicles", "serial:/dev/ttyUSB0"], ["--vehicles", "udpout:HOST:PORT"]),
+    (["--vehicles", "udpout:127.0.0.1:14550", "--lockstep"], ["--lockstep", "--vehicles"]),
+    (["--vehicles", "udpout:127.0.0.1:14550,udpout:127.0.0.1:14560", "--uavs", "4"], ["--vehicles names 2"]),
+    (["--base-port", "80"], ["--base-port 80", "allowed: 1024.."]),
+])
+def test_bad_options_are_refused_naming_the_option(capsys, tmp_path, argv, expected):
+    err = _refused(capsys, tmp_path, *argv)
+    for text in expected:
+        assert text in err
+
+
+def test_bad_files_and_a_busy_port_are_refused_naming_the_option(capsys, tmp_path, busy_udp_port):
+    assert "--policy" in _refused(capsys, tmp_path, "--policy", str(tmp_path / "missing.safetensors"))
+    p6 = shipped_policy_path(6)
+    err = _refused(capsys, tmp_path, "--uavs", "4", "--policy", str(p6))
+    assert "--uavs 4" in err and "policy for 6 UAVs" in err
+    short = tmp_path / "short.key"
+    short.write_bytes(b"abc")
+    assert "--bus-key" in _refused(capsys, tmp_path, "--bus-key", str(short))
+    assert "--signing-key" in _refused(capsys, tmp_path, "--signing-key", str(short))
+    err = _refused(capsys, tmp_path, "--uavs", "2", "--base-port", str(busy_udp_port))
+    assert f"--base-port {busy_udp_port}" in err and "in use" in err
+    taken = tmp_path / "taken"
+    taken.mkdir()
+    (taken / "summary.json").write_text("{}")
+    assert main(["up", "--out", str(taken)]) == 2
+    assert "--out" in capsys.readouterr().err and (taken / "summary.json").read_text() == "{}"
+
+
+def test_a_busy_default_port_block_is_replaced_by_a_free_one_and_said(tmp_path):
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.bind(("127.0.0.1", DEFAULT_BASE_PORT))
+    except OSError:
+        pass  # already taken by someone else: just as busy
+    try:
+        plan = make_plan(parser().parse_args(["up", "--uavs", "2", "--out", str(tmp_path / "run")]))
+    finally:
+        s.close()
+    assert plan.base_port != DEFAULT_BASE_PORT
+    assert any(f"--base-port {plan.base_port}" in note for note in plan.notes)

@@ -1,0 +1,401 @@
+"""``uav-fleet up``: fly a fleet of MAD-DDQN agents, one ``uav-agent`` process per UAV, and keep the run folder.
+
+On its embedded defaults it starts ``uav-sim`` (the built-in vehicles, in the world stored with the policy), one
+``uav-agent`` per vehicle on the UDP multicast bus with the shipped checkpoint, and mosquitto too when ``--bus
+mqtt`` names no broker. It shows a live table while the episode runs (plain lines when stdout is not a terminal)
+and stops when the simulator's record holds ``duration / dt`` world steps after the release (step 0), or on Ctrl-C
+or SIGTERM. Shutdown order matters: the agents first (SIGTERM: each leaves its vehicle in BRAKE, which needs the
+vehicle still there), then the simulator, then the broker; whatever outlives ``STOP_TIMEOUT_S`` is killed.
+
+With ``--vehicles ADDRESS,...`` it flies vehicles that are already running (ArduPilot SITL, real drones): there is
+no simulator record then, so the fleet figures are listed under ``missing`` in ``summary.json``.
+
+Run folder (``--out``): ``summary.json``, ``record.jsonl`` (the simulator's), ``scenario.yaml`` (the world it ran),
+``agents/agent-J.jsonl`` (decision logs) and ``agents/agent-J.summary.json``, ``logs/`` (every process's output),
+``plots/*.png``, and ``broker/`` for a private mosquitto.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal
+import sys
+import time
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+from urllib.parse import urlsplit
+
+from .broker import BrokerError, LocalBroker
+from .children import Child, describe_exit, stop_in_order
+from .fleet_plan import PORT_STRIDE, FleetPlan, OptionError, make_plan, parser, redact_url
+from .jsonl import JsonlTail, read_jsonl
+from .runsummary import FLEET_FIGURES, agent_entry, decision_rows, episode_rows, fleet_figures
+
+__all__ = ["main", "FleetRun", "RunFailure"]
+
+log = logging.getLogger("uav-fleet")
+
+STOP_TIMEOUT_S = 10.0           # wall s a child gets after SIGTERM before SIGKILL
+SIM_START_TIMEOUT_S = 30.0      # wall s for uav-sim to bind its ports
+SETTLE_MAX_S = 2.0              # wall s at most between the agents' exit and the simulator's stop
+BROKER_START_TIMEOUT_S = 10.0   # wall s for mosquitto to listen
+DEPLOY_TIMEOUT_VEHICLE_S = 600.0  # vehicle s from start to the release: heartbeats, arming, a 42 s take-off, the hold
+STALL_STEPS = 30                # world steps' worth of time without a new one before the run is declared stuck
+REFRESH_S = 0.25                # wall s between status refreshes
+PLAIN_EVERY_S = 5.0             # wall s between plain status lines when stdout is not a terminal
+SUMMARY_EVERY_S = 1.0           # wall s between reads of the agents' own summaries
+
+
+class RunFailure(RuntimeError):
+    """The run cannot go on: a child stopped early, or the fleet never deployed; says which and why."""
+
+
+def _child_env() -> dict[str, str]:
+    """The launcher's environment, with this code first on the path so ``-m sim_bridge``/``-m uav_ctrl`` match it."""
+    root = str(Path(__file__).resolve().parents[1])
+    path = os.environ.get("PYTHONPATH", "")
+    return {**os.environ, "PYTHONPATH": root + (os.pathsep + path if path else ""), "PYTHONUNBUFFERED": "1"}
+
+
+def _read_json(path: Path) -> dict[str, Any] | None:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None  # absent, or caught half-written: the next read will do
+    return data if isinstance(data, dict) else None
+
+
+class FleetRun:
+    """One ``up``: start the children, watch the episode, stop them in order, write the run folder."""
+
+    def __init__(self, plan: FleetPlan, verbose: bool = False):
+        self.plan = plan
+        self.verbose = verbose
+        self.root = plan.out
+        self.env = _child_env()
+        self.record_path = self.root / "record.jsonl"
+        self.logs = self.root / "logs"
+        self.broker: LocalBroker | None = None
+        self.sim: Child | None = None
+        self.agents: list[Child] = []
+        self.bus_url = plan.bus
+        self.addresses: list[str] = list(plan.vehicles or [])
+        self.signal: int | None = None
+        self.status = None
+
+    def decision_log(self, j: int) -> Path:
+        return self.root / "agents" / f"agent-{j + 1}.jsonl"
+
+    def agent_summary(self, j: int) -> Path:
+        return self.root / "agents" / f"agent-{j + 1}.summary.json"
+
+    @property
+    def children(self) -> list[Child]:
+        broker = [self.broker.child] if self.broker else []
+        return broker + ([self.sim] if self.sim else []) + self.agents
+
+    # -- lifecycle -----------------------------------------------------------------------------------------
+    def run(self) -> int:
+        started = datetime.now().astimezone().isoformat(timespec="seconds")
+        t0 = time.monotonic()
+        previous = {sig: signal.signal(sig, self._on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+        outcome, failure = "completed", None
+        try:
+            self._start_all()
+            outcome = self._watch()
+        except (RunFailure, BrokerError) as exc:
+            outcome, failure = "failed", str(exc)
+            log.error("%s", exc)
+        except _Interrupted:
+            outcome = "interrupted"
+        finally:
+            if any(c.running for c in self.children):
+                log.info("stopping: agents (SIGTERM, they leave their vehicles in BRAKE), then the vehicles, then the "
+                         "broker")
+            stop_in_order([self.agents], STOP_TIMEOUT_S)
+            if self.sim is not None and self.sim.running and self.agents:
+                # Two more world steps, so that the record ends with the vehicles as the agents left them.
+                time.sleep(min(SETTLE_MAX_S, 2 * self.plan.dt_s / self.plan.speedup))
+            stop_in_order([[self.sim] if self.sim else [], [self.broker.child] if self.broker else []], STOP_TIMEOUT_S)
+        if outcome == "completed" and self.signal is not None:
+            outcome = "interrupted"
+        summary = self._write_outputs(outcome, failure, started, time.monotonic() - t0)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        self._report(summary)
+        if outcome == "failed":
+            return 1
+        return 128 + self.signal if outcome == "interrupted" and self.signal else 0
+
+    def _on_signal(self, signum: int, frame: Any) -> None:
+        if self.signal is None:
+            log.info("%s: stopping the fleet", signal.Signals(signum).name)
+        self.signal = signum
+
+    def _check_signal(self) -> None:
+        if self.signal is not None:
+            raise _Interrupted
+
+    def _start_all(self) -> None:
+        plan = self.plan
+        for folder in (self.root, self.logs, self.root / "agents"):
+            folder.mkdir(parents=True, exist_ok=True)
+        if plan.bus == "mqtt":
+            self.broker = LocalBroker(self.root / "broker", self.logs / "mosquitto.log", env=self.env)
+            self.broker.start(BROKER_START_TIMEOUT_S)
+            self.bus_url = self.broker.url
+            log.info("private mosquitto on 127.0.0.1:%d (user and password generated for this run)", self.broker.port)
+        self._check_signal()
+        if plan.vehicles is None:
+            self._start_sim()
+        self._check_signal()
+        secret = [self.broker.password] if self.broker else [urlsplit(plan.bus).password or ""]
+        for j, address in enumerate(self.addresses):
+            argv = [sys.executable, "-m", "uav_ctrl", "--connect", address, "--policy", str(plan.policy),
+                    "--fleet-size", str(plan.uavs), "--agent-index", str(j), "--bus", self.bus_url,
+                    "--log", str(self.decision_log(j)), "--summary", str(self.agent_summary(j))]
+            argv += ["--bus-key", str(plan.bus_key)] if plan.bus_key else []
+            argv += ["--signing-key", str(plan.signing_key)] if plan.signing_key else []
+            argv += ["-v"] if self.verbose else []
+            child = Child(f"agent-{j + 1}", argv, self.logs / f"agent-{j + 1}.log", env=self.env, redact=secret)
+            child.start()
+            self.agents.append(child)
+        log.info("%d agents flying %s (bus %s)", len(self.agents), plan.policy.name, redact_url(self.bus_url))
+
+    def _start_sim(self) -> None:
+        import yaml  # only the built-in vehicles need the scenario file
+
+        plan = self.plan
+        argv = [sys.executable, "-m", "sim_bridge", "--uavs", str(plan.uavs), "--base-port", str(plan.base_port),
+                "--port-stride", str(PORT_STRIDE), "--speedup", f"{plan.speedup:g}", "--record",
+                str(self.record_path), "--seed", str(plan.seed)]
+        if plan.scenario is not None:  # fly the world the policy was trained in
+            scenario = {k: dict(v) if isinstance(v, dict) else v for k, v in plan.scenario.items()}
+            scenario.setdefault("uav", {})["count"] = plan.uavs
+            path = self.root / "scenario.yaml"
+            path.write_text("# the world of this run: the policy's training scenario, uav.count from --uavs\n"
+                            + yaml.safe_dump(scenario, sort_keys=False))
+            argv += ["--scenario", str(path)]
+        argv += ["--lockstep"] if plan.lockstep else []
+        argv += ["--signing-key", str(plan.signing_key)] if plan.signing_key else []
+        argv += ["-v"] if self.verbose else []
+        out = self.logs / "uav-sim.out"
+        self.sim = Child("uav-sim", argv, self.logs / "uav-sim.log", stdout_path=out, env=self.env)
+        self.sim.start()
+        ports: dict[int, int] = {}
+        deadline = time.monotonic() + SIM_START_TIMEOUT_S
+        while len(ports) < plan.uavs:
+            self._check_signal()
+            for line in out.read_text(errors="replace").splitlines():
+                parts = line.split()
+                if len(parts) == 3 and parts[0] == "vehicle" and parts[1].isdigit():
+                    ports[int(parts[1])] = int(parts[2].rsplit(":", 1)[1])
+            if len(ports) >= plan.uavs:
+                break
+            if not self.sim.running:
+                raise RunFailure(self._death(self.sim, "at start"))
+            if time.monotonic() > deadline:
+                raise RunFailure(f"uav-sim did not bind its ports within {SIM_START_TIMEOUT_S:.0f} s; its last log "
+                                 "lines:\n    " + "\n    ".join(self.sim.last_lines()))
+            time.sleep(0.05)
+        self.addresses = [f"udpout:127.0.0.1:{ports[s]}" for s in sorted(ports)]
+        log.info("uav-sim: %d vehicles on udp:127.0.0.1:%d.. (+%d), speed-up %g%s", plan.uavs, plan.base_port,
+                 PORT_STRIDE, plan.speedup, ", lockstep" if plan.lockstep else "")
+
+    @staticmethod
+    def _death(child: Child, when: str) -> str:
+        lines = "\n    ".join(child.last_lines()) or "(no output)"
+        return f"{child.name} (pid {child.pid}) stopped {when} ({describe_exit(child.exit_code)}); its last log " \
+               f"lines:\n    {lines}"
+
+    # -- watching ------------------------------------------------------------------------------------------
+    def _watch(self) -> str:
+        from .status import FleetStatus
+
+        plan = self.plan
+        n = plan.uavs
+        status = FleetStatus(n_agents=n, target_steps=plan.target_steps, dt_s=plan.dt_s,
+                             sysids=list(range(1, n + 1)) if plan.vehicles is None else [])
+        self.status = status
+        record = JsonlTail(self.record_path) if plan.vehicles is None else None
+        tails = [JsonlTail(self.decision_log(j)) for j in range(n)]
+        live = None
+        if plan.status and sys.stdout.isatty():
+            from rich.live import Live
+
+            live = Live(status.table(), auto_refresh=False, redirect_stderr=True, redirect_stdout=False)
+            live.start()
+        t_start = last_plain = last_summaries = last_progress = time.monotonic()
+        deploy_deadline = t_start + DEPLOY_TIMEOUT_VEHICLE_S / plan.speedup + SIM_START_TIMEOUT_S
+        stall_s = max(SIM_START_TIMEOUT_S, STALL_STEPS * plan.dt_s / plan.speedup)
+        progress = -1
+        try:
+            while True:
+                self._check_signal()
+                now = time.monotonic()
+                if record is not None:
+                    status.add_record_rows(record.read())
+                for j, tail in enumerate(tails):
+                    status.add_agent_lines(j, tail.read())
+                if now - last_summaries >= SUMMARY_EVERY_S:
+                    last_summaries = now
+                    for j in range(n):
+                        summary = _read_json(self.agent_summary(j))
+                        if summary is not None:
+                            status.set_agent_summary(j, summary)
+                done = (status.step or 0) if record is not None else min(a.decisions for a in status.agents)
+                started = status.step is not None if record is not None else done > 0
+                if done >= plan.target_steps:
+                    return "completed"
+                for child in self.children:
+                    if not child.running:
+                        raise RunFailure(self._death(child, "early") + "\nstopping the rest")
+                if done > progress:
+                    progress, last_progress = done, now
+                if not started and now > deploy_deadline:
+                    raise RunFailure(self._not_deployed(now - t_start))
+                if started and now - last_progress > stall_s:
+                    what = "world step" if record is not None else "decision by every agent"
+                    raise RunFailure(f"no new {what} for {now - last_progress:.0f} s (at step {done}); the agents' "
+                                     "last lines:\n    " + "\n    ".join(self._agent_tails()))
+                if live is not None:
+                    live.update(status.table(), refresh=True)
+                elif plan.status and now - last_plain >= PLAIN_EVERY_S:
+                    last_plain = now
+                    print(f"uav-fleet: {status.line()}", flush=True)
+                time.sleep(REFRESH_S)
+        finally:
+            if live is not None:
+                live.update(status.table(), refresh=True)
+                live.stop()
+            for tail in tails + ([record] if record else []):
+                tail.close()
+
+    def _agent_tails(self) -> list[str]:
+        return [f"{a.name}: {line}" for a in self.agents for line in a.last_lines(2)]
+
+    def _not_deployed(self, waited_s: float) -> str:
+        what = "the simulator released no episode step" if self.plan.vehicles is None else "no agent decided"
+        return (f"{what} within {waited_s:.0f} s: the vehicles did not all deploy (armed, airborne, GUIDED at their "
+                "start and controlled); the agents' last lines:\n    " + "\n    ".join(self._agent_tails()))
+
+    # -- the run folder ------------------------------------------------------------------------------------
+    def _write_outputs(self, outcome: str, failure: str | None, started: str, wall_s: float) -> dict[str, Any]:
+        from .plots import PLOT_FILES, write_plots
+
+        plan = self.plan
+        missing: list[str] = []
+        rows, bad_rows, total_rows = [], 0, 0
+        if plan.vehicles is None:
+            all_rows, bad_rows = read_jsonl(self.record_path)
+            total_rows = len(all_rows)
+            rows = episode_rows(all_rows, plan.target_steps)
+            fleet = fleet_figures(rows, plan.target_steps)
+            if rows and not any(isinstance(r.get("users"), dict) for r in rows):
+                missing.append("users in plots/trajectories_top.png (the record has no user positions)")
+            missing += [f"fleet.{k}" for k in ("ee_bpj", "outage") if fleet[k] is None]
+        else:
+            fleet = dict.fromkeys(FLEET_FIGURES)
+            missing += [f"fleet.{k}" for k in FLEET_FIGURES]
+            missing += [f"plots/{PLOT_FILES['ee_outage']}", f"users in plots/{PLOT_FILES['top']}"]
+        logs = [read_jsonl(self.decision_log(j))[0] for j in range(plan.uavs)]
+        agents = []
+        for j in range(plan.uavs):
+            child = self.agents[j] if j < len(self.agents) else None
+            decisions = [line for line in logs[j] if line.get("type") == "decision"]
+            sysid = decisions[-1].get("sysid") if decisions else (j + 1 if plan.vehicles is None else None)
+            files = {"decision_log": str(self.decision_log(j).relative_to(self.root)),
+                     "summary": str(self.agent_summary(j).relative_to(self.root)),
+                     "log": str((self.logs / f"agent-{j + 1}.log").relative_to(self.root))}
+            agents.append(agent_entry(j, sysid, _read_json(self.agent_summary(j)), len(decisions),
+                                      child.exit_code if child else None, files))
+        plots: list[str] = []
+        plot_rows = rows if plan.vehicles is None else decision_rows(logs)
+        if plot_rows:
+            try:
+                plots = [str(p.relative_to(self.root)) for p in write_plots(plot_rows, self.root / "plots").values()]
+            except Exception as exc:  # a failed picture must not cost the summary
+                log.error("plots failed: %s: %s", type(exc).__name__, exc)
+        for name, file in PLOT_FILES.items():
+            shown = f"plots/{file}"
+            if shown not in plots and shown not in missing and (name != "ee_outage" or plan.vehicles is None):
+                missing.append(shown)
+        summary = {
+            "fleet": fleet,
+            "agents": agents,
+            "run": {
+                "uavs": plan.uavs, "duration_s": plan.duration_s, "dt_s": plan.dt_s, "steps": plan.target_steps,
+                "speedup": plan.speedup if plan.vehicles is None else None,
+                "lockstep": plan.lockstep if plan.vehicles is None else None,
+                "bus": redact_url(self.bus_url) + (" (private mosquitto)" if self.broker else ""),
+                "bus_key": str(plan.bus_key) if plan.bus_key else None,
+                "signing_key": str(plan.signing_key) if plan.signing_key else None,
+                "policy": str(plan.policy), "seed": plan.seed if plan.vehicles is None else None,
+                "vehicles": self.addresses, "base_port": plan.base_port,
+                "started": started, "wall_s": round(wall_s, 3), "outcome": outcome, "failure": failure,
+                "exit_codes": {c.name: c.exit_code for c in self.children},
+                "processes": [{"name": c.name, "pid": c.pid, "exit_code": c.exit_code, "argv": c.shown_argv(),
+                               "log": str(c.log_path.relative_to(self.root))} for c in self.children],
+                "notes": plan.notes,
+            },
+            "record": ({"file": self.record_path.name, "rows": total_rows, "unreadable_lines": bad_rows}
+                       if plan.vehicles is None else None),
+            "plots": plots,
+            "missing": missing,
+        }
+        tmp = self.root / "summary.json.tmp"
+        tmp.write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+        tmp.replace(self.root / "summary.json")
+        return summary
+
+    def _report(self, summary: dict[str, Any]) -> None:
+        fleet, run = summary["fleet"], summary["run"]
+        decisions = ",".join(str(a["decisions"]) for a in summary["agents"])
+        missed = ",".join("-" if a.get("missed") is None else str(a["missed"]) for a in summary["agents"])
+        if fleet["steps"] is not None:
+            ee = "-" if fleet["ee_bpj"] is None else f"{fleet['ee_bpj'] / 1e6:.3f} Mbit/J"
+            outage = "-" if fleet["outage"] is None else f"{fleet['outage']:.1%}"
+            figures = f"{fleet['steps']} steps, EE {ee}, outage {outage}, energy {fleet['energy_j'] / 1e3:.1f} kJ"
+        else:
+            figures = "no simulator record"
+        print(f"uav-fleet: {run['outcome']} after {run['wall_s']:.0f} s: {figures}; decisions {decisions}; "
+              f"missed {missed}", flush=True)
+        print(f"uav-fleet: run folder {self.root}", flush=True)
+
+
+class _Interrupted(Exception):
+    """SIGINT or SIGTERM arrived: stop the fleet."""
+
+
+class _StderrHandler(logging.StreamHandler):
+    """Writes to whatever ``sys.stderr`` is now, so that rich's live table can print log lines above itself."""
+
+    @property
+    def stream(self):  # type: ignore[override]
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value) -> None:
+        pass
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    handler = _StderrHandler()
+    handler.setFormatter(logging.Formatter("%(name)s: %(message)s"))
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, handlers=[handler])
+    try:
+        plan = make_plan(args)
+    except OptionError as exc:
+        print(f"uav-fleet up: error: {exc}", file=sys.stderr)
+        return 2
+    for note in plan.notes:
+        log.warning("%s", note)
+    return FleetRun(plan, verbose=args.verbose).run()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

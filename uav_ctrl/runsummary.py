@@ -1,0 +1,69 @@
+"""What a fleet run achieved, from the simulator's record and the agents' own summaries (``summary.json``).
+
+Fleet figures follow the training environment's episode metrics: the record's step 0 is the release (the world as
+the agents found it), so the episode is the rows with step >= 1; energy efficiency is total bits over total
+propulsion joules of those rows (not a mean of per-step ratios) and outage the mean of the per-step outage.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+__all__ = ["FLEET_FIGURES", "episode_rows", "fleet_figures", "decision_rows", "agent_entry"]
+
+FLEET_FIGURES = ("ee_bpj", "outage", "energy_j", "steps", "bits")
+
+
+def episode_rows(rows: Iterable[dict[str, Any]], max_step: int | None = None) -> list[dict[str, Any]]:
+    """Record rows from the release (step 0) up to ``max_step``, in step order; rows without a step are skipped."""
+    kept = [r for r in rows if isinstance(r.get("step"), int) and r["step"] >= 0
+            and (max_step is None or r["step"] <= max_step)]
+    return sorted(kept, key=lambda r: r["step"])
+
+
+def fleet_figures(rows: Sequence[dict[str, Any]], max_step: int | None = None) -> dict[str, Any]:
+    """``{ee_bpj, outage, energy_j, steps, bits}`` over the rows with 1 <= step <= max_step.
+
+    ``ee_bpj`` and ``outage`` are ``None`` when there is no such row (or no energy spent), rather than a made-up 0.
+    """
+    steps = [r for r in episode_rows(rows, max_step) if r["step"] >= 1]
+    bits = float(sum(r["bits"] for r in steps))
+    energy_j = float(sum(r["energy_j"] for r in steps))
+    return {
+        "ee_bpj": bits / energy_j if energy_j > 0 else None,
+        "outage": sum(r["outage"] for r in steps) / len(steps) if steps else None,
+        "energy_j": energy_j,
+        "steps": len(steps),
+        "bits": bits,
+    }
+
+
+def decision_rows(logs: Sequence[Sequence[dict[str, Any]]]) -> list[dict[str, Any]]:
+    """Record-like rows (positions only) from the agents' decision logs, the k-th decision of each agent in row k.
+
+    For vehicles that are already running there is no simulator record; the agents' own view still draws the
+    trajectories.
+    """
+    decisions = [[d for d in lines if d.get("type") == "decision" and isinstance(d.get("pos_m"), list)
+                  and len(d["pos_m"]) == 3] for lines in logs]
+    rows = []
+    for k in range(max((len(d) for d in decisions), default=0)):
+        vehicles = [{"sysid": d[k].get("sysid", j + 1), "x_m": d[k]["pos_m"][0], "y_m": d[k]["pos_m"][1],
+                     "h_m": d[k]["pos_m"][2]} for j, d in enumerate(decisions) if k < len(d)]
+        rows.append({"step": k, "vehicles": vehicles})
+    return rows
+
+
+def agent_entry(index: int, sysid: int | None, summary: dict[str, Any] | None, decision_lines: int,
+                exit_code: int | None, files: dict[str, str]) -> dict[str, Any]:
+    """One agent's line in ``summary.json``: its own summary when it wrote one, else what its decision log shows."""
+    entry: dict[str, Any] = {"agent_index": index, "sysid": sysid, "decisions": decision_lines, "missed": None}
+    if summary is not None:
+        entry.update(summary)
+    entry["decision_log_lines"] = decision_lines
+    entry["exit_code"] = exit_code
+    entry["files"] = files
+    if summary is None:
+        entry["missing"] = ["agent summary (the agent did not write it)"]
+    return entry
