@@ -269,7 +269,7 @@ def test_the_agents_numpy_network_gives_the_torch_networks_actions(tmp_path):
     for j in range(4):
         agent = load_agent_policy(path, j)
         q = np.stack([agent.q_values(o) for o in obs[:, j]])
-        assert q == pytest.approx(q_torch[j], abs=1e-5)
+        assert q == pytest.approx(q_torch[j], abs=1e-4)  # float32, another summation order
         assert np.array_equal(q.argmax(-1), q_torch[j].argmax(-1))
     json.loads(path.with_suffix(".json").read_text())
 

@@ -8,6 +8,7 @@ step length and the physics rate. Numpy only: no torch, no simulator.
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
 from dataclasses import dataclass
@@ -52,9 +53,20 @@ class AgentPolicy:
     def physics_rate_hz(self) -> float:
         return float(self.scenario["kinematics"]["physics_rate_hz"])
 
+    @functools.cached_property
+    def _layers(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """This agent's weights as contiguous 2-D arrays: the per-decision path is three small matmuls."""
+        return [(np.ascontiguousarray(w[0]), np.ascontiguousarray(b[0])) for w, b in self.network.layers]
+
     def q_values(self, obs: np.ndarray) -> np.ndarray:
-        """``Q [7]`` of this agent's network for one observation ``[5]``."""
-        return self.network.q_values(np.asarray(obs, dtype=np.float32).reshape(1, 1, -1))[0, 0]
+        """``Q [7]`` of this agent's network for one observation ``[5]`` (the same numbers as NumpyPolicy's)."""
+        x = np.asarray(obs, dtype=np.float32)
+        last = len(self._layers) - 1
+        for i, (w, b) in enumerate(self._layers):
+            x = x @ w + b
+            if i < last:
+                np.maximum(x, 0.0, out=x)
+        return x
 
     def describe(self) -> str:
         return f"{self.path.name} (agent {self.agent_index} of {self.n_agents})"
