@@ -26,7 +26,8 @@ from sim_bridge.world import load_scenario  # noqa: E402
 def achieved_speedup(n: int, vehicle_s: float) -> tuple[float, int]:
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sink.bind(("127.0.0.1", 0))  # never read: the kernel drops what overflows, the sender pays every send
-    scenario = load_scenario(overrides={"uav.count": n})
+    # World steps from boot (nobody flies here to start the episode): their cost belongs in the figure.
+    scenario = load_scenario(overrides={"uav.count": n, "vehicle.episode_start": "boot"})
     fleet = SimFleet(scenario, base_port=31000, port_stride=1, speedup=1e9, outs=[sink.getsockname()])
 
     async def run() -> tuple[float, int]:

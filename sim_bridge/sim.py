@@ -77,10 +77,11 @@ async def _serve(fleet: SimFleet, duration: float | None) -> None:
     finally:
         counters = fleet.counters()
         await fleet.close()
-        log.info("stopped at t=%.1f s (%d steps); datagrams %d, accepted %d, malformed %d, unknown %d, other system "
-                 "%d, refused signature %d", fleet.vehicle_s, fleet.steps, counters["datagrams"],
-                 counters["accepted"], counters["malformed"], counters["unknown"], counters["other_system"],
-                 counters["refused_signature"])
+        episode = f"{fleet.steps} steps" if fleet.started else "episode not started: the fleet never deployed"
+        log.info("stopped at t=%.1f s (%s); targets on time %d, late %d; datagrams %d, accepted %d, malformed %d, "
+                 "unknown %d, other system %d, refused signature %d", fleet.vehicle_s, episode, fleet.targets_on_time,
+                 fleet.targets_late, counters["datagrams"], counters["accepted"], counters["malformed"],
+                 counters["unknown"], counters["other_system"], counters["refused_signature"])
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -249,10 +249,12 @@ def test_lockstep_advances_one_world_step_per_round_of_targets_and_records_it(tm
     finally:
         sim.close()
     rows = [json.loads(line) for line in record.read_text().splitlines()]
-    assert len(rows) >= 30
+    assert len(rows) >= 30 and rows[0]["step"] == 0  # the episode started when the vehicle was deployed
     last = rows[-1]
-    assert set(last) >= {"t_s", "ee_bpj", "outage", "energy_j", "vehicles"}
-    assert set(last["vehicles"][0]) >= {"sysid", "x_m", "y_m", "h_m", "mode", "served", "power_w", "energy_j"}
+    assert set(last) >= {"t_s", "step", "ee_bpj", "outage", "bits", "energy_j", "users", "vehicles"}
+    assert len(last["users"]["x_m"]) == len(last["users"]["y_m"]) == 400
+    assert set(last["vehicles"][0]) >= {"sysid", "x_m", "y_m", "h_m", "mode", "served", "power_w", "energy_j",
+                                        "target_late"}
     assert last["vehicles"][0]["mode"] == "GUIDED" and last["vehicles"][0]["h_m"] == pytest.approx(210.0)
     assert last["vehicles"][0]["energy_j"] == pytest.approx(168.49, rel=1e-3)  # hovering for the whole step
 

@@ -116,6 +116,8 @@ class SimCopter:
     taking_off: bool = False
     pending_target_m: np.ndarray | None = None
     last_controller_s: float = -math.inf
+    targets_accepted: int = 0  # position targets taken since boot (the fleet's lockstep clock watches it)
+    target_since_takeoff: bool = False  # a controller has taken over since the last take-off (episode start)
     events: list[tuple[int, str]] = field(default_factory=list)  # STATUSTEXT to send: (severity, text)
     streams: dict[str, Stream] = field(init=False)
     params: dict[str, Param] = field(init=False)
@@ -203,6 +205,7 @@ class SimCopter:
         alt = float(min(max(alt_m, 1.0), self.bounds_hi_m[2]))
         self.airborne = True
         self.taking_off = True
+        self.target_since_takeoff = False
         self.target_m = np.array([self.pos_m[0], self.pos_m[1], alt])
         self.vertical_limit_mps = self.scenario.kinematics.takeoff_climb_rate_mps
         self.say(f"Takeoff to {alt:.0f} m")
@@ -218,6 +221,8 @@ class SimCopter:
         if not np.array_equal(clamped, target_m):
             self.say("Target clamped to bounds", mavlink.MAV_SEVERITY_WARNING)
         self.last_controller_s = now_s
+        self.targets_accepted += 1
+        self.target_since_takeoff = True
         if self.taking_off:  # as ArduPilot: the take-off completes first, then the vehicle goes to the target
             self.pending_target_m = clamped
             return True, ""
@@ -479,7 +484,7 @@ class SimCopter:
         return self._encode(name, mav, now_s)
 
     def _encode(self, name: str, mav: mavlink.MAVLink, now_s: float) -> Any:
-        t_ms = int(now_s * 1000) & 0xFFFFFFFF
+        t_ms = int(round(now_s * 1000)) & 0xFFFFFFFF  # round: a step's messages carry its time exactly
         x, y, h = (float(v) for v in self.pos_m)
         vx, vy, vh = (float(v) for v in self.vel_mps)
         ground_speed = math.hypot(vx, vy)

@@ -1,13 +1,21 @@
 """The simulated fleet: the world, N vehicles on UDP, one clock, and the per-step record.
 
-Clocks. ``realtime``: vehicle time runs ``speedup`` times faster than the wall clock (``time_boot_ms`` too),
-ticking the physics at ``kinematics.physics_rate_hz`` of vehicle time. ``lockstep``: the world advances one step of
-``episode.dt_s`` as soon as every vehicle that has a controller has received a position target since the last step
-(or ``vehicle.lockstep_timeout_s`` of wall time has passed), for fast and deterministic runs through the real
-MAVLink path; until some vehicle has a controller it runs like ``realtime``.
+Episode. With ``vehicle.episode_start: deployed`` the world is held (no user moves, no step, no SERVED, no record)
+until the fleet stands where the training environment starts it (:mod:`.episode`); that tick is step 0: the radio
+is evaluated with the vehicles where they are, SERVED and a record row follow. From then on a world step comes
+every ``episode.dt_s`` of vehicle time counted from that tick: the mobile users move, the radio is evaluated with
+the airborne vehicles, each vehicle sends its served users as NAMED_VALUE_INT ``SERVED`` (``time_boot_ms`` = the
+step's time) and the record gets one JSON line. With ``boot`` the steps run from boot (the first at ``dt_s``).
 
-Every ``dt_s`` of vehicle time the mobile users move and the radio is evaluated with the airborne vehicles; each
-vehicle then sends its served users as NAMED_VALUE_INT ``SERVED``, and the record gets one JSON line.
+Order within a physics tick: physics of every vehicle, then each vehicle's telemetry of that tick, then (at a
+step) SERVED, which closes the step: an agent that integrates SYS_STATUS voltage x current over the ticks up to
+SERVED gets the step's energy.
+
+Clocks. ``realtime``: vehicle time runs ``speedup`` times faster than the wall clock (``time_boot_ms`` too),
+ticking the physics at ``kinematics.physics_rate_hz`` of vehicle time. ``lockstep``: after the episode starts,
+each world step waits until every controlled vehicle (GUIDED, armed, airborne, with a controller) has accepted a
+position target since the last SERVED (or ``vehicle.lockstep_timeout_s`` of wall time has passed), for fast and
+deterministic runs through the real MAVLink path; before that (take-off) it runs like ``realtime``.
 
 Port layout: vehicle ``i`` (0-based) listens on ``base_port + i * port_stride`` on ``host``, with system id
 ``sysids[i]`` and component 1. Ports and system ids are checked for collisions before anything binds.
@@ -16,19 +24,19 @@ Port layout: vehicle ``i`` (0-based) listens on ``base_port + i * port_stride`` 
 from __future__ import annotations
 
 import asyncio
-import json
 import logging
 import time
 from collections import Counter
 from pathlib import Path
-from typing import Any, TextIO
 
 import numpy as np
 
 from sim_bridge.world import Scenario, StepMetrics, World
 
 from .copter import MESSAGE_IDS, CopterMode, SimCopter
+from .episode import EpisodeStart, Release
 from .link import VehicleLink
+from .record import StepRecord, step_row
 
 __all__ = ["FleetError", "SimFleet", "plan_ports"]
 
@@ -78,6 +86,7 @@ class SimFleet:
         self.ports = plan_ports(n, base_port, port_stride, self.sysids, self.outs, host)
         self.host, self.speedup, self.lockstep = host, speedup, lockstep
         self.signing_key = signing_key
+        # The same construction as policies.env.BatchedFleetEnv(scenario, 1, seed): same users, same start x, y.
         self.world = World(scenario, n_worlds=1, seed=seed)
         self.world.transmitting[:] = False
         k = self.world.kinematics
@@ -85,17 +94,28 @@ class SimFleet:
                         for i, sysid in enumerate(self.sysids)]
         self.world.uav_pos_m[0] = np.stack([c.pos_m for c in self.copters])
         self.links: list[VehicleLink] = []
-        self.vehicle_s = 0.0
-        self.tick_s = 1.0 / scenario.kinematics.physics_rate_hz
-        self.ticks_per_step = max(1, int(round(scenario.episode.dt_s / self.tick_s)))
+        self.ticks = 0
+        self.vehicle_s = 0.0  # ticks * tick_s, never a running sum, so a step's time is exact
+        self.ticks_per_step = max(1, int(round(scenario.episode.dt_s / (1.0 / scenario.kinematics.physics_rate_hz))))
         self.tick_s = scenario.episode.dt_s / self.ticks_per_step
+        self.episode = EpisodeStart(scenario)
+        self._release_tick = 0  # the tick of step 0 (boot: the clock's start)
+        self._tick_energy_j = np.zeros((self.ticks_per_step, n))  # the last dt_s of ticks, for step 0's energy
         self.steps = 0
         self.overruns = 0
-        self.record_path = Path(record) if record else None
-        self._record: TextIO | None = None
-        self._fresh: set[int] = set()
+        self.targets_on_time = 0
+        self.targets_late = 0
+        self._fresh: set[int] = set()  # vehicles that accepted a target since the last SERVED
+        self._step_controlled: set[int] = set()  # controlled when the step's first tick ran ...
+        self._step_on_time: set[int] = set()  # ... and which of them had their target by then
         self._fresh_event = asyncio.Event()
         self._stop = asyncio.Event()
+        self._record: StepRecord | None = None
+        if record is not None:
+            try:
+                self._record = StepRecord(record)
+            except OSError as exc:
+                raise FleetError(f"cannot write the record to {record}: {exc.strerror or exc}") from exc
 
     # -- lifecycle -------------------------------------------------------------------------------------------
     async def start(self) -> list[str]:
@@ -111,9 +131,6 @@ class SimFleet:
                 raise FleetError(f"cannot listen on udp:{self.host}:{port} for vehicle {copter.sysid}: "
                                  f"{exc.strerror}") from exc
             self.links.append(link)
-        if self.record_path is not None:
-            self.record_path.parent.mkdir(parents=True, exist_ok=True)
-            self._record = self.record_path.open("w")
         return [f"vehicle {c.sysid} udp:{self.host}:{p}" for c, p in zip(self.copters, self.ports, strict=True)]
 
     def stop(self) -> None:
@@ -135,6 +152,11 @@ class SimFleet:
             total.update(link.counters)
         return total
 
+    @property
+    def started(self) -> bool:
+        """Whether the episode has started (always, with ``episode_start: boot``)."""
+        return self.episode.released
+
     # -- clock -----------------------------------------------------------------------------------------------
     async def run(self, duration_s: float | None = None) -> None:
         """Run until :meth:`stop` or ``duration_s`` of vehicle time."""
@@ -143,9 +165,12 @@ class SimFleet:
         else:
             await self._run_realtime(duration_s)
 
+    def _running(self, duration_s: float | None) -> bool:
+        return not self._stop.is_set() and (duration_s is None or self.vehicle_s < duration_s - 1e-9)
+
     async def _run_realtime(self, duration_s: float | None) -> None:
         start_wall = time.monotonic() - self.vehicle_s / self.speedup
-        while not self._stop.is_set() and (duration_s is None or self.vehicle_s < duration_s - 1e-9):
+        while self._running(duration_s):
             self._tick()
             await self._keep_pace(start_wall)
 
@@ -161,21 +186,18 @@ class SimFleet:
     async def _run_lockstep(self, duration_s: float | None) -> None:
         """Per world step: wait for a target from every controlled vehicle (or the timeout), then run the step.
 
-        While no vehicle has a controller (booting, a ground station alone), the clock runs in real time times
-        ``speedup``, so that vehicles can be armed and watched before an agent takes over.
+        Until the episode starts, or while no vehicle is controlled (a ground station alone), the clock runs in
+        real time times ``speedup``, so that vehicles can take off and be watched before agents take over.
         """
         timeout = self.scenario.vehicle.lockstep_timeout_s
-        tick = 0
         start_wall = time.monotonic() - self.vehicle_s / self.speedup
-        while not self._stop.is_set() and (duration_s is None or self.vehicle_s < duration_s - 1e-9):
-            controlled = {c.index for c in self.copters
-                          if c.armed and c.airborne and np.isfinite(c.last_controller_s)}
-            if not controlled:
+        while self._running(duration_s):
+            controlled = self._controlled()
+            if not (self.started and controlled):
                 self._tick()
-                tick += 1
                 await self._keep_pace(start_wall)
                 continue
-            if tick % self.ticks_per_step == 0:
+            if self._first_tick_of_step():
                 deadline = time.monotonic() + timeout
                 while controlled - self._fresh and not self._stop.is_set():
                     remaining = deadline - time.monotonic()
@@ -186,57 +208,79 @@ class SimFleet:
                         await asyncio.wait_for(self._fresh_event.wait(), remaining)
                     except TimeoutError:
                         break
-                self._fresh.clear()
             self._tick()
-            tick += 1
             await asyncio.sleep(0)
             start_wall = time.monotonic() - self.vehicle_s / self.speedup  # real-time pacing resumes from here
+
+    def _controlled(self) -> set[int]:
+        return {c.index for c in self.copters
+                if c.mode == CopterMode.GUIDED and c.armed and c.airborne and np.isfinite(c.last_controller_s)}
 
     def _control_received(self, copter: SimCopter) -> None:
         self._fresh.add(copter.index)
         self._fresh_event.set()
 
+    def _first_tick_of_step(self) -> bool:
+        """Whether the next tick is the first of a world step (the last one ran a step, or the episode starts)."""
+        return self.started and (self.ticks - self._release_tick) % self.ticks_per_step == 0
+
     def _tick(self) -> None:
-        self.vehicle_s += self.tick_s
-        now = self.vehicle_s
-        for copter in self.copters:
+        if self._first_tick_of_step():
+            self._step_controlled = self._controlled()
+            self._step_on_time = self._step_controlled & self._fresh
+        self.ticks += 1
+        self.vehicle_s = now = self.ticks * self.tick_s
+        energy = self._tick_energy_j[self.ticks % self.ticks_per_step]
+        for i, copter in enumerate(self.copters):
             copter.physics(self.tick_s, now)
-        if round(self.vehicle_s / self.tick_s) % self.ticks_per_step == 0:
-            self._world_step()
+            energy[i] = copter.power_w * self.tick_s
         for copter, link in zip(self.copters, self.links, strict=True):
             link.broadcast(copter.telemetry(link.mav, now))
+        if not self.started:
+            release = self.episode.check(self.copters, now)
+            if release is not None:
+                self._start_episode(release)
+        elif (self.ticks - self._release_tick) % self.ticks_per_step == 0:
+            self._world_step()
 
-    def _world_step(self) -> None:
+    # -- world -----------------------------------------------------------------------------------------------
+    def _start_episode(self, release: Release) -> None:
+        """Step 0: the radio with the vehicles where they are, users unmoved; its energy is the last ``dt_s``."""
+        self._release_tick = self.ticks
+        names = [str(self.copters[i].sysid) for i in release.deployed]
+        if release.timed_out:
+            missing = [str(c.sysid) for c in self.copters if c.index not in release.deployed]
+            log.warning("episode start at t=%.1f s, %g s after the first vehicle was deployed: vehicle %s not "
+                        "deployed; starting with %s", release.t_s, self.episode.timeout_s, ", ".join(missing),
+                        ", ".join(names))
+        else:
+            log.info("episode start at t=%.1f s: all %d vehicles deployed and controlled", release.t_s, len(names))
+        self._world_step(self._tick_energy_j.sum(axis=0))
+
+    def _world_step(self, start_energy_j: np.ndarray | None = None) -> None:
         w = self.world
-        energy = np.array([c.energy_step_j for c in self.copters])
+        starting = start_energy_j is not None
+        energy = start_energy_j if starting else np.array([c.energy_step_j for c in self.copters])
         w.uav_pos_m[0] = np.stack([c.pos_m for c in self.copters])
         w.transmitting[0] = [c.airborne for c in self.copters]
         w.alive[0] = [c.battery_j > 0 for c in self.copters]
         w.uav_energy_j[0] = energy
         w.battery_j[0] = [c.battery_j for c in self.copters]
-        link = w.move_users()
-        self.steps += 1
+        if starting:
+            link = w.refresh_link()
+            late = [False] * len(self.copters)
+        else:
+            link = w.move_users()
+            self.steps += 1
+            late = [c.index in self._step_controlled and c.index not in self._step_on_time for c in self.copters]
+            self.targets_late += sum(late)
+            self.targets_on_time += len(self._step_on_time)
         metrics = StepMetrics.compute(link.rate_bps, energy[None], link.served_count, w.dt_s)
+        self._fresh.clear()  # only targets sent in reply to this SERVED count for the next step
         for copter, served, vlink in zip(self.copters, link.served_count[0], self.links, strict=True):
             copter.served_users = int(served)
             copter.energy_step_j = 0.0
             vlink.broadcast([copter.one_message(MSG_NAMED_VALUE_INT, vlink.mav, self.vehicle_s)])
         if self._record is not None:
-            self._record.write(json.dumps(self._record_row(metrics, energy)) + "\n")
-
-    def _record_row(self, metrics: StepMetrics, energy: np.ndarray) -> dict[str, Any]:
-        return {
-            "t_s": round(self.vehicle_s, 6),
-            "step": self.steps,
-            "ee_bpj": float(metrics.ee_bpj[0]),
-            "outage": float(metrics.outage[0]),
-            "bits": float(metrics.bits[0]),
-            "energy_j": float(metrics.energy_j[0]),
-            "vehicles": [
-                {"sysid": c.sysid, "x_m": round(float(c.pos_m[0]), 3), "y_m": round(float(c.pos_m[1]), 3),
-                 "h_m": round(float(c.pos_m[2]), 3), "mode": CopterMode.NAMES.get(c.mode, str(c.mode)),
-                 "armed": c.armed, "served": c.served_users, "power_w": round(c.power_w, 3),
-                 "energy_j": round(float(e), 3), "battery_j": round(c.battery_j, 1)}
-                for c, e in zip(self.copters, energy, strict=True)
-            ],
-        }
+            self._record.write(step_row(self.vehicle_s, self.steps, metrics, self.copters, energy, late,
+                                        w.user_xy_m[0].T))

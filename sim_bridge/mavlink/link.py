@@ -124,9 +124,10 @@ class VehicleLink(asyncio.DatagramProtocol):
                 peer.controller = True
             if peer.controller:
                 self.copter.last_controller_s = now
+            accepted_before = self.copter.targets_accepted
             replies = self.copter.handle(msg, self.mav, now)
-            if kind in CONTROL_MESSAGES and self.on_control is not None:
-                self.on_control(self.copter)
+            if self.copter.targets_accepted != accepted_before and self.on_control is not None:
+                self.on_control(self.copter)  # only a target the vehicle took counts for the lockstep clock
             for reply in replies:
                 self.send(reply, [addr])
 

@@ -148,6 +148,9 @@ class Vehicle:
     rtl_altitude_m: float = _num(0)
     peer_timeout_s: float = _num(0, lo_open=True)
     lockstep_timeout_s: float = _num(0, lo_open=True)
+    episode_start: str = _choice("deployed", "boot")
+    start_tolerance_m: float = _num(0)
+    episode_start_timeout_s: float = _num(0, lo_open=True)
 
 
 @dataclass(frozen=True)
