@@ -93,9 +93,6 @@ vehicle:                        # the built-in MAVLink vehicles (uav-sim), behav
   rtl_altitude_m: 210.0         # m, minimum altitude of the flight home; ours (the lowest allowed altitude)
   peer_timeout_s: 5.0           # s of wall time after which a silent client no longer gets telemetry; ours (as ArduPilot SITL)
   lockstep_timeout_s: 1.0       # s of wall time a lockstep step waits for every controller's target; ours
-  episode_start: deployed       # deployed: hold the world (users, steps) until the fleet is at its start positions
-                                # and controlled, as the training environment starts; boot: run it from boot; ours
-  start_tolerance_m: 1.0        # m, distance from the start position (home x, y at uav.initial_altitude_m) that
-                                # counts as deployed; ours (1e-3 of the 900 m span the observation is scaled by)
-  episode_start_timeout_s: 120.0  # s of vehicle time after the first vehicle is deployed before the episode starts
-                                # with whoever is deployed; ours (a 210 m take-off at 5 m/s takes 42 s)
+  episode_start: deployed       # deployed: world held until the fleet stands where training starts; or boot; ours
+  start_tolerance_m: 1.0        # m, from home x, y at uav.initial_altitude_m, that counts as deployed; ours
+  episode_start_timeout_s: 120.0  # s, vehicle time from the first vehicle deployed to a start without the rest; ours
