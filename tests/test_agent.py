@@ -97,7 +97,10 @@ def test_a_fleet_over_mqtt_with_a_real_mosquitto_decides_every_step(tmp_path, ch
             _stop_all(agents, sim)
 
 
-def test_the_agents_reconnect_and_fly_on_when_uav_sim_is_killed_and_restarted(tmp_path, checkpoint):
+@pytest.mark.parametrize("down_s, seen_as", [(4.0, "telemetry silent"), (0.3, "clock went back")])
+def test_the_agents_reconnect_and_fly_on_when_uav_sim_is_killed_and_restarted(tmp_path, checkpoint, down_s,
+                                                                              seen_as):
+    """Down longer than the 3 s watchdog: reconnect; back at once: the vehicle clock went back, a reboot."""
     sim = Sim("--speedup", SPEEDUP, n=2)
     agents = _fleet(tmp_path, sim, checkpoint, "--bus", random_bus(), n=2)
     try:
@@ -105,16 +108,65 @@ def test_the_agents_reconnect_and_fly_on_when_uav_sim_is_killed_and_restarted(tm
         sim.proc.kill()
         sim.close()
         before = [len(a.decisions()) for a in agents]
-        time.sleep(4)  # longer than the agents' 3 s telemetry watchdog
+        time.sleep(down_s)
         sim = Sim("--speedup", SPEEDUP, n=2, base_port=sim.base)
         wait_until(lambda: all(len(a.decisions()) >= b + 10 for a, b in zip(agents, before, strict=True)), 90,
                    "decisions after the restart", procs=agents)
         for a in agents:
-            s = a.summary()
-            assert s["reconnects"] >= 1 and s["startups"] >= 2
-            assert "telemetry silent" in a.stderr()
+            assert a.summary()["startups"] >= 2
+            assert seen_as in a.stderr()
     finally:
         _stop_all(agents, sim)
+
+
+def test_non_finite_q_values_mean_hover(tmp_path):
+    huge = write_checkpoint(tmp_path / "huge.safetensors", load_scenario(), 1, scale=1e30)  # finite weights
+    sim = Sim("--speedup", SPEEDUP, n=1)
+    agent = AgentProc(tmp_path, sim.ports[1], huge, "--bus", random_bus(), sysid=1)
+    try:
+        wait_until(lambda: len(agent.decisions()) >= 5, 90, "decisions", procs=[agent])
+    finally:
+        _stop_all([agent], sim)
+    rows = agent.decisions()
+    assert all(r["action_name"] == "hover" and r["target_m"] == pytest.approx(r["pos_m"], abs=2e-3) for r in rows)
+    assert not all(np.isfinite(r["q"]).all() for r in rows)
+    assert agent.summary()["hover_fallbacks"] == len(rows)
+
+
+def test_a_signed_link_flies_with_the_key_and_a_wrong_key_is_refused(tmp_path, checkpoint):
+    key, wrong = tmp_path / "fleet.key", tmp_path / "wrong.key"
+    key.write_text("a5" * 32)
+    wrong.write_bytes(bytes(range(32)))
+    sim = Sim("--speedup", SPEEDUP, "--signing-key", str(key), n=2)
+    good = AgentProc(tmp_path, sim.ports[1], checkpoint, "--bus", random_bus(), "--signing-key", str(key), sysid=1)
+    bad = AgentProc(tmp_path, sim.ports[2], checkpoint, "--bus", random_bus(), "--signing-key", str(wrong), sysid=2)
+    try:
+        wait_until(lambda: len(good.decisions()) >= 3, 90, "signed decisions", procs=[good, bad])
+        assert bad.decisions() == [] and "no heartbeat" in bad.stderr()  # every vehicle frame refused
+    finally:
+        codes = _stop_all([good, bad])
+        err = sim.close()
+    assert codes == [0, 0] and "refused signature" in err
+
+
+def test_with_an_origin_the_position_comes_from_the_global_position(tmp_path, checkpoint):
+    s = load_scenario()
+    record = tmp_path / "record.jsonl"
+    sim = Sim("--speedup", SPEEDUP, "--record", str(record), n=1)
+    agent = AgentProc(tmp_path, sim.ports[1], checkpoint, "--bus", random_bus(), "--origin",
+                      f"{s.vehicle.home_lat_deg},{s.vehicle.home_lon_deg}", sysid=1)
+    try:
+        wait_until(lambda: len(agent.decisions()) >= 5, 90, "decisions", procs=[agent])
+    finally:
+        _stop_all([agent], sim)
+    truth = {round(row["t_s"], 3): row["vehicles"][0] for row in map(json.loads, record.read_text().splitlines())}
+    compared = 0
+    for d in agent.decisions():
+        v = truth.get(round(d["t_s"], 3))
+        if v is not None:
+            assert d["pos_m"] == pytest.approx([v["x_m"], v["y_m"], v["h_m"]], abs=0.05)  # the same place
+            compared += 1
+    assert compared >= 5
 
 
 def test_a_killed_agent_leaves_its_vehicle_to_the_controller_failsafe(tmp_path, checkpoint):
