@@ -23,6 +23,7 @@ import os
 import signal
 import sys
 import time
+from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -44,7 +45,8 @@ SETTLE_MAX_S = 2.0              # wall s at most between the agents' exit and th
 BROKER_START_TIMEOUT_S = 10.0   # wall s for mosquitto to listen
 DEPLOY_TIMEOUT_VEHICLE_S = 600.0  # vehicle s from start to the release: heartbeats, arming, a 42 s take-off, the hold
 STALL_STEPS = 30                # world steps' worth of time without a new one before the run is declared stuck
-REFRESH_S = 0.25                # wall s between status refreshes
+POLL_S = 0.05                   # wall s between reads of the run's files (stop close to the last step in lockstep)
+REFRESH_S = 0.25                # wall s between status table refreshes
 PLAIN_EVERY_S = 5.0             # wall s between plain status lines when stdout is not a terminal
 SUMMARY_EVERY_S = 1.0           # wall s between reads of the agents' own summaries
 
@@ -112,9 +114,9 @@ class FleetRun:
         except _Interrupted:
             outcome = "interrupted"
         finally:
-            if any(c.running for c in self.children):
-                log.info("stopping: agents (SIGTERM, they leave their vehicles in BRAKE), then the vehicles, then the "
-                         "broker")
+            running = [c.name for c in self.children if c.running]
+            if running:
+                log.info("stopping %s (agents first: they leave their vehicles in BRAKE)", ", ".join(running[::-1]))
             stop_in_order([self.agents], STOP_TIMEOUT_S)
             if self.sim is not None and self.sim.running and self.agents:
                 # Two more world steps, so that the record ends with the vehicles as the agents left them.
@@ -228,10 +230,10 @@ class FleetRun:
 
             live = Live(status.table(), auto_refresh=False, redirect_stderr=True, redirect_stdout=False)
             live.start()
-        t_start = last_plain = last_summaries = last_progress = time.monotonic()
-        deploy_deadline = t_start + DEPLOY_TIMEOUT_VEHICLE_S / plan.speedup + SIM_START_TIMEOUT_S
-        stall_s = max(SIM_START_TIMEOUT_S, STALL_STEPS * plan.dt_s / plan.speedup)
-        progress = -1
+        now = time.monotonic()
+        watchdog = _Watchdog(deploy_deadline=now + DEPLOY_TIMEOUT_VEHICLE_S / plan.speedup + SIM_START_TIMEOUT_S,
+                             stall_s=max(SIM_START_TIMEOUT_S, STALL_STEPS * plan.dt_s / plan.speedup), t0=now)
+        last_plain = last_render = last_summaries = now
         try:
             while True:
                 self._check_signal()
@@ -246,6 +248,7 @@ class FleetRun:
                         summary = _read_json(self.agent_summary(j))
                         if summary is not None:
                             status.set_agent_summary(j, summary)
+                # Episode progress: world steps in the record, or without one the decisions every agent has made.
                 done = (status.step or 0) if record is not None else min(a.decisions for a in status.agents)
                 started = status.step is not None if record is not None else done > 0
                 if done >= plan.target_steps:
@@ -253,20 +256,16 @@ class FleetRun:
                 for child in self.children:
                     if not child.running:
                         raise RunFailure(self._death(child, "early") + "\nstopping the rest")
-                if done > progress:
-                    progress, last_progress = done, now
-                if not started and now > deploy_deadline:
-                    raise RunFailure(self._not_deployed(now - t_start))
-                if started and now - last_progress > stall_s:
-                    what = "world step" if record is not None else "decision by every agent"
-                    raise RunFailure(f"no new {what} for {now - last_progress:.0f} s (at step {done}); the agents' "
-                                     "last lines:\n    " + "\n    ".join(self._agent_tails()))
-                if live is not None:
+                problem = watchdog.check(done, started, now)
+                if problem is not None:
+                    raise RunFailure(f"{problem}; the agents' last lines:\n    " + "\n    ".join(self._agent_tails()))
+                if live is not None and now - last_render >= REFRESH_S:
+                    last_render = now
                     live.update(status.table(), refresh=True)
-                elif plan.status and now - last_plain >= PLAIN_EVERY_S:
+                elif live is None and plan.status and now - last_plain >= PLAIN_EVERY_S:
                     last_plain = now
                     print(f"uav-fleet: {status.line()}", flush=True)
-                time.sleep(REFRESH_S)
+                time.sleep(POLL_S)
         finally:
             if live is not None:
                 live.update(status.table(), refresh=True)
@@ -276,11 +275,6 @@ class FleetRun:
 
     def _agent_tails(self) -> list[str]:
         return [f"{a.name}: {line}" for a in self.agents for line in a.last_lines(2)]
-
-    def _not_deployed(self, waited_s: float) -> str:
-        what = "the simulator released no episode step" if self.plan.vehicles is None else "no agent decided"
-        return (f"{what} within {waited_s:.0f} s: the vehicles did not all deploy (armed, airborne, GUIDED at their "
-                "start and controlled); the agents' last lines:\n    " + "\n    ".join(self._agent_tails()))
 
     # -- the run folder ------------------------------------------------------------------------------------
     def _write_outputs(self, outcome: str, failure: str | None, started: str, wall_s: float) -> dict[str, Any]:
@@ -364,6 +358,27 @@ class FleetRun:
         print(f"uav-fleet: {run['outcome']} after {run['wall_s']:.0f} s: {figures}; decisions {decisions}; "
               f"missed {missed}", flush=True)
         print(f"uav-fleet: run folder {self.root}", flush=True)
+
+
+@dataclass
+class _Watchdog:
+    """A fleet that never starts its episode, or stops making steps, is stuck: say so rather than wait forever."""
+
+    deploy_deadline: float
+    stall_s: float
+    t0: float
+    progress: int = -1
+    last_progress: float = 0.0
+
+    def check(self, done: int, started: bool, now: float) -> str | None:
+        if done > self.progress:
+            self.progress, self.last_progress = done, now
+        if not started and now > self.deploy_deadline:
+            return (f"no episode step within {now - self.t0:.0f} s: the vehicles did not all deploy (armed, airborne, "
+                    "GUIDED at their start and controlled)")
+        if started and now - self.last_progress > self.stall_s:
+            return f"no new step for {now - self.last_progress:.0f} s (at step {done})"
+        return None
 
 
 class _Interrupted(Exception):

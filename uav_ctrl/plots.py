@@ -59,7 +59,7 @@ def _save(fig: Figure, path: Path) -> Path:
 
 def plot_top_view(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
     """Trajectories seen from above, with the users: static ones as dots, mobile ones' tracks faint."""
-    fig = Figure(figsize=(7, 6.5))
+    fig = Figure(figsize=(8.5, 6.5), layout="constrained")
     ax = fig.add_subplot()
     users = _users(rows)
     if users is not None:
@@ -80,21 +80,22 @@ def plot_top_view(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
     ax.set_ylabel("north x (m)")
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_title("UAV trajectories from above (o start, ^ end)")
-    ax.legend(loc="upper right", fontsize="small", framealpha=0.8)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")
     return _save(fig, Path(path))
 
 
 def plot_3d(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
     """Trajectories in 3-D: east, north and altitude."""
-    fig = Figure(figsize=(7, 6))
+    fig = Figure(figsize=(7, 6), layout="constrained")
     ax = fig.add_subplot(projection="3d")
     for sysid, track in _tracks(rows).items():
         line, = ax.plot(track[:, 1], track[:, 0], track[:, 2], lw=1.5, label=f"UAV {sysid}")
+        ax.scatter(track[0, 1], track[0, 0], track[0, 2], marker="o", s=20, color=line.get_color())
         ax.scatter(track[-1, 1], track[-1, 0], track[-1, 2], marker="^", s=30, color=line.get_color())
     ax.set_xlabel("east y (m)")
     ax.set_ylabel("north x (m)")
     ax.set_zlabel("altitude h (m)")
-    ax.set_title("UAV trajectories")
+    ax.set_title("UAV trajectories (o start, ^ end)")
     ax.legend(loc="upper left", fontsize="small")
     return _save(fig, Path(path))
 
@@ -108,7 +109,7 @@ def plot_ee_outage(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
     with np.errstate(divide="ignore", invalid="ignore"):
         ee_step = np.where(energy_j > 0, bits / energy_j, np.nan)
         ee_so_far = np.where(np.cumsum(energy_j) > 0, np.cumsum(bits) / np.cumsum(energy_j), np.nan)
-    fig = Figure(figsize=(8, 5.5))
+    fig = Figure(figsize=(8, 5.5), layout="constrained")
     ax_ee, ax_out = fig.subplots(2, 1, sharex=True)
     ax_ee.plot(step, ee_step / 1e6, lw=0.8, alpha=0.6, label="per step")
     ax_ee.plot(step, ee_so_far / 1e6, lw=1.8, label="so far (total bits / total J)")
