@@ -86,7 +86,6 @@ class FleetRun:
         self.bus_url = plan.bus
         self.addresses: list[str] = list(plan.vehicles or [])
         self.signal: int | None = None
-        self.status = None
 
     def decision_log(self, j: int) -> Path:
         return self.root / "agents" / f"agent-{j + 1}.jsonl"
@@ -221,7 +220,6 @@ class FleetRun:
         n = plan.uavs
         status = FleetStatus(n_agents=n, target_steps=plan.target_steps, dt_s=plan.dt_s,
                              sysids=list(range(1, n + 1)) if plan.vehicles is None else [])
-        self.status = status
         record = JsonlTail(self.record_path) if plan.vehicles is None else None
         tails = [JsonlTail(self.decision_log(j)) for j in range(n)]
         live = None
@@ -402,6 +400,7 @@ def main(argv: list[str] | None = None) -> int:
     handler = _StderrHandler()
     handler.setFormatter(logging.Formatter("%(name)s: %(message)s"))
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, handlers=[handler])
+    logging.getLogger("matplotlib").setLevel(logging.WARNING)  # its font-cache notes are not about the fleet
     try:
         plan = make_plan(args)
     except OptionError as exc:

@@ -67,22 +67,25 @@ def parser() -> argparse.ArgumentParser:
     up = sub.add_parser("up", help="start the vehicles (uav-sim) and one uav-agent per UAV, show the fleet, keep "
                         "the run folder", description="Fly a fleet: uav-sim and one uav-agent per UAV, a live "
                         "status table, and a run folder with the logs, summary.json and plots.")
-    up.add_argument("--uavs", type=int, help=f"fleet size [{DEFAULT_UAVS}, or the --policy's, or the number of "
-                    "--vehicles]")
+    up.add_argument("--uavs", type=int, metavar="N",
+                    help=f"fleet size [{DEFAULT_UAVS}, or the --policy's, or the number of --vehicles]")
     up.add_argument("--duration", type=float, default=DEFAULT_DURATION_S, metavar="SECONDS",
                     help=f"vehicle time of the episode from the release [{DEFAULT_DURATION_S:.0f}]")
-    up.add_argument("--speedup", type=float, help=f"vehicle time per wall second of uav-sim [{DEFAULT_SPEEDUP:g}]")
+    up.add_argument("--speedup", type=float, metavar="X",
+                    help=f"vehicle time per wall second of uav-sim [{DEFAULT_SPEEDUP:g}]")
     up.add_argument("--lockstep", action="store_true", default=None,
                     help="uav-sim advances a world step once every agent has sent its target")
-    up.add_argument("--bus", default="udp", help="neighbour bus: udp (multicast on loopback), udp://GROUP:PORT, "
-                    "mqtt (a private mosquitto), mqtt://[USER:PASS@]HOST:PORT [udp]")
+    up.add_argument("--bus", default="udp", metavar="URL",
+                    help="neighbour bus: udp (multicast on loopback), udp://GROUP:PORT, mqtt (a private mosquitto), "
+                    "mqtt://[USER:PASS@]HOST:PORT [udp]")
     up.add_argument("--bus-key", type=Path, metavar="FILE", help="sign neighbour messages (HMAC-SHA256) with this key")
     up.add_argument("--signing-key", type=Path, metavar="FILE", help="MAVLink 2 signing key of every link")
     up.add_argument("--policy", type=Path, metavar="FILE", help="checkpoint to fly [the shipped one for --uavs]")
-    up.add_argument("--seed", type=int, help="seed of the simulated world [0]")
+    up.add_argument("--seed", type=int, metavar="S", help="seed of the simulated world [0]")
     up.add_argument("--out", type=Path, metavar="DIR", help="run folder [runs/fleet-YYYYmmdd-HHMMSS]")
-    up.add_argument("--base-port", type=int, help=f"UDP port of uav-sim's first vehicle, +{PORT_STRIDE} per vehicle "
-                    f"[{DEFAULT_BASE_PORT}, or the next free block]")
+    up.add_argument("--base-port", type=int, metavar="PORT",
+                    help=f"UDP port of uav-sim's first vehicle, +{PORT_STRIDE} per vehicle [{DEFAULT_BASE_PORT}, or "
+                    "the next free block]")
     up.add_argument("--vehicles", metavar="ADDRESS,...", help="fly vehicles that are already running (udpout:HOST:"
                     "PORT, udpin:HOST:PORT or tcp:HOST:PORT), one agent each, instead of starting uav-sim")
     up.add_argument("--no-status", dest="status", action="store_false", help="no live table or periodic lines")
