@@ -215,7 +215,7 @@ class Agent:
         else:
             if not self.guest and self.commanding and not v.t.in_guided:
                 self._enter_guest()
-            await v.wait_change(0.1)
+            await asyncio.sleep(0.1)  # a fixed pace: waking on every message would cost more than the decisions
         return True
 
     def _resume_or_restart(self) -> None:

@@ -122,6 +122,9 @@ class MavLink:
         if signing_key is not None:
             self.mav.signing.sign_outgoing = True
             self.mav.signing.link_id = link_id
+        # Message ids worth decoding (None: all). A datagram holding exactly one MAVLink 2 frame of another id is
+        # dropped from its header alone: vehicles stream far more than an agent reads.
+        self.wanted: set[int] | None = None
         self._transport: asyncio.BaseTransport | None = None
         self._peer: tuple[str, int] | None = None
         self._errors_logged = 0
@@ -167,6 +170,9 @@ class MavLink:
     # -- receiving -------------------------------------------------------------------------------------------
     def _datagram(self, data: bytes, addr: tuple[str, int], rx_ns: int) -> None:
         self.counters["datagrams"] += 1
+        if self.wanted is not None and _single_frame_id(data) not in self.wanted:
+            self.counters["skipped"] += 1  # a stream for other clients (ATTITUDE, VFR_HUD, ...): not decoded
+            return
         parser = self._parser
         parser.buf, parser.buf_index = bytearray(), 0  # a frame never spans datagrams
         messages = self._parse(data, rx_ns)
@@ -231,6 +237,16 @@ class MavLink:
             self.counters["socket_errors"] += 1
         self.counters["sent"] += 1
         return time.perf_counter_ns()
+
+
+def _single_frame_id(data: bytes) -> int | None:
+    """The message id of a datagram that is exactly one MAVLink 2 frame (signed or not), else None."""
+    if len(data) < 12 or data[0] != 0xFD:
+        return None
+    size = data[1] + 12 + (13 if data[2] & 0x01 else 0)
+    if size != len(data):
+        return None
+    return data[7] | (data[8] << 8) | (data[9] << 16)
 
 
 class _DatagramProtocol(asyncio.DatagramProtocol):

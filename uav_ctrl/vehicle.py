@@ -34,6 +34,9 @@ _MODE_NAMES = {v: k for k, v in COPTER_MODES.items()}
 # SET_POSITION_TARGET type_mask: ignore velocity, acceleration, yaw and yaw rate (position only) = 0x0DF8.
 POSITION_ONLY_MASK = 3576
 EARTH_RADIUS_M = 6_378_137.0
+# What this facade reads; other streams are not decoded.
+_READ = ("HEARTBEAT", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "SYS_STATUS", "NAMED_VALUE_INT",
+         "EXTENDED_SYS_STATE", "COMMAND_ACK", "STATUSTEXT")
 
 
 def mode_name(custom_mode: int | None) -> str:
@@ -150,6 +153,8 @@ class Vehicle:
     def __init__(self, address: LinkAddress | str, *, signing_key: bytes | None = None,
                  origin_deg: tuple[float, float] | None = None, sysid: int | None = None):
         self.link = MavLink(address, self._on_message, signing_key=signing_key)
+        read = _READ if origin_deg is not None else tuple(n for n in _READ if n != "GLOBAL_POSITION_INT")
+        self.link.wanted = {getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in read} | {None}
         self.t = Telemetry()
         self.energy = EnergyMeter()
         self.expected_sysid = sysid
