@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import logging
+import math
 import signal
 import sys
 from pathlib import Path
@@ -25,6 +26,26 @@ def _udp(text: str) -> tuple[str, int]:
     return host or "127.0.0.1", int(port)
 
 
+def _speedup(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number above 0 (vehicle seconds per wall second)")
+    return value
+
+
+def _sysids(text: str) -> list[int]:
+    ids = []
+    for part in text.split(","):
+        if not part.strip().isdigit():
+            raise argparse.ArgumentTypeError(f"{part.strip()!r} is not a system id: give integers 1..255 separated "
+                                             "by commas, like 1,2,3")
+        ids.append(int(part))
+    return ids
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uav-sim", description="Simulated ArduPilot-like quadrotors over MAVLink/UDP, "
                                 "flying in the MAD-DDQN world.")
@@ -36,10 +57,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--base-port", type=int, default=14560, help="UDP port of the first vehicle [14560]")
     p.add_argument("--port-stride", type=int, default=10, help="port step between vehicles, as SITL [10]")
     p.add_argument("--sysid-base", type=int, default=1, help="system id of the first vehicle [1]")
-    p.add_argument("--sysids", help="explicit comma-separated system ids, one per vehicle")
+    p.add_argument("--sysids", type=_sysids, help="explicit comma-separated system ids, one per vehicle")
     p.add_argument("--out", action="append", type=_udp, default=[], metavar="udp:HOST:PORT",
                    help="also stream every vehicle to this address (e.g. a ground station on 14550); repeatable")
-    p.add_argument("--speedup", type=float, default=1.0, help="vehicle time per wall second [1]")
+    p.add_argument("--speedup", type=_speedup, default=1.0, help="vehicle time per wall second [1]")
     p.add_argument("--lockstep", action="store_true",
                    help="advance one world step when every controller has sent its target (or on timeout)")
     p.add_argument("--signing-key", type=Path, help="file holding the 32-byte MAVLink 2 signing key (raw, or hex)")
@@ -51,13 +72,17 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def read_signing_key(path: Path) -> bytes:
-    raw = path.read_bytes().strip()
+    """32 raw bytes exactly as stored (whitespace bytes are key bytes too), or 64 hex digits (a newline allowed)."""
+    raw = path.read_bytes()
+    if len(raw) == 32:
+        return raw
     try:
-        key = bytes.fromhex(raw.decode("ascii"))
+        key = bytes.fromhex(raw.decode("ascii").strip())
     except (UnicodeDecodeError, ValueError):
-        key = raw
+        key = b""
     if len(key) != 32:
-        raise ValueError(f"signing key in {path} must be 32 bytes (or 64 hex digits), got {len(key)}")
+        raise ValueError(f"signing key in {path} must be 32 raw bytes or 64 hex digits, got {len(raw)} bytes that "
+                         "are neither")
     return key
 
 
@@ -79,9 +104,13 @@ async def _serve(fleet: SimFleet, duration: float | None) -> None:
         await fleet.close()
         episode = f"{fleet.steps} steps" if fleet.started else "episode not started: the fleet never deployed"
         log.info("stopped at t=%.1f s (%s); targets on time %d, late %d; datagrams %d, accepted %d, malformed %d, "
-                 "unknown %d, other system %d, refused signature %d", fleet.vehicle_s, episode, fleet.targets_on_time,
-                 fleet.targets_late, counters["datagrams"], counters["accepted"], counters["malformed"],
-                 counters["unknown"], counters["other_system"], counters["refused_signature"])
+                 "unknown %d, other system %d, refused signature %d (replayed %d, old %d, bad %d), handler errors "
+                 "%d, socket errors %d, peers refused %d, expired %d", fleet.vehicle_s, episode,
+                 fleet.targets_on_time, fleet.targets_late, counters["datagrams"], counters["accepted"],
+                 counters["malformed"], counters["unknown"], counters["other_system"], counters["refused_signature"],
+                 counters["refused_replayed"], counters["refused_old_timestamp"] + counters["refused_old_new_stream"],
+                 counters["refused_bad_signature"], counters["handler_errors"], counters["socket_errors"],
+                 counters["peers_refused"], counters["peers_expired"])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -93,8 +122,7 @@ def main(argv: list[str] | None = None) -> int:
             overrides["uav.count"] = args.uavs
         scenario = load_scenario(args.scenario, overrides)
         n = scenario.uav.count
-        sysids = ([int(s) for s in args.sysids.split(",")] if args.sysids
-                  else list(range(args.sysid_base, args.sysid_base + n)))
+        sysids = args.sysids or list(range(args.sysid_base, args.sysid_base + n))
         key = read_signing_key(args.signing_key) if args.signing_key else None
         fleet = SimFleet(scenario, host=args.host, base_port=args.base_port, port_stride=args.port_stride,
                          sysids=sysids, speedup=args.speedup, lockstep=args.lockstep, outs=args.out,

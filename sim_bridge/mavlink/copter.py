@@ -116,8 +116,10 @@ class SimCopter:
     taking_off: bool = False
     pending_target_m: np.ndarray | None = None
     last_controller_s: float = -math.inf
-    targets_accepted: int = 0  # position targets taken since boot (the fleet's lockstep clock watches it)
-    target_since_takeoff: bool = False  # a controller has taken over since the last take-off (episode start)
+    targets_accepted: int = 0  # position and velocity targets taken since boot (the lockstep clock watches it)
+    target_since_takeoff: bool = False  # a controller has taken over this flight (episode start, failsafe)
+    velocity_cmd_mps: np.ndarray | None = None  # a velocity-only target being flown (world frame, h up) ...
+    velocity_until_s: float = -math.inf  # ... until this vehicle time unless renewed
     events: list[tuple[int, str]] = field(default_factory=list)  # STATUSTEXT to send: (severity, text)
     streams: dict[str, Stream] = field(init=False)
     params: dict[str, Param] = field(init=False)
@@ -157,7 +159,7 @@ class SimCopter:
             return False, "Battery empty: flight over"
         if mode == CopterMode.RTL and not self.airborne:  # (LAND, BRAKE, LOITER are allowed on the ground)
             return False, "RTL needs the vehicle airborne"
-        self.taking_off, self.pending_target_m = False, None
+        self.taking_off, self.pending_target_m, self.velocity_cmd_mps = False, None, None
         if mode != self.mode:
             self.mode = mode
             self.say(f"{CopterMode.NAMES[mode]}{' (' + reason + ')' if reason else ''}")
@@ -181,6 +183,7 @@ class SimCopter:
                 return False, "Disarm refused: vehicle is flying"
             if self.armed:
                 self.armed = False
+                self._controller_released()
                 self.say("Disarmed")
             return True, ""
         if self.armed:
@@ -203,13 +206,24 @@ class SimCopter:
         if self.airborne:
             return False, "Takeoff: already flying"
         alt = float(min(max(alt_m, 1.0), self.bounds_hi_m[2]))
+        self._controller_released()  # a new flight: the last one's controller has not taken this one over yet
         self.airborne = True
         self.taking_off = True
-        self.target_since_takeoff = False
         self.target_m = np.array([self.pos_m[0], self.pos_m[1], alt])
         self.vertical_limit_mps = self.scenario.kinematics.takeoff_climb_rate_mps
         self.say(f"Takeoff to {alt:.0f} m")
         return True, ""
+
+    def _controller_released(self) -> None:
+        """Landed, disarmed or taking off anew: no controller's old timestamp may trigger the failsafe later."""
+        self.last_controller_s = -math.inf
+        self.target_since_takeoff = False
+        self.velocity_cmd_mps = None
+
+    def _take_control(self, now_s: float) -> None:
+        self.last_controller_s = now_s
+        self.targets_accepted += 1
+        self.target_since_takeoff = True
 
     def set_position_target(self, target_m: np.ndarray, now_s: float) -> tuple[bool, str]:
         """A guided target (world frame); clamped to the UAV bounds and reported when it had to be."""
@@ -220,9 +234,8 @@ class SimCopter:
         clamped = np.minimum(np.maximum(target_m, self.bounds_lo_m), self.bounds_hi_m)
         if not np.array_equal(clamped, target_m):
             self.say("Target clamped to bounds", mavlink.MAV_SEVERITY_WARNING)
-        self.last_controller_s = now_s
-        self.targets_accepted += 1
-        self.target_since_takeoff = True
+        self._take_control(now_s)
+        self.velocity_cmd_mps = None
         if self.taking_off:  # as ArduPilot: the take-off completes first, then the vehicle goes to the target
             self.pending_target_m = clamped
             return True, ""
@@ -230,15 +243,37 @@ class SimCopter:
         self.vertical_limit_mps = None
         return True, ""
 
+    def set_velocity_target(self, vel_mps: np.ndarray, now_s: float) -> tuple[bool, str]:
+        """A velocity-only guided target (world frame, h up), flown for ``vehicle.velocity_timeout_s``."""
+        if self.mode != CopterMode.GUIDED or not self.armed or not self.airborne:
+            return False, "Velocity target ignored: needs GUIDED, armed and airborne"
+        if self.taking_off:
+            return False, "Velocity target ignored: taking off"
+        if not np.all(np.isfinite(vel_mps)):
+            return False, "Velocity target ignored: not finite"
+        self._take_control(now_s)
+        self.velocity_cmd_mps = np.array(vel_mps, dtype=float)
+        self.velocity_until_s = now_s + self.scenario.vehicle.velocity_timeout_s
+        self.pending_target_m = None
+        return True, ""
+
     # -- physics ---------------------------------------------------------------------------------------------
     def physics(self, dt_s: float, now_s: float) -> None:
         """Advance by one physics tick: fly towards the target, pay energy, apply failsafes."""
-        if not (self.armed and self.airborne) or self.target_m is None:
+        if self.velocity_cmd_mps is not None and now_s > self.velocity_until_s + 1e-9:
+            self.velocity_cmd_mps = None  # no new velocity command: hold here, as ArduPilot's GUIDED does
+            self.target_m = self.pos_m.copy()
+        if not (self.armed and self.airborne) or (self.target_m is None and self.velocity_cmd_mps is None):
             self.power_w = 0.0
             self.vel_mps[:] = 0.0
             return
-        pos, vel, energy = self.kinematics.advance(self.pos_m, self.vel_mps, self.target_m, dt_s,
-                                                   self.vertical_limit_mps)
+        if self.velocity_cmd_mps is not None:
+            pos, vel, energy = self.kinematics.advance_velocity(self.pos_m, self.vel_mps, self.velocity_cmd_mps,
+                                                                dt_s, self.bounds_lo_m, self.bounds_hi_m)
+            self.target_m = pos  # where it holds if the mode changes under it
+        else:
+            pos, vel, energy = self.kinematics.advance(self.pos_m, self.vel_mps, self.target_m, dt_s,
+                                                       self.vertical_limit_mps)
         energy = float(min(energy, self.battery_j))
         self.pos_m, self.vel_mps = pos, vel
         self.battery_j -= energy
@@ -262,6 +297,7 @@ class SimCopter:
         if self.mode == CopterMode.LAND and self.pos_m[2] <= 1e-6:
             self.airborne = False
             self.armed = False
+            self._controller_released()
             self.say("Landed, disarmed")
             return
         if self.mode == CopterMode.RTL and np.allclose(self.pos_m, self.target_m, atol=1e-3):
@@ -274,7 +310,10 @@ class SimCopter:
             self.say("Battery low: RTL", mavlink.MAV_SEVERITY_WARNING)
             self.set_mode(CopterMode.RTL, "battery failsafe")
             return
-        if self.mode == CopterMode.GUIDED and now_s - self.last_controller_s > v.controller_timeout_s:
+        # The failsafe guards a controller that took this flight over (a target since take-off), not one that
+        # flew an earlier flight, nor a client still waiting for the climb to end.
+        if (self.mode == CopterMode.GUIDED and self.target_since_takeoff
+                and now_s - self.last_controller_s > v.controller_timeout_s):
             if math.isfinite(self.last_controller_s):
                 action = {"brake": CopterMode.BRAKE, "rtl": CopterMode.RTL, "land": CopterMode.LAND}
                 self.say("Controller lost: failsafe", mavlink.MAV_SEVERITY_WARNING)
@@ -375,9 +414,8 @@ class SimCopter:
     def _local_target(self, msg: Any, now_s: float) -> list[Any]:
         mask = int(msg.type_mask)
         if mask & _IGNORE_POSITION == _IGNORE_POSITION:
-            if mask & _IGNORE_VELOCITY != _IGNORE_VELOCITY:  # velocity-only: hold a point one second ahead
-                vel = np.array([msg.vx, msg.vy, -msg.vz])
-                ok, why = self.set_position_target(self.pos_m + vel * 1.0, now_s)
+            if mask & _IGNORE_VELOCITY != _IGNORE_VELOCITY:  # velocity-only: fly it (LOCAL_NED and LOCAL_OFFSET)
+                ok, why = self.set_velocity_target(np.array([msg.vx, msg.vy, -msg.vz], dtype=float), now_s)
                 if not ok:
                     self.say(why, mavlink.MAV_SEVERITY_WARNING)
             return []

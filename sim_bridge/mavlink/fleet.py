@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 import time
 from collections import Counter
 from pathlib import Path
@@ -37,6 +38,7 @@ from .copter import MESSAGE_IDS, CopterMode, SimCopter
 from .episode import EpisodeStart, Release
 from .link import VehicleLink
 from .record import StepRecord, step_row
+from .signing import RecentSignatures
 
 __all__ = ["FleetError", "SimFleet", "plan_ports"]
 
@@ -77,8 +79,8 @@ class SimFleet:
                  port_stride: int = 10, sysids: list[int] | None = None, speedup: float = 1.0,
                  lockstep: bool = False, outs: list[tuple[str, int]] | None = None,
                  signing_key: bytes | None = None, record: str | Path | None = None, seed: int = 0):
-        if speedup <= 0:
-            raise FleetError(f"speed-up must be positive, got {speedup}")
+        if not (math.isfinite(speedup) and speedup > 0):
+            raise FleetError(f"speed-up must be a finite number above 0, got {speedup}")
         self.scenario = scenario
         n = scenario.uav.count
         self.sysids = list(range(1, n + 1)) if sysids is None else list(sysids)
@@ -115,14 +117,17 @@ class SimFleet:
             try:
                 self._record = StepRecord(record)
             except OSError as exc:
-                raise FleetError(f"cannot write the record to {record}: {exc.strerror or exc}") from exc
+                where = f" ({exc.filename})" if exc.filename and str(exc.filename) != str(record) else ""
+                raise FleetError(f"cannot write the record to {record}: {exc.strerror or exc}{where}") from exc
 
     # -- lifecycle -------------------------------------------------------------------------------------------
     async def start(self) -> list[str]:
         loop = asyncio.get_running_loop()
+        v = self.scenario.vehicle
+        recent = RecentSignatures(v.signature_memory_frames)  # one for the fleet: a replay is refused everywhere
         for copter, port in zip(self.copters, self.ports, strict=True):
-            link = VehicleLink(copter, lambda: self.vehicle_s, self.scenario.vehicle.peer_timeout_s, self.outs,
-                               self.signing_key)
+            link = VehicleLink(copter, lambda: self.vehicle_s, v.peer_timeout_s, self.outs, self.signing_key,
+                               max_peers=v.max_peers, recent_signatures=recent)
             link.on_control = self._control_received
             try:
                 await loop.create_datagram_endpoint(lambda link=link: link, local_addr=(self.host, port))
@@ -150,6 +155,8 @@ class SimFleet:
         total: Counter[str] = Counter()
         for link in self.links:
             total.update(link.counters)
+            if link.guard is not None:
+                total.update({f"refused_{reason}": n for reason, n in link.guard.refusals.items()})
         return total
 
     @property
@@ -213,8 +220,8 @@ class SimFleet:
             start_wall = time.monotonic() - self.vehicle_s / self.speedup  # real-time pacing resumes from here
 
     def _controlled(self) -> set[int]:
-        return {c.index for c in self.copters
-                if c.mode == CopterMode.GUIDED and c.armed and c.airborne and np.isfinite(c.last_controller_s)}
+        return {c.index for c in self.copters if c.mode == CopterMode.GUIDED and c.armed and c.airborne
+                and c.target_since_takeoff and np.isfinite(c.last_controller_s)}
 
     def _control_received(self, copter: SimCopter) -> None:
         self._fresh.add(copter.index)

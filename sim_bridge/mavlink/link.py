@@ -1,10 +1,14 @@
 """The UDP side of one simulated vehicle: a MAVLink 2 endpoint built on pymavlink's codec and asyncio.
 
 Like ArduPilot's SITL, the vehicle sends to every peer it has heard from in the last ``peer_timeout_s`` seconds
-and to any fixed ``--out`` address, and answers each request to its sender. Each peer gets its own parser (UDP
-datagrams from different clients must not be spliced together). Nothing a client sends can raise out of here:
-malformed datagrams, unknown messages, messages for other systems and, with signing on, unsigned, forged or
-replayed packets are dropped and counted in :attr:`VehicleLink.counters`.
+and to any fixed ``--out`` address, and answers each request to its sender. The peer table holds at most
+``max_peers`` addresses (a UDP source address costs an attacker nothing): silent peers expire, and while the table
+is full of live ones a newcomer gets answers but no streams. A MAVLink frame never spans UDP datagrams, so every
+datagram is parsed from a clean parser: a truncated or garbage datagram cannot swallow the next one.
+
+Nothing a client sends can raise out of here: malformed datagrams, unknown messages, messages for other systems
+and, with signing on, unsigned, forged or replayed packets (:mod:`.signing`) are dropped and counted in
+:attr:`VehicleLink.counters`.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .copter import SimCopter
+from .signing import RecentSignatures, SigningParser, StreamGuard, mavlink_timestamp_now
 
 __all__ = ["VehicleLink", "mavlink_timestamp_now", "CONTROL_MESSAGES"]
 
@@ -28,45 +33,39 @@ log = logging.getLogger(__name__)
 # Messages that make their sender the vehicle's controller (its silence then triggers the failsafe).
 CONTROL_MESSAGES = {"SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT"}
 CONTROL_COMMANDS = {mavlink.MAV_CMD_DO_REPOSITION}
-_EPOCH_2015 = 1_420_070_400
-
-
-def mavlink_timestamp_now() -> int:
-    """MAVLink 2 signing timestamp: units of 10 microseconds since 2015-01-01 UTC."""
-    return int((time.time() - _EPOCH_2015) * 100_000)
 
 
 @dataclass
 class Peer:
-    parser: mavlink.MAVLink
     last_heard_wall_s: float
     controller: bool = False
 
 
 class VehicleLink(asyncio.DatagramProtocol):
     def __init__(self, copter: SimCopter, vehicle_time: Callable[[], float], peer_timeout_s: float,
-                 outs: list[tuple[str, int]] | None = None, signing_key: bytes | None = None):
+                 outs: list[tuple[str, int]] | None = None, signing_key: bytes | None = None, *,
+                 max_peers: int = 32, recent_signatures: RecentSignatures | None = None):
         self.copter = copter
         self.vehicle_time = vehicle_time
         self.peer_timeout_s = peer_timeout_s
+        self.max_peers = max_peers
         self.outs = list(outs or [])
         self.peers: dict[tuple[str, int], Peer] = {}
         self.counters: Counter[str] = Counter()
         self.transport: asyncio.DatagramTransport | None = None
         self.mav = mavlink.MAVLink(None, srcSystem=copter.sysid, srcComponent=1)
         self.signing_key = signing_key
-        self._incoming_signing = None
+        self.guard: StreamGuard | None = None
         if signing_key is not None:
             self.mav.signing.secret_key = signing_key
             self.mav.signing.sign_outgoing = True
             self.mav.signing.link_id = 0
             self.mav.signing.timestamp = mavlink_timestamp_now()
-            # One signing state for every peer of this vehicle, so that a packet replayed from another address
-            # is still seen as old; it starts at the current time, so packets captured earlier are refused.
-            self._incoming_signing = mavlink.MAVLinkSigning()
-            self._incoming_signing.secret_key = signing_key
-            self._incoming_signing.timestamp = mavlink_timestamp_now()
-            self._incoming_signing.allow_unsigned_callback = lambda mav, msg_id: False
+            self.guard = StreamGuard(signing_key, recent_signatures or RecentSignatures(65536))
+            self.parser: mavlink.MAVLink = SigningParser(self.guard, copter.sysid)
+        else:
+            self.parser = mavlink.MAVLink(None, srcSystem=copter.sysid, srcComponent=1)
+        self.parser.robust_parsing = True
         self.on_control: Callable[[SimCopter], None] | None = None  # lockstep clock hook
 
     # -- asyncio protocol ------------------------------------------------------------------------------------
@@ -80,27 +79,27 @@ class VehicleLink(asyncio.DatagramProtocol):
         self.counters["datagrams"] += 1
         try:
             self._receive(data, addr)
-        except Exception:  # a daemon never dies of its input: count, log once in a while, go on
+        except Exception:  # a daemon never dies of its input: count, log now and then (1st, 2nd, 4th, ...), go on
             self.counters["handler_errors"] += 1
-            if self.counters["handler_errors"] <= 5:
-                log.exception("vehicle %d: error handling a datagram from %s", self.copter.sysid, addr)
+            n = self.counters["handler_errors"]
+            if n & (n - 1) == 0:
+                log.exception("vehicle %d: error handling a datagram from %s (%d so far)", self.copter.sysid, addr, n)
 
-    def _receive(self, data: bytes, addr: tuple[str, int]) -> None:
-        peer = self.peers.get(addr)
-        if peer is None:
-            parser = mavlink.MAVLink(None, srcSystem=self.copter.sysid, srcComponent=1)
-            parser.robust_parsing = True
-            if self._incoming_signing is not None:
-                parser.signing = self._incoming_signing
-            peer = Peer(parser, 0.0)
+    def _parse(self, data: bytes) -> list[Any]:
+        """The frames of one datagram, from a clean parser; a trailing partial frame counts as malformed."""
+        p = self.parser
+        p.buf, p.buf_index, p.expected_length, p.have_prefix_error = bytearray(), 0, mavlink.HEADER_LEN_V1 + 2, False
         try:
-            messages = peer.parser.parse_buffer(data) or []
+            messages = p.parse_buffer(data) or []
         except Exception:  # pymavlink raises on some corrupt input even in robust mode
             self.counters["malformed"] += 1
-            peer.parser.buf = bytearray()
-            peer.parser.buf_index = 0
-            return
-        for msg in messages:
+            return []
+        if p.buf_len() > 0:
+            self.counters["malformed"] += 1  # truncated: the rest of that frame will never come
+        return messages
+
+    def _receive(self, data: bytes, addr: tuple[str, int]) -> None:
+        for msg in self._parse(data):
             kind = msg.get_type()
             if kind == "BAD_DATA":
                 reason = str(getattr(msg, "reason", ""))
@@ -115,9 +114,7 @@ class VehicleLink(asyncio.DatagramProtocol):
                 self.counters["other_system"] += 1
                 continue
             self.counters["accepted"] += 1
-            if addr not in self.peers:
-                self.peers[addr] = peer
-            peer.last_heard_wall_s = time.monotonic()
+            peer = self._peer(addr)
             now = self.vehicle_time()
             if kind in CONTROL_MESSAGES or (kind in ("COMMAND_LONG", "COMMAND_INT")
                                             and int(msg.command) in CONTROL_COMMANDS):
@@ -131,17 +128,37 @@ class VehicleLink(asyncio.DatagramProtocol):
             for reply in replies:
                 self.send(reply, [addr])
 
+    def _peer(self, addr: tuple[str, int]) -> Peer:
+        """The peer at ``addr``, heard now; a newcomer joins the table only if there is room after expiry."""
+        wall = time.monotonic()
+        peer = self.peers.get(addr)
+        if peer is None:
+            peer = Peer(wall)
+            self._expire(wall)
+            if len(self.peers) < self.max_peers:
+                self.peers[addr] = peer
+            else:
+                self.counters["peers_refused"] += 1
+        peer.last_heard_wall_s = wall
+        return peer
+
+    def _expire(self, wall_s: float) -> None:
+        cutoff = wall_s - self.peer_timeout_s
+        for addr in [a for a, p in self.peers.items() if p.last_heard_wall_s < cutoff]:
+            del self.peers[addr]
+            self.counters["peers_expired"] += 1
+
     # -- sending ---------------------------------------------------------------------------------------------
     def destinations(self) -> list[tuple[str, int]]:
-        cutoff = time.monotonic() - self.peer_timeout_s
-        live = [addr for addr, p in self.peers.items() if p.last_heard_wall_s >= cutoff]
-        return live + [o for o in self.outs if o not in live]
+        self._expire(time.monotonic())
+        live = list(self.peers)
+        return live + [o for o in self.outs if o not in self.peers]
 
     def send(self, msg: Any, addrs: list[tuple[str, int]] | None = None) -> None:
         if self.transport is None:
             return
-        if self.signing_key is not None:
-            self.mav.signing.timestamp = max(self.mav.signing.timestamp, mavlink_timestamp_now())
+        if self.guard is not None:  # never sign behind the clock, nor behind a timestamp accepted from a client
+            self.mav.signing.timestamp = max(self.mav.signing.timestamp, mavlink_timestamp_now(), self.guard.latest)
         buf = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) % 256
         for addr in self.destinations() if addrs is None else addrs:

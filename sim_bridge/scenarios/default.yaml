@@ -96,3 +96,6 @@ vehicle:                        # the built-in MAVLink vehicles (uav-sim), behav
   episode_start: deployed       # deployed: world held until the fleet stands where training starts; or boot; ours
   start_tolerance_m: 1.0        # m, from home x, y at uav.initial_altitude_m, that counts as deployed; ours
   episode_start_timeout_s: 120.0  # s, vehicle time from the first vehicle deployed to a start without the rest; ours
+  max_peers: 32                 # clients a vehicle streams to at once (newcomers get answers only); ours
+  signature_memory_frames: 65536  # signed frames the fleet remembers to refuse a replay on another vehicle; ours
+  velocity_timeout_s: 3.0       # s, vehicle time a velocity target is flown without a new one; ours (ArduPilot GUIDED)

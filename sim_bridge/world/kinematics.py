@@ -65,6 +65,41 @@ class Kinematics:
             return self._advance_ideal(pos_m, target_m, duration_s, vv)
         return self._advance_point_mass(pos_m, vel_mps, target_m, duration_s, vv)
 
+    def advance_velocity(
+        self, pos_m: np.ndarray, vel_mps: np.ndarray, vel_cmd_mps: np.ndarray, duration_s: float,
+        lo_m: np.ndarray, hi_m: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Fly the commanded velocity (within the speed limits) for ``duration_s``; as :meth:`advance` returns.
+
+        ``ideal`` takes the velocity at once; ``point_mass`` reaches it under the acceleration limit, integrated
+        at the physics rate. A vehicle never moves further out of ``[lo_m, hi_m]`` (it stops at a bound it
+        flies into, and one already outside may only come back).
+        """
+        cmd = np.array(vel_cmd_mps, dtype=float)
+        speed_h = np.hypot(cmd[..., 0], cmd[..., 1])
+        h_scale = np.minimum(1.0, np.divide(self.max_horizontal_speed_mps, speed_h, out=np.ones_like(speed_h),
+                                            where=speed_h > 0))
+        cmd[..., :2] *= h_scale[..., None]
+        cmd[..., 2] = np.clip(cmd[..., 2], -self.max_vertical_speed_mps, self.max_vertical_speed_mps)
+        n_ticks = 1 if self.model == "ideal" else max(1, int(round(duration_s / self.physics_dt_s)))
+        tick = duration_s / n_ticks
+        pos, vel = np.array(pos_m, dtype=float), np.array(vel_mps, dtype=float)
+        energy = np.zeros(pos.shape[:-1])
+        for _ in range(n_ticks):
+            if self.model == "ideal":
+                vel = cmd
+            else:
+                dv = cmd - vel
+                dv_norm = np.linalg.norm(dv, axis=-1)
+                limit = self.max_acceleration_mps2 * tick
+                vel = vel + dv * np.minimum(1.0, np.divide(limit, dv_norm, out=np.ones_like(dv_norm),
+                                                           where=dv_norm > 0))[..., None]
+            new = np.clip(pos + vel * tick, np.minimum(lo_m, pos), np.maximum(hi_m, pos))
+            vel = (new - pos) / tick  # what it really flew (zero along an axis stopped at a bound)
+            pos = new
+            energy += self.propulsion.power_w(np.hypot(vel[..., 0], vel[..., 1]), vel[..., 2]) * tick
+        return pos, vel, energy
+
     def _advance_ideal(self, pos, target, duration, vv):
         delta = target - pos
         dist_h = np.hypot(delta[..., 0], delta[..., 1])

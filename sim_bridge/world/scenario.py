@@ -151,6 +151,9 @@ class Vehicle:
     episode_start: str = _choice("deployed", "boot")
     start_tolerance_m: float = _num(0)
     episode_start_timeout_s: float = _num(0, lo_open=True)
+    max_peers: int = _num(1, 100_000)
+    signature_memory_frames: int = _num(1, 10_000_000)
+    velocity_timeout_s: float = _num(0, lo_open=True)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,267 @@
+"""Defects of issue 10 in the built-in vehicles, each over real loopback UDP or the real ``uav-sim`` command line."""
+
+import os
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+from mavsim import REPO, Sim, command, send_target, set_streams, take_off, wait_at_altitude, wait_for
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+M = mavutil.mavlink
+KEY = bytes(range(32))
+
+
+class RawClient:
+    """A bare UDP socket with pymavlink's codec: sends exactly the bytes a test crafts, parses what comes back."""
+
+    def __init__(self, port: int, source_system: int = 240):
+        self.addr = ("127.0.0.1", port)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.2)
+        self.mav = mavlink.MAVLink(None, srcSystem=source_system, srcComponent=0)
+        self.reader = mavlink.MAVLink(None)
+        self.reader.robust_parsing = True
+
+    def sign(self, key: bytes, link_id: int = 0, timestamp: int | None = None) -> None:
+        self.mav.signing.secret_key = key
+        self.mav.signing.sign_outgoing = True
+        self.mav.signing.link_id = link_id
+        self.mav.signing.timestamp = timestamp if timestamp is not None else int((time.time() - 1420070400) * 1e5)
+
+    def pack(self, msg) -> bytes:
+        data = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return data
+
+    def send(self, data: bytes) -> None:
+        self.sock.sendto(data, self.addr)
+
+    def receive(self, kind: str, timeout: float, cond=lambda m: True):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            try:
+                data = self.sock.recv(65536)
+            except TimeoutError:
+                continue
+            self.reader.buf, self.reader.buf_index = bytearray(), 0  # a frame never spans datagrams
+            for msg in self.reader.parse_buffer(data) or []:
+                if msg.get_type() == kind and cond(msg):
+                    return msg
+        return None
+
+    def ack(self, cmd: int, timeout: float = 2.0):
+        return self.receive("COMMAND_ACK", timeout, lambda m: m.command == cmd)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def probe(client: RawClient, target_system: int = 1):
+    """COMMAND_LONG 31999 (unknown: answered UNSUPPORTED) and its acknowledgement, or None."""
+    client.send(client.pack(client.mav.command_long_encode(target_system, 1, 31999, 0, 0, 0, 0, 0, 0, 0, 0)))
+    return client.ack(31999)
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "sim_bridge", *args], capture_output=True, text=True, cwd=REPO,
+                          timeout=20, env={**os.environ, "PYTHONPATH": str(REPO)})
+
+
+@pytest.fixture
+def key_file(tmp_path):
+    path = tmp_path / "key"
+    path.write_text(KEY.hex())
+    return path
+
+
+# -- 3: the controller's timestamp does not survive landing --------------------------------------------------
+def test_after_land_and_disarm_the_next_guided_take_off_climbs_instead_of_braking():
+    sim = Sim("--speedup", "20", "--set", "uav.h_min_m=5", n=1)  # a low first flight: a short landing
+    try:
+        conn = sim.connect(1)
+        set_streams(conn, {"LOCAL_POSITION_NED": 0.1})
+        take_off(conn, 10)
+        local = wait_at_altitude(conn, 10)
+        send_target(conn, local.x, local.y, 10)  # this client becomes the controller
+        assert command(conn, M.MAV_CMD_NAV_LAND).result == M.MAV_RESULT_ACCEPTED
+        wait_for(conn, "STATUSTEXT", 20, lambda m: "Landed" in m.text)
+        time.sleep(0.5)  # 10 s of vehicle time on the ground: longer than the controller timeout
+        take_off(conn, 30)  # an agent waits for the climb to end before its first target
+        assert wait_at_altitude(conn, 30, timeout=10)
+        hb = wait_for(conn, "HEARTBEAT", cond=lambda m: m.get_srcSystem() == 1)
+        assert hb.custom_mode == 4  # still GUIDED, not BRAKE
+        conn.close()
+    finally:
+        sim.close()
+
+
+# -- 5: a frame never spans datagrams ------------------------------------------------------------------------
+def test_a_truncated_or_garbage_datagram_does_not_swallow_the_next_valid_one():
+    sim = Sim(n=1)
+    client = RawClient(sim.ports[1])
+    try:
+        valid = client.pack(client.mav.command_long_encode(1, 1, 31999, 0, 0, 0, 0, 0, 0, 0, 0))
+        for bad in (valid[:7], valid[:-3], b"\xfd\xff" + bytes(5)):  # truncated twice, a header claiming 255 bytes
+            client.send(bad)
+            assert probe(client) is not None, f"the command after {bad!r} was lost"
+    finally:
+        client.close()
+        err = sim.close()
+    assert "malformed 3" in err
+
+
+# -- 1: verify the signature first, then advance the stream's timestamp ----------------------------------------
+def test_a_wrong_key_frame_with_a_far_future_timestamp_does_not_lock_out_the_key_holder(key_file):
+    sim = Sim("--signing-key", str(key_file), n=1)
+    genuine, forger = RawClient(sim.ports[1], 251), RawClient(sim.ports[1], 251)
+    try:
+        genuine.sign(KEY, link_id=3)
+        assert probe(genuine) is not None
+        forger.sign(bytes(32), link_id=3, timestamp=2**48 - 100)  # the same stream, the wrong key
+        for _ in range(100):
+            forger.send(forger.pack(forger.mav.command_long_encode(1, 1, 31999, 0, 0, 0, 0, 0, 0, 0, 0)))
+        assert forger.ack(31999, 0.5) is None
+        assert probe(genuine) is not None  # the key holder's next command is still accepted
+    finally:
+        genuine.close()
+        forger.close()
+        err = sim.close()
+    assert int(err.split("refused signature ")[1].split()[0]) >= 100
+
+
+# -- 2: a replay is refused by every vehicle of the fleet ------------------------------------------------------
+def test_a_signed_broadcast_command_captured_on_one_vehicle_is_refused_by_another(key_file):
+    sim = Sim("--signing-key", str(key_file), n=2)
+    sender, attacker = RawClient(sim.ports[1], 250), RawClient(sim.ports[2], 249)
+    try:
+        sender.sign(KEY, link_id=1)
+        packet = sender.pack(sender.mav.command_long_encode(0, 0, 31999, 0, 0, 0, 0, 0, 0, 0, 0))  # to all systems
+        sender.send(packet)
+        assert sender.ack(31999) is not None
+        attacker.send(packet)  # the captured bytes, to vehicle 2
+        assert attacker.ack(31999, 1.0) is None
+    finally:
+        sender.close()
+        attacker.close()
+        sim.close()
+
+
+def test_a_ground_station_with_one_connection_per_vehicle_on_the_same_link_id_is_accepted(key_file):
+    sim = Sim("--signing-key", str(key_file), n=2)
+    links = [RawClient(sim.ports[i], 255) for i in (1, 2)]
+    try:
+        for link in links:
+            link.sign(KEY, link_id=0)  # QGroundControl-style: the same system, component and link id everywhere
+        links[1].mav.signing.timestamp -= 50_000  # the second connection's clock half a second behind
+        for _ in range(5):
+            for sysid, link in zip((1, 2), links, strict=True):
+                assert probe(link, sysid) is not None
+    finally:
+        for link in links:
+            link.close()
+        sim.close()
+
+
+# -- 6: the peer table expires silent peers and is bounded ---------------------------------------------------
+def test_the_peer_table_is_bounded_and_silent_peers_expire():
+    sim = Sim("--set", "vehicle.max_peers=4", "--set", "vehicle.peer_timeout_s=2", n=1)
+    crowd = [RawClient(sim.ports[1], 200 + i) for i in range(10)]
+
+    def hello(client):
+        client.send(client.pack(client.mav.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)))
+
+    def streamed(client) -> bool:
+        client.sock.setblocking(False)
+        try:
+            got = False
+            while True:
+                client.sock.recv(65536)
+                got = True
+        except BlockingIOError:
+            return got
+        finally:
+            client.sock.settimeout(0.2)
+
+    try:
+        for client in crowd:
+            hello(client)
+        time.sleep(0.5)  # 10 Hz streams: several rounds of telemetry
+        assert [streamed(c) for c in crowd] == [True] * 4 + [False] * 6  # the first four fill the table
+        assert probe(crowd[9]) is not None  # a client without streams still gets answers
+        time.sleep(2.5)  # all fall silent for longer than the peer timeout: the table empties
+        for client in crowd:
+            streamed(client)
+        hello(crowd[9])
+        time.sleep(0.5)
+        assert [streamed(c) for c in crowd] == [False] * 9 + [True]
+    finally:
+        for client in crowd:
+            client.close()
+        err = sim.close()
+    assert "peers refused 7," in err  # six newcomers and the probe
+    assert int(err.split("peers refused 7, expired ")[1].split()[0]) >= 4
+
+
+# -- 4: velocity-only targets fly the commanded velocity ------------------------------------------------------
+def test_a_velocity_only_target_flies_that_velocity_and_telemetry_reports_it():
+    sim = Sim("--speedup", "5", n=1)
+    try:
+        conn = sim.connect(1)
+        set_streams(conn, {"LOCAL_POSITION_NED": 0.1})
+        take_off(conn, 30)
+        wait_at_altitude(conn, 30)
+        samples = []
+        for _ in range(30):  # 1 m/s east, 0.5 m/s up, resent at 10 Hz of vehicle time (type_mask 3527)
+            conn.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 3527, 0, 0, 0, 0, 1.0, -0.5,
+                                                        0, 0, 0, 0, 0)
+            samples.append(wait_for(conn, "LOCAL_POSITION_NED"))
+        first, last = samples[10], samples[-1]
+        span_s = (last.time_boot_ms - first.time_boot_ms) / 1000
+        assert (last.y - first.y) / span_s == pytest.approx(1.0, abs=0.05)
+        assert (first.z - last.z) / span_s == pytest.approx(0.5, abs=0.05)
+        assert last.vy == pytest.approx(1.0, abs=1e-3) and last.vz == pytest.approx(-0.5, abs=1e-3)
+        assert last.x == pytest.approx(first.x, abs=1e-3)
+        stopped = wait_for(conn, "LOCAL_POSITION_NED", 5, lambda p: p.time_boot_ms > last.time_boot_ms + 3500)
+        assert stopped.vy == 0.0  # no velocity command for longer than vehicle.velocity_timeout_s: it holds
+        conn.close()
+    finally:
+        sim.close()
+
+
+# -- 9: bad command-line input ----------------------------------------------------------------------------------
+@pytest.mark.parametrize("value", ["nan", "inf", "-inf", "0"])
+def test_a_speedup_that_is_not_a_finite_positive_number_is_refused(value):
+    done = run_cli("--uavs", "1", "--speedup", value)
+    assert done.returncode == 2 and "--speedup" in done.stderr and "Traceback" not in done.stderr
+
+
+def test_an_unwritable_record_path_is_refused_before_any_port_binds(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    done = run_cli("--uavs", "1", "--record", str(blocker / "run.jsonl"))
+    assert done.returncode == 2 and done.stdout == ""  # no "vehicle 1 udp:..." line: nothing was bound
+    assert "cannot write the record to" in done.stderr and "Traceback" not in done.stderr
+
+
+def test_a_bad_system_id_list_names_the_option():
+    done = run_cli("--uavs", "2", "--sysids", "1,x")
+    assert done.returncode == 2 and "--sysids" in done.stderr and "'x'" in done.stderr
+
+
+def test_a_raw_key_that_begins_and_ends_with_whitespace_bytes_is_accepted(tmp_path):
+    key = b" \t" + bytes(range(100, 128)) + b"\r\n"
+    assert len(key) == 32
+    (tmp_path / "key").write_bytes(key)
+    sim = Sim("--signing-key", str(tmp_path / "key"), n=1)
+    client = RawClient(sim.ports[1], 250)
+    try:
+        client.sign(key)
+        assert probe(client) is not None
+    finally:
+        client.close()
+        sim.close()
