@@ -23,10 +23,10 @@ from pymavlink import mavutil
 from policies.checkpoint import load_policy, save_policy, shipped_policy_path
 from sim_bridge.world import load_scenario
 from uav_ctrl.fleet import main
-from uav_ctrl.fleet_plan import DEFAULT_BASE_PORT, make_plan, parser
-from uav_ctrl.jsonl import read_jsonl
-from uav_ctrl.plots import split_users, write_plots
-from uav_ctrl.runsummary import episode_rows, fleet_figures
+from uav_ctrl.fleet.jsonl import read_jsonl
+from uav_ctrl.fleet.plan import DEFAULT_BASE_PORT, make_plan, parser
+from uav_ctrl.fleet.plots import split_users, write_plots
+from uav_ctrl.fleet.summary import episode_rows, fleet_figures
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 ENV = {**os.environ, "PYTHONPATH": str(REPO)}

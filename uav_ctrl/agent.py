@@ -22,6 +22,7 @@ Life of the agent (one asyncio task supervises, decisions run on the receive pat
 from __future__ import annotations
 
 import asyncio
+import gc
 import json
 import logging
 import math
@@ -48,6 +49,23 @@ log = logging.getLogger("uav-agent")
 
 HOVER = ACTION_NAMES.index("hover")
 _LATENCY_KEEP = 200_000
+
+
+@dataclass
+class _Step:
+    """A decision made: what its bookkeeping after the target went out needs."""
+
+    t_s: float
+    pos_m: np.ndarray
+    served: int
+    energy_j: float
+    obs: np.ndarray
+    q: np.ndarray
+    action: int
+    target_m: np.ndarray
+    latency_ms: float
+    contiguous: bool
+    mode: str
 
 
 class AgentExit(Exception):
@@ -103,6 +121,7 @@ class Agent:
         self.last_target_t_s = -math.inf
         self.seq = 0
         self._prev: tuple[int, float, float] | None = None  # (served, neighbourhood, energy) of the last step
+        self._pending: _Step | None = None  # the decision whose bus message, reward and log are still to come
         self._clock: tuple[float, float] | None = None  # (wall, vehicle) of the last step, for the clock rate
         self.clock_rate = 1.0  # vehicle seconds per wall second, measured
 
@@ -121,6 +140,7 @@ class Agent:
                 return 0 if self.stopping.is_set() else 1
             self._check_vehicle()
             self._load_initial_policy()
+            gc.freeze()  # what start-up made lives as long as the agent: keep it out of every later collection
             t = self.vehicle.t
             async with open_bus(self.opts.bus_url, own_sysid=t.sysid, key=self.opts.bus_key,
                                 stale_s=self.opts.bus_stale_s, username=self.opts.bus_username,
@@ -229,6 +249,7 @@ class Agent:
             self.needs_startup = True
 
     def _stop_commanding(self) -> None:
+        self._finish_step()
         self.commanding = False
         self._prev = None
         self.last_step_t_s = -math.inf
@@ -319,6 +340,12 @@ class Agent:
             await self.vehicle.wait_change(0.5)
         return False
 
+    @property
+    def _publish_delay_s(self) -> float:
+        p, sysid = self.policy, self.vehicle.t.sysid or 1
+        ticks = max(1, round(p.dt_s * p.physics_rate_hz))
+        return (1 + sysid % max(1, ticks - 2)) / p.physics_rate_hz if ticks > 2 else 0.0
+
     def _begin_commanding(self, hold_m: np.ndarray) -> None:
         t = self.vehicle.t
         self.commanding, self.guest = True, False
@@ -381,6 +408,8 @@ class Agent:
             self._decide(t_s, rx_ns)
 
     def _on_position(self, t_s: float, rx_ns: int) -> None:
+        if self._pending is not None and t_s >= self._pending.t_s + self._publish_delay_s - 1e-6:
+            self._finish_step()
         if not self.commanding or self.policy is None:
             return
         dt = self.policy.dt_s
@@ -398,6 +427,7 @@ class Agent:
         return self.vehicle.send_position_target(target_m, t_s)
 
     def _decide(self, t_s: float, rx_ns: int) -> None:
+        self._finish_step()  # no position report came since the last decision
         v, p = self.vehicle, self.policy
         t = v.t
         if not self.commanding or p is None or t.pos_m is None:
@@ -432,43 +462,53 @@ class Agent:
         if target is None:
             return
         sent_ns = self._send_target(target, t_s)
-        latency_ms = (sent_ns - rx_ns) / 1e6
-        # Off the critical path: the neighbour message, the reward, the log.
         self.last_step_t_s = t_s
+        # The rest (bus message, reward, log) waits for a later position report of this step: at a step boundary
+        # every agent of the fleet decides at once, and N agents' bus messages (N^2 receptions) would compete
+        # with the decisions still to come. Each agent takes its own physics tick (by system id) to spread them.
+        self._pending = _Step(t_s, pos, served, energy_j, obs, q, action, target, (sent_ns - rx_ns) / 1e6,
+                              contiguous, t.mode)
+
+    def _finish_step(self) -> None:
+        step, self._pending = self._pending, None
+        if step is None:
+            return
+        p, t = self.policy, self.vehicle.t
         self.counters["decisions"] += 1
         if len(self.latencies_ms) < _LATENCY_KEEP:
-            self.latencies_ms.append(latency_ms)
+            self.latencies_ms.append(step.latency_ms)
         wall = time.monotonic()
         if self._clock is not None and wall > self._clock[0]:
-            rate = (t_s - self._clock[1]) / (wall - self._clock[0])
+            rate = (step.t_s - self._clock[1]) / (wall - self._clock[0])
             self.clock_rate = 0.8 * self.clock_rate + 0.2 * rate if self.counters["decisions"] > 2 else rate
-        self._clock = (wall, t_s)
-        if latency_ms / 1000 * self.clock_rate > 1.0 / p.physics_rate_hz:
+        self._clock = (wall, step.t_s)
+        if step.latency_ms / 1000 * self.clock_rate > 1.0 / p.physics_rate_hz:
             self.counters["late"] += 1
-        self.bus.publish_nowait(NeighbourMessage(t.sysid, self.seq, self.boot, t_s, tuple(float(x) for x in pos),
-                                                 served))
+        pos, served = step.pos_m, step.served
+        self.bus.publish_nowait(NeighbourMessage(t.sysid, self.seq, self.boot, step.t_s,
+                                                 tuple(float(x) for x in pos), served))
         self.seq += 1
         heard = self.bus.table.neighbours(pos, p.spec.broadcast_range_m)
         positions = np.array([pos] + [n.pos_m for n in heard], dtype=float)
         counts = np.array([served] + [n.served for n in heard], dtype=float)
         neighbourhood = float(neighbourhood_connectivity(positions, counts, p.spec.broadcast_range_m)[0])
         r = None
-        if contiguous and self._prev is not None:
+        if step.contiguous and self._prev is not None:
             s_prev, nb_prev, e_prev = self._prev
             r = float(reward(np.float64(served), np.float64(s_prev), np.float64(neighbourhood), np.float64(nb_prev),
-                             np.float64(energy_j), np.float64(e_prev)))
-        self._prev = (served, neighbourhood, energy_j)
+                             np.float64(step.energy_j), np.float64(e_prev)))
+        self._prev = (served, neighbourhood, step.energy_j)
         if self._log is not None:
             self._log.write(json.dumps({
-                "type": "decision", "t_s": round(t_s, 3), "step": self.counters["decisions"] - 1,
-                "sysid": t.sysid, "mode": t.mode, "pos_m": _round(pos), "served": served,
-                "energy_j": round(energy_j, 3), "power_w": round(t.power_w, 2), "obs": _round(obs, 6),
-                "q": _round(q, 6), "action": action, "action_name": ACTION_NAMES[action],
-                "target_m": _round(target), "reward": None if r is None else round(r, 6),
+                "type": "decision", "t_s": round(step.t_s, 3), "step": self.counters["decisions"] - 1,
+                "sysid": t.sysid, "mode": step.mode, "pos_m": _round(pos), "served": served,
+                "energy_j": round(step.energy_j, 3), "power_w": round(t.power_w, 2), "obs": _round(step.obs, 6),
+                "q": _round(step.q, 6), "action": step.action, "action_name": ACTION_NAMES[step.action],
+                "target_m": _round(step.target_m), "reward": None if r is None else round(r, 6),
                 "neighbourhood_served": neighbourhood,
                 "neighbours": [{"sysid": n.sysid, "t_s": n.t_s, "pos_m": _round(np.array(n.pos_m)),
                                 "served": n.served} for n in heard],
-                "latency_ms": round(latency_ms, 4)}) + "\n")
+                "latency_ms": round(step.latency_ms, 4)}) + "\n")
 
     # -- reporting -------------------------------------------------------------------------------------------
     def _event(self, event: str, text: str, level: int = logging.INFO) -> None:

@@ -31,9 +31,9 @@ from urllib.parse import urlsplit
 
 from .broker import BrokerError, LocalBroker
 from .children import Child, describe_exit, stop_in_order
-from .fleet_plan import PORT_STRIDE, FleetPlan, OptionError, make_plan, parser, redact_url
 from .jsonl import JsonlTail, read_jsonl
-from .runsummary import FLEET_FIGURES, agent_entry, decision_rows, episode_rows, fleet_figures
+from .plan import PORT_STRIDE, FleetPlan, OptionError, make_plan, parser, redact_url
+from .summary import FLEET_FIGURES, agent_entry, decision_rows, episode_rows, fleet_figures
 
 __all__ = ["main", "FleetRun", "RunFailure"]
 
@@ -409,7 +409,3 @@ def main(argv: list[str] | None = None) -> int:
     for note in plan.notes:
         log.warning("%s", note)
     return FleetRun(plan, verbose=args.verbose).run()
-
-
-if __name__ == "__main__":
-    sys.exit(main())

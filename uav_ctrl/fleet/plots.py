@@ -1,6 +1,6 @@
 """The run folder's pictures, drawn from parsed record rows (the simulator's ``record.jsonl``).
 
-Every function takes the rows (dicts as the record writes them, see :mod:`uav_ctrl.runsummary`) and a file path,
+Every function takes the rows (dicts as the record writes them, see :mod:`uav_ctrl.fleet.summary`) and a file path,
 and draws with matplotlib's object API on an Agg canvas: no pyplot, no global backend, no display needed.
 Frames: the area's x points north and y east, so maps put east (y) across and north (x) up.
 """

@@ -18,8 +18,8 @@ from urllib.parse import urlsplit
 
 from policies.checkpoint import CheckpointError, load_policy, shipped_policy_path
 
-from .bus import open_bus, read_bus_key
-from .link import LinkError, parse_address, read_signing_key
+from ..bus import open_bus, read_bus_key
+from ..link import LinkError, parse_address, read_signing_key
 
 __all__ = ["DEFAULT_BASE_PORT", "PORT_STRIDE", "FleetPlan", "OptionError", "make_plan", "parser", "redact_url"]
 

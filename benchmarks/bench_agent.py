@@ -1,0 +1,159 @@
+"""The agent daemon: decision latency, memory, and how many UAVs this machine flies in real time.
+
+    python benchmarks/bench_agent.py                      # writes benchmarks/results/agent.json
+    python benchmarks/bench_agent.py --sizes 10,30,50 --episode-steps 60
+
+Every figure comes from real processes on loopback: one ``uav-sim`` and one ``uav-agent`` per UAV, flying the
+shipped 6-UAV checkpoint (UAV j flies network (j - 1) mod 6).
+
+- ``decision_latency_p50_ms`` / ``_p99_ms``: measured inside each agent, from the arrival of the datagram that
+  closes a world step (NAMED_VALUE_INT SERVED) to the return of ``sendto`` of its position target: observation,
+  inference and the target on the wire. Target p99 < 1 ms; the letter reports 5.6 ms per decision.
+- ``agent_rss_mb``: peak resident memory (VmHWM) of one agent process. Target < 80 MB.
+- ``uavs_realtime``: the largest fleet (agent processes and one ``uav-sim`` at speed-up 1) whose decisions are
+  under 1 % late over ``--episode-steps`` world steps. A decision is late when its target reached the vehicle
+  after the step's first physics tick had run (``target_late`` in the simulator's record), or when the agent
+  missed the step altogether. Target 50.
+Prints figures and writes JSON; asserts nothing about time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import write  # noqa: E402
+
+from policies.checkpoint import shipped_policy_path  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+ENV = {**os.environ, "PYTHONPATH": str(REPO)}
+
+
+def _peak_rss_mb(pid: int) -> float | None:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        return None
+    return None
+
+
+def fly(n: int, speedup: float, episode_steps: int, folder: Path, climb_mps: float) -> dict:
+    """One fleet of ``n``: start everything, wait for ``episode_steps`` world steps of the episode, stop."""
+    base = random.randrange(20000, 60000 - 10 * n)
+    record = folder / "record.jsonl"
+    sim = subprocess.Popen(
+        [sys.executable, "-m", "sim_bridge", "--uavs", str(n), "--base-port", str(base), "--speedup", str(speedup),
+         "--record", str(record), "--set", f"kinematics.takeoff_climb_rate_mps={climb_mps}"],
+        stdout=subprocess.PIPE, stderr=open(folder / "sim.stderr", "w"), text=True, cwd=REPO, env=ENV)
+    for _ in range(n):
+        if not sim.stdout.readline():
+            raise RuntimeError(f"uav-sim did not start: {(folder / 'sim.stderr').read_text()}")
+    policy = shipped_policy_path(6)
+    bus = f"udp://239.255.{random.randrange(1, 250)}.{random.randrange(1, 250)}:{random.randrange(20000, 60000)}"
+    agents = []
+    for s in range(1, n + 1):
+        cmd = [sys.executable, "-m", "uav_ctrl", "--connect", f"udpout:127.0.0.1:{base + 10 * (s - 1)}",
+               "--policy", str(policy), "--agent-index", str((s - 1) % 6), "--bus", bus,
+               "--log", str(folder / f"agent-{s}.jsonl"), "--summary", str(folder / f"agent-{s}.json")]
+        agents.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=open(folder / f"agent-{s}.err", "w"),
+                                       cwd=REPO, env=ENV))
+    started = time.monotonic()
+    rss: list[float] = []
+    try:
+        deadline = started + 600
+        while time.monotonic() < deadline:
+            time.sleep(1.0)
+            if record.exists() and sum(1 for _ in record.open()) > episode_steps:
+                break
+            if sim.poll() is not None:
+                raise RuntimeError(f"uav-sim exited: {(folder / 'sim.stderr').read_text()[-2000:]}")
+        rss = [r for r in (_peak_rss_mb(a.pid) for a in agents) if r is not None]
+    finally:
+        for a in agents:
+            a.send_signal(signal.SIGTERM)
+        for a in agents:
+            try:
+                a.wait(20)
+            except subprocess.TimeoutExpired:
+                a.kill()
+        sim.send_signal(signal.SIGTERM)
+        try:
+            sim.wait(20)
+        except subprocess.TimeoutExpired:
+            sim.kill()
+    rows = [json.loads(line) for line in record.read_text().splitlines()][1:episode_steps + 1]  # steps 1..
+    slots = sum(len(r["vehicles"]) for r in rows)
+    late = sum(bool(v.get("target_late")) for r in rows for v in r["vehicles"])
+    latencies = []
+    missed = decisions = 0
+    for s in range(1, n + 1):
+        summary = json.loads((folder / f"agent-{s}.json").read_text())
+        missed += summary["missed"]
+        decisions += summary["decisions"]
+        for line in (folder / f"agent-{s}.jsonl").read_text().splitlines():
+            row = json.loads(line)
+            if row.get("type") == "decision":
+                latencies.append(row["latency_ms"])
+    lat = np.array(latencies)
+    return {
+        "uavs": n, "speedup": speedup, "episode_steps": len(rows), "wall_s": round(time.monotonic() - started, 1),
+        "late_targets": late, "target_slots": slots, "missed": missed, "decisions": decisions,
+        "late_fraction": (late + missed) / max(1, slots),
+        "latency_p50_ms": float(np.percentile(lat, 50)), "latency_p99_ms": float(np.percentile(lat, 99)),
+        "latency_max_ms": float(lat.max()), "agent_rss_mb_max": max(rss) if rss else None,
+    }
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--sizes", default="10,20,30,40,50,60", help="fleet sizes to try in real time")
+    p.add_argument("--episode-steps", type=int, default=60, help="world steps per real-time run [60]")
+    p.add_argument("--climb-mps", type=float, default=30.0,
+                   help="take-off climb rate of the simulated vehicles (only shortens the wait) [30]")
+    args = p.parse_args()
+    runs = []
+    with tempfile.TemporaryDirectory(prefix="bench-agent-") as tmp:
+        folder = Path(tmp) / "latency"
+        folder.mkdir()
+        latency = fly(6, 10.0, 300, folder, args.climb_mps)
+        print(f"6 UAVs at speed-up 10: p50 {latency['latency_p50_ms']:.3f} ms, p99 {latency['latency_p99_ms']:.3f} "
+              f"ms, max {latency['latency_max_ms']:.2f} ms; agent peak RSS {latency['agent_rss_mb_max']:.1f} MB",
+              flush=True)
+        best = 0
+        for n in (int(x) for x in args.sizes.split(",")):
+            folder = Path(tmp) / f"rt{n}"
+            folder.mkdir()
+            run = fly(n, 1.0, args.episode_steps, folder, args.climb_mps)
+            runs.append(run)
+            print(f"{n} UAVs in real time: {100 * run['late_fraction']:.2f} % late ({run['late_targets']} late, "
+                  f"{run['missed']} missed of {run['target_slots']}), p99 {run['latency_p99_ms']:.3f} ms, "
+                  f"RSS {run['agent_rss_mb_max']:.1f} MB", flush=True)
+            if run["late_fraction"] < 0.01:
+                best = max(best, n)
+    path = write("agent", {
+        "decision_latency_p50_ms": round(latency["latency_p50_ms"], 4),
+        "decision_latency_p99_ms": round(latency["latency_p99_ms"], 4),
+        "decision_latency_target_p99_ms": 1.0, "letter_decision_ms": 5.6,
+        "p99_over_target": round(latency["latency_p99_ms"] / 1.0, 3),
+        "agent_rss_mb": round(latency["agent_rss_mb_max"], 1), "agent_rss_target_mb": 80,
+        "uavs_realtime": best, "uavs_realtime_target": 50, "latency_run": latency, "realtime_runs": runs,
+    })
+    print(f"uavs_realtime {best} (target 50); wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
