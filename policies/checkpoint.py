@@ -139,13 +139,16 @@ def load_policy(path: str | Path, n_agents: int | None = None) -> NumpyPolicy:
         raise CheckpointError(f"{path}: bad agent spec in metadata: {exc}") from exc
 
 
-def shipped_policy_path(n_uavs: int) -> Path:
-    """The policy shipped in ``policies/checkpoints/`` for a fleet of ``n_uavs``; names the sizes there are."""
-    folder = resources.files("policies").joinpath("checkpoints")
-    path = Path(str(folder)) / f"mad_ddqn_n{n_uavs}.safetensors"
+def shipped_policy_path(n_uavs: int, prefix: str = "mad_ddqn") -> Path:
+    """The policy shipped in ``policies/checkpoints/`` for a fleet of ``n_uavs``; names the sizes there are.
+
+    ``prefix``: ``mad_ddqn`` (the project's recipe, the default) or ``mad_ddqn_letter`` (the letter's recipe).
+    """
+    folder = Path(str(resources.files("policies").joinpath("checkpoints")))
+    path = folder / f"{prefix}_n{n_uavs}.safetensors"
     if not path.is_file():
-        have = sorted(int(p.stem.split("_n")[-1]) for p in Path(str(folder)).glob("mad_ddqn_n*.safetensors"))
-        raise CheckpointError(f"no shipped policy for {n_uavs} UAVs; shipped fleet sizes: {have or 'none'}")
+        have = sorted(int(p.stem.rsplit("_n", 1)[-1]) for p in folder.glob(f"{prefix}_n*.safetensors"))
+        raise CheckpointError(f"no shipped {prefix} policy for {n_uavs} UAVs; shipped fleet sizes: {have or 'none'}")
     return path
 
 

@@ -32,7 +32,10 @@ from .env import BatchedFleetEnv
 from .mdp import AgentSpec
 from .seeding import derive_seed
 
-__all__ = ["evaluate", "main", "policy_spec"]
+__all__ = ["SHIPPED_RECIPES", "evaluate", "main", "policy_spec"]
+
+# --policy names of the shipped checkpoints and their file prefix in policies/checkpoints/.
+SHIPPED_RECIPES = {"mad-ddqn": "mad_ddqn", "mad-ddqn-letter": "mad_ddqn_letter"}
 
 log = logging.getLogger(__name__)
 
@@ -113,8 +116,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override one scenario value, e.g. --set radio.tx_power_dbm=23 (repeatable)")
     p.add_argument("--uavs", type=int, help="fleet size (same as --set uav.count=N)")
-    p.add_argument("--policy", default="random", choices=sorted(BASELINES) + ["mad-ddqn"],
-                   help="a baseline, or mad-ddqn: the shipped policy for the fleet size (see --checkpoint)")
+    p.add_argument("--policy", default="random", choices=sorted(BASELINES) + list(SHIPPED_RECIPES),
+                   help="a baseline, or mad-ddqn (the shipped policy of the project's recipe for the fleet size) or "
+                        "mad-ddqn-letter (the letter's recipe); see --checkpoint")
+    p.add_argument("--grid-altitude", type=float, default=350.0, help="altitude of the grid baseline's cells, m")
     p.add_argument("--checkpoint", type=Path, help="a policy file from uav-train (implies --policy mad-ddqn)")
     p.add_argument("--episodes", type=int, default=16, help="Monte-Carlo episodes, stepped together")
     p.add_argument("--steps", type=int, help="steps per episode (default: the scenario's episode.max_steps)")
@@ -132,9 +137,11 @@ def _scenario_from_args(args: argparse.Namespace) -> Scenario:
 
 
 def _policy_from_args(args: argparse.Namespace, scenario: Scenario) -> Any:
-    if args.checkpoint is None and args.policy != "mad-ddqn":
-        return make_baseline(args.policy, seed=derive_seed(args.seed, "baseline"))
-    path = args.checkpoint or shipped_policy_path(scenario.uav.count)
+    if args.checkpoint is None and args.policy not in SHIPPED_RECIPES:
+        options = {"altitude_m": args.grid_altitude} if args.policy == "grid" else {}
+        return make_baseline(args.policy, seed=derive_seed(args.seed, "baseline"),
+                             spec=AgentSpec.from_scenario(scenario), **options)
+    path = args.checkpoint or shipped_policy_path(scenario.uav.count, SHIPPED_RECIPES.get(args.policy, "mad_ddqn"))
     policy = load_policy(path, n_agents=scenario.uav.count)
     try:
         policy_spec(policy, scenario)
@@ -162,12 +169,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         policy = _policy_from_args(args, scenario)
-    except CheckpointError as exc:
+    except (CheckpointError, ValueError) as exc:
         print(f"uav-eval: {exc}", file=sys.stderr)
         return 2
     started = time.perf_counter()
     result = evaluate(policy, scenario, episodes=args.episodes, steps=args.steps, seed=args.seed)
-    result["policy"] = "mad-ddqn" if args.checkpoint else args.policy
+    result["policy"] = str(args.checkpoint) if args.checkpoint else args.policy
     result["wall_s"] = round(time.perf_counter() - started, 3)
     print(_format(result))
     if args.json:
