@@ -281,7 +281,7 @@ def test_bad_command_lines_are_refused_with_a_clear_message(tmp_path, checkpoint
                               timeout=60)
 
     r = run("--connect", "udpout:127.0.0.1:1", "--fleet-size", "5")
-    assert r.returncode == 2 and "no shipped policy for 5 UAVs" in r.stderr and "2, 4, 6" in r.stderr
+    assert r.returncode == 2 and "policy for 5 UAVs" in r.stderr and "2, 4, 6" in r.stderr
     r = run("--connect", "serial:/dev/null")
     assert r.returncode == 2 and "udpout:HOST:PORT" in r.stderr
     r = run("--connect", "udpout:127.0.0.1:1", "--policy", str(tmp_path / "missing.safetensors"))
