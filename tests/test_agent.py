@@ -357,3 +357,27 @@ def test_a_lockstep_fleet_flies_the_environments_episode_step_by_step(tmp_path):
                 raise AssertionError(f"step {k}, agent {j}: flew {actions[j]}, environment picks {q[j].argmax()} "
                                      f"(Q gap {gap:.2e})")
         obs = env.step(actions[None])[0][0]
+
+
+def test_a_refused_command_is_logged_with_its_result_and_statustext_and_retried(tmp_path, checkpoint):
+    sim = Sim("--speedup", SPEEDUP, "--set", "vehicle.low_battery_fraction=1.0", n=1)  # arming refused
+    agent = AgentProc(tmp_path, sim.ports[1], checkpoint, "--bus", random_bus(), sysid=1)
+    try:
+        wait_until(lambda: agent.stderr().count("ARM_DISARM refused") >= 2, 30, "two refusals", procs=[agent])
+    finally:
+        _stop_all([agent], sim)
+    line = next(x for x in agent.stderr().splitlines() if "ARM_DISARM refused" in x)
+    assert "MAV_RESULT_FAILED" in line and "Arm: battery low" in line and "retrying" in line
+    assert agent.decisions() == []
+
+
+def test_sigint_with_on_exit_land_leaves_the_vehicle_landing_and_exits_0(tmp_path, checkpoint):
+    sim = Sim("--speedup", SPEEDUP, n=1)
+    agent = AgentProc(tmp_path, sim.ports[1], checkpoint, "--bus", random_bus(), "--on-exit", "land", sysid=1)
+    try:
+        wait_until(lambda: len(agent.decisions()) >= 3, 90, "decisions", procs=[agent])
+        assert agent.stop(signal.SIGINT) == 0
+        assert _mode(sim, 1) == 9  # LAND
+        assert "vehicle left in LAND" in agent.stderr()
+    finally:
+        _stop_all([agent], sim)
