@@ -150,3 +150,47 @@ def test_snapshot_has_the_documented_arrays(scenario):
     connected = snap["served_by"] >= 0
     assert np.all(snap["sinr_db"][connected] > 5.0)
     assert np.all(snap["rate_bps"][~connected] == 0) and np.all(snap["rate_bps"][connected] > 0)
+
+
+@pytest.mark.parametrize("side_lobe_db", [-3.0, -1.0, -10.0, -20.0])
+@pytest.mark.parametrize("n_uavs", [6, 16])
+def test_side_lobe_association_matches_a_brute_force_argmax(side_lobe_db, n_uavs):
+    """With a finite side lobe the serving UAV is the strongest one, over many random worlds with UAVs switched off.
+
+    The brute force is float64 and written out directly; users within 1e-4 of a tie, or of the threshold, may go
+    either way (float32 and the tag bits), and must then be served by one of the tied UAVs or by none.
+    """
+    s = load_scenario(overrides={"uav.count": n_uavs, "antenna.side_lobe_gain_db": side_lobe_db,
+                                 "radio.sinr_threshold_db": -6.0})
+    radio = RadioModel.from_scenario(s)
+    rng = np.random.default_rng(int(-side_lobe_db) * 100 + n_uavs)
+    n_worlds = 200
+    uav = np.concatenate([rng.uniform(0, 1000, (n_worlds, n_uavs, 2)),
+                          rng.uniform(100, 400, (n_worlds, n_uavs, 1))], axis=-1)
+    users = rng.uniform(0, 1000, (n_worlds, 2, 400)).astype(np.float32)
+    active = rng.random((n_worlds, n_uavs)) < 0.8
+    link = radio.link(uav, users, active)
+
+    d2 = ((users[:, None, 0, :] - uav[..., 0, None]) ** 2 + (users[:, None, 1, :] - uav[..., 1, None]) ** 2
+          + uav[..., 2, None] ** 2)
+    cone_ratio = d2 / (uav[..., 2, None] / math.cos(math.radians(s.antenna.cone_half_angle_deg))) ** 2
+    inside = cone_ratio <= 1.0
+    gain = np.where(inside, 1.0, 10 ** (side_lobe_db / 10)) * active[..., None]
+    power = gain * radio.rx_power_at_1m_w / d2
+    order = np.sort(power, axis=1)
+    best, second = order[:, -1], order[:, -2]
+    sinr = best / (power.sum(axis=1) - best + radio.noise_w)
+    served = np.where(sinr > radio.sinr_threshold, power.argmax(axis=1), -1)
+
+    assert link.served_by.min() >= -1 and link.served_by.max() < n_uavs
+    on_edge = (np.abs(cone_ratio - 1) < 1e-4).any(axis=1)  # float32 d^2 may put the user on either side of it
+    clear = (best > second * (1 + 1e-4)) & (np.abs(sinr / radio.sinr_threshold - 1) > 1e-4) & ~on_edge
+    assert (served[clear] >= 0).mean() > 0.2  # the test sees many served users, not only outages
+    assert np.array_equal(link.served_by[clear], served[clear])
+    chosen = np.take_along_axis(power, np.maximum(link.served_by, 0)[:, None], axis=1)[:, 0]
+    unclear = ~clear & ~on_edge & (link.served_by >= 0)
+    assert np.all(chosen[unclear] >= best[unclear] * (1 - 1e-4))
+    # (float32 interference = total - best: ~1e-7 of the total, a 1e-3 relative error where the signal is 1e4x it)
+    assert link.sinr[~on_edge] == pytest.approx(sinr[~on_edge].astype(np.float32), rel=1e-3, abs=1e-30)
+    counts = np.stack([(link.served_by == j).sum(axis=1) for j in range(n_uavs)], axis=1)
+    assert np.array_equal(link.served_count, counts)

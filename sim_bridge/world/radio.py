@@ -102,35 +102,40 @@ class RadioModel:
         h2 = np.square(uav_pos_m[..., 2])
         uav_feat[..., 3] = np.square(uav_pos_m[..., 0]) + np.square(uav_pos_m[..., 1]) + h2
         d2 = np.matmul(uav_feat, user_feat, out=out)
-        gain = None
+        # The gain comes in two parts: the side lobe's (1 or g inside/outside the cone) scales the power before the
+        # association tags are written into its low bits (a later multiply would scramble them); the on/off part
+        # (hard cone edge, inactive UAVs) multiplies after, by 0 or 1, which keeps tags exact and zeros exact zeros
+        # rather than slow denormals carrying a tag.
+        lobe = on = None
         if self.cone_slant_ratio2 is not None and self.side_lobe_gain == 0.0:
             # Inside the main lobe iff d^2 <= (slant ratio)^2 h^2; an inactive UAV gets a limit nothing meets.
             limit = (self.cone_slant_ratio2 * h2).astype(f32)
             if active is not None:
                 limit[~active] = -1.0
-            gain = d2 <= limit[..., None]
+            on = d2 <= limit[..., None]
         else:
             if self.cone_slant_ratio2 is not None:
                 inside = d2 <= (self.cone_slant_ratio2 * h2).astype(f32)[..., None]
-                gain = np.where(inside, f32(1.0), f32(self.side_lobe_gain))
+                lobe = np.where(inside, f32(1.0), f32(self.side_lobe_gain))
             if active is not None:
-                gain = active[..., None] if gain is None else gain * active[..., None]
+                on = active[..., None]
         if self.path_loss_exponent == 2.0:
             power = np.divide(f32(self.rx_power_at_1m_w), d2, out=d2)
         else:
             power = np.power(d2, f32(-0.5 * self.path_loss_exponent), out=d2)
             power *= f32(self.rx_power_at_1m_w)
+        if lobe is not None:
+            power *= lobe
         if tag_bits:
             # Write (mask - j) into the lowest mantissa bits of UAV j's power (a change below 2^-19 relative for
             # N <= 16): positive floats order like their bit patterns, so one max over the UAVs then gives the
-            # strongest power and, in its low bits, which UAV it came from (ties to the lowest index). Done before
-            # the antenna gain so that zeros stay exact zeros, not slow denormals.
+            # strongest power and, in its low bits, which UAV it came from (ties to the lowest index).
             mask = np.int32((1 << tag_bits) - 1)
             bits = power.view(np.int32)
             np.bitwise_and(bits, ~mask, out=bits)
             np.bitwise_or(bits, _uav_tags(mask, n, bits.shape[-1]), out=bits)
-        if gain is not None:
-            power *= gain
+        if on is not None:
+            power *= on
         return power
 
     def link(self, uav_pos_m: np.ndarray, users: np.ndarray, active: np.ndarray | None = None) -> LinkState:
