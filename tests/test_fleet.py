@@ -132,11 +132,26 @@ def test_fleet_up_flies_three_agents_and_writes_the_run_folder_then_leaves_no_pr
     policy = _policy_for(3, tmp_path / "n3.safetensors")
     out = tmp_path / "run"
     base = free_base_port(3)
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # a ground station listening, as QGroundControl on 14550
+    gcs.bind(("127.0.0.1", 0))
+    gcs.settimeout(0.5)
     done = subprocess.run(_fleet_cmd(out, "--uavs", "3", "--duration", "20", "--speedup", "20", "--policy",
-                                     str(policy), "--base-port", str(base)),
+                                     str(policy), "--base-port", str(base),
+                                     "--gcs", f"udp:127.0.0.1:{gcs.getsockname()[1]}"),
                           capture_output=True, text=True, timeout=150, cwd=REPO, env=ENV)
     assert done.returncode == 0, done.stderr
     assert "completed" in done.stdout
+    parser = mavutil.mavlink.MAVLink(None)
+    heard = set()
+    try:
+        while True:
+            for msg in parser.parse_buffer(gcs.recv(4096)) or []:
+                heard.add(msg.get_srcSystem())
+    except TimeoutError:
+        pass
+    finally:
+        gcs.close()
+    assert heard == {1, 2, 3}  # every vehicle streamed to the ground station too
 
     summary = json.loads((out / "summary.json").read_text())
     run = summary["run"]
@@ -300,6 +315,7 @@ def _refused(capsys, tmp_path, *argv: str) -> str:
     (["--vehicles", "udpout:127.0.0.1:14550", "--lockstep"], ["--lockstep", "--vehicles"]),
     (["--vehicles", "udpout:127.0.0.1:14550,udpout:127.0.0.1:14560", "--uavs", "4"], ["--vehicles names 2"]),
     (["--base-port", "80"], ["--base-port 80", "allowed: 1024.."]),
+    (["--gcs", "127.0.0.1"], ["--gcs", "udp:HOST:PORT"]),
 ])
 def test_bad_options_are_refused_naming_the_option(capsys, tmp_path, argv, expected):
     err = _refused(capsys, tmp_path, *argv)

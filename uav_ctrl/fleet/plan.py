@@ -53,6 +53,7 @@ class FleetPlan:
     base_port: int | None         # None with --vehicles
     vehicles: list[str] | None    # addresses of running vehicles, or None for uav-sim
     status: bool
+    gcs: list[str] = field(default_factory=list)  # udp:HOST:PORT that uav-sim also streams to (--out)
     notes: list[str] = field(default_factory=list)
 
     @property
@@ -88,6 +89,9 @@ def parser() -> argparse.ArgumentParser:
                     "the next free block]")
     up.add_argument("--vehicles", metavar="ADDRESS,...", help="fly vehicles that are already running (udpout:HOST:"
                     "PORT, udpin:HOST:PORT or tcp:HOST:PORT), one agent each, instead of starting uav-sim")
+    up.add_argument("--gcs", action="append", default=[], metavar="udp:HOST:PORT",
+                    help="also stream every vehicle to this ground station address, e.g. QGroundControl on "
+                         "udp:127.0.0.1:14550 (repeatable; uav-sim's --out)")
     up.add_argument("--no-status", dest="status", action="store_false", help="no live table or periodic lines")
     up.add_argument("-v", "--verbose", action="store_true", help="debug log lines (and agents started with -v)")
     return p
@@ -186,7 +190,7 @@ def make_plan(args: argparse.Namespace) -> FleetPlan:
     vehicles = _check_vehicles(args.vehicles) if args.vehicles is not None else None
     if vehicles is not None:
         for option, value in (("--speedup", args.speedup), ("--lockstep", args.lockstep),
-                              ("--base-port", args.base_port), ("--seed", args.seed)):
+                              ("--base-port", args.base_port), ("--seed", args.seed), ("--gcs", args.gcs or None)):
             if value is not None:
                 raise OptionError(f"{option} sets up the built-in vehicles (uav-sim); it cannot be used with "
                                   "--vehicles, which flies vehicles that are already running")
@@ -230,7 +234,15 @@ def make_plan(args: argparse.Namespace) -> FleetPlan:
     return FleetPlan(uavs=n, duration_s=duration_s, dt_s=dt_s, speedup=speedup if vehicles is None else 1.0,
                      lockstep=bool(args.lockstep), bus=bus, bus_key=args.bus_key, signing_key=args.signing_key,
                      policy=policy_path, scenario=scenario, seed=0 if args.seed is None else args.seed, out=out,
-                     base_port=base_port, vehicles=vehicles, status=args.status, notes=notes)
+                     base_port=base_port, vehicles=vehicles, status=args.status, notes=notes,
+                     gcs=[_check_gcs(text) for text in args.gcs])
+
+
+def _check_gcs(text: str) -> str:
+    host, sep, port = text.removeprefix("udp:").removeprefix("udpout:").rpartition(":")
+    if not sep or not port.isdigit() or not 0 < int(port) < 65536:
+        raise OptionError(f"--gcs {text!r}: allowed udp:HOST:PORT (e.g. udp:127.0.0.1:14550 for QGroundControl)")
+    return f"udp:{host or '127.0.0.1'}:{int(port)}"
 
 
 def redact_url(url: str) -> str:

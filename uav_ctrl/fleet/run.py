@@ -182,6 +182,8 @@ class FleetRun:
             argv += ["--scenario", str(path)]
         argv += ["--lockstep"] if plan.lockstep else []
         argv += ["--signing-key", str(plan.signing_key)] if plan.signing_key else []
+        for address in plan.gcs:
+            argv += ["--out", address]
         argv += ["-v"] if self.verbose else []
         out = self.logs / "uav-sim.out"
         self.sim = Child("uav-sim", argv, self.logs / "uav-sim.log", stdout_path=out, env=self.env)
