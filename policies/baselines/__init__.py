@@ -32,3 +32,9 @@ def make_baseline(name: str, seed: int | None = None, spec: AgentSpec | None = N
     if options:
         raise ValueError(f"baseline {name!r} takes no options, got {sorted(options)}")
     return cls(seed)
+
+# The centralised k-means placement reads the world (evaluation only): see KMeansPolicy.bind / act(obs, env).
+from .kmeans import KMeansPolicy  # noqa: E402
+
+BASELINES["kmeans"] = KMeansPolicy
+__all__ += ["KMeansPolicy"]

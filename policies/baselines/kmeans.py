@@ -1,0 +1,157 @@
+"""Centralised k-means placement: the strong reference that knows every user's position (evaluation only).
+
+Every ``replan_every_steps`` steps (and at an episode's first step) it clusters the users where they are now into
+N groups (k-means++ then Lloyd, per world), puts one UAV over each centre (assignment minimising the fleet's total
+flight distance: the Hungarian method when scipy is installed, else greedy nearest pairs), and picks the altitudes
+by searching the world's true SINR model with the whole fleet at its new place: first one altitude for all, then
+each UAV's in turn (one sweep of coordinate ascent), maximising the users' total rate. With the fleet hovering, the
+energy per step barely depends on altitude, so the largest rate is the largest energy efficiency. Each step a UAV
+takes the discrete move that most reduces its largest remaining error (x, y or h, in steps), as the grid does.
+
+No agent knows every user, so this is not a decentralised policy: it reads the environment. Interface:
+``bind(env)`` once (a :class:`~policies.env.BatchedFleetEnv`), then ``act(obs)``; or ``act(obs, env)`` each step.
+A new episode is seen from the world's step counter going back.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..mdp import ACTION_NAMES
+
+__all__ = ["KMeansPolicy", "assign_min_distance", "kmeans_centres"]
+
+HOVER = ACTION_NAMES.index("hover")
+_PLUS = np.array([ACTION_NAMES.index(a) for a in ("+x", "+y", "+z")])
+_MINUS = np.array([ACTION_NAMES.index(a) for a in ("-x", "-y", "-z")])
+
+
+def kmeans_centres(points_m: np.ndarray, k: int, rng: np.random.Generator, iterations: int = 10) -> np.ndarray:
+    """``[B, k, 2]`` centres of ``points_m [B, U, 2]``: k-means++ seeding, then ``iterations`` Lloyd steps."""
+    b, u, _ = points_m.shape
+    rows = np.arange(b)
+    centres = np.empty((b, k, 2))
+    centres[:, 0] = points_m[rows, rng.integers(0, u, b)]
+    d2 = np.sum(np.square(points_m - centres[:, :1]), axis=-1)  # [B, U] to the nearest centre so far
+    for c in range(1, k):
+        cdf = np.cumsum(d2, axis=1)
+        pick = (cdf < rng.uniform(0, 1, b)[:, None] * cdf[:, -1:]).sum(axis=1).clip(max=u - 1)
+        centres[:, c] = points_m[rows, pick]
+        d2 = np.minimum(d2, np.sum(np.square(points_m - centres[:, c:c + 1]), axis=-1))
+    for _ in range(iterations):
+        dist = np.sum(np.square(points_m[:, :, None, :] - centres[:, None, :, :]), axis=-1)  # [B, U, k]
+        onehot = dist.argmin(axis=2)[..., None] == np.arange(k)  # [B, U, k]
+        counts = onehot.sum(axis=1)  # [B, k]
+        sums = np.einsum("buk,bud->bkd", onehot.astype(float), points_m)
+        centres = np.where(counts[..., None] > 0, sums / np.maximum(counts, 1)[..., None], centres)  # empty: kept
+    return centres
+
+
+def assign_min_distance(uav_xy_m: np.ndarray, centres_m: np.ndarray) -> np.ndarray:
+    """``[B, N]`` index of the centre each UAV flies to, minimising total distance (Hungarian, or greedy)."""
+    cost = np.sqrt(np.sum(np.square(uav_xy_m[:, :, None, :] - centres_m[:, None, :, :]), axis=-1))  # [B, N, N]
+    b, n, _ = cost.shape
+    try:
+        from scipy.optimize import linear_sum_assignment
+    except ImportError:
+        linear_sum_assignment = None
+    if linear_sum_assignment is not None:
+        out = np.empty((b, n), dtype=int)
+        for w in range(b):
+            rows, cols = linear_sum_assignment(cost[w])
+            out[w, rows] = cols
+        return out
+    out = np.full((b, n), -1)
+    cost = cost.copy()
+    rows = np.arange(b)
+    for _ in range(n):  # greedy: the globally nearest free (UAV, centre) pair, n times
+        flat = cost.reshape(b, -1).argmin(axis=1)
+        uav, centre = flat // n, flat % n
+        out[rows, uav] = centre
+        cost[rows, uav, :] = np.inf
+        cost[rows, :, centre] = np.inf
+    return out
+
+
+class KMeansPolicy:
+    name = "kmeans"
+    needs_env = True  # the evaluation passes the environment: see bind() and act()
+
+    def __init__(self, seed: int | None = None, replan_every_steps: int = 50, altitude_step_m: float = 10.0,
+                 iterations: int = 10):
+        """``replan_every_steps``: steps between re-clusterings (users move up to 15 m/s); ``altitude_step_m``:
+        spacing of the altitudes searched between the bounds."""
+        if replan_every_steps < 1 or altitude_step_m <= 0 or iterations < 1:
+            raise ValueError(f"kmeans: replan_every_steps and iterations must be at least 1 and altitude_step_m "
+                             f"positive, got {replan_every_steps}, {iterations}, {altitude_step_m}")
+        self.rng = np.random.default_rng(seed)
+        self.replan_every_steps, self.altitude_step_m, self.iterations = replan_every_steps, altitude_step_m, iterations
+        self.env: Any = None
+        self.targets_m: np.ndarray | None = None
+        self._last_step = -1
+
+    def bind(self, env: Any) -> KMeansPolicy:
+        self.env, self.targets_m, self._last_step = env, None, -1
+        return self
+
+    def act(self, obs: np.ndarray, env: Any = None) -> np.ndarray:
+        if env is not None and env is not self.env:
+            self.bind(env)
+        if self.env is None:
+            raise TypeError("kmeans needs the world: call policy.bind(env) first, or act(obs, env)")
+        w = self.env.world
+        if self.targets_m is None or w.steps < self._last_step or w.steps % self.replan_every_steps == 0:
+            if w.steps != self._last_step or self.targets_m is None:
+                self.targets_m = self.plan()
+        self._last_step = w.steps
+        return self.moves_towards(w.uav_pos_m, self.targets_m)
+
+    def plan(self) -> np.ndarray:
+        """``[B, N, 3]`` target positions for the users where they are now."""
+        w, spec = self.env.world, self.env.spec
+        centres = kmeans_centres(w.user_pos_m, w.n_uavs, self.rng, self.iterations)
+        centres = np.clip(centres, [spec.x_min_m, spec.y_min_m], [spec.x_max_m, spec.y_max_m])
+        order = assign_min_distance(w.uav_pos_m[..., :2], centres)
+        target = np.empty(w.uav_pos_m.shape)
+        target[..., :2] = np.take_along_axis(centres, order[..., None], axis=1)
+        target[..., 2] = self._search_altitudes(target[..., :2])
+        return target
+
+    def _total_rate_bps(self, pos_m: np.ndarray) -> np.ndarray:
+        w = self.env.world
+        return w.radio.link(pos_m, w.user_xy_m, w.alive).rate_bps.sum(axis=1)
+
+    def _search_altitudes(self, xy_m: np.ndarray) -> np.ndarray:
+        spec = self.env.spec
+        heights = np.arange(spec.h_min_m, spec.h_max_m + 1e-9, self.altitude_step_m)
+        b, n, _ = xy_m.shape
+        pos = np.empty((b, n, 3))
+        pos[..., :2] = xy_m
+        best_rate, best_h = np.full(b, -1.0), np.full(b, heights[0])
+        for h in heights:  # one altitude for the whole fleet
+            pos[..., 2] = h
+            rate = self._total_rate_bps(pos)
+            better = rate > best_rate
+            best_rate, best_h = np.where(better, rate, best_rate), np.where(better, h, best_h)
+        alt = np.repeat(best_h[:, None], n, axis=1)
+        for j in range(n):  # then each UAV's own, the others held
+            pos[..., 2] = alt
+            for h in heights:
+                pos[:, j, 2] = h
+                rate = self._total_rate_bps(pos)
+                better = rate > best_rate
+                best_rate, alt[:, j] = np.where(better, rate, best_rate), np.where(better, h, alt[:, j])
+            pos[:, j, 2] = alt[:, j]
+        return alt
+
+    def moves_towards(self, pos_m: np.ndarray, target_m: np.ndarray) -> np.ndarray:
+        """``[B, N]`` the move reducing each UAV's largest error in steps; hover within half a step."""
+        spec = self.env.spec
+        err = target_m - pos_m
+        steps_left = np.abs(err) / np.array([spec.horizontal_step_m, spec.horizontal_step_m, spec.vertical_step_m])
+        axis = steps_left.argmax(axis=-1)
+        far = np.take_along_axis(steps_left, axis[..., None], -1)[..., 0] > 0.5
+        sign = np.take_along_axis(err, axis[..., None], -1)[..., 0] > 0
+        return np.where(far, np.where(sign, _PLUS[axis], _MINUS[axis]), HOVER)

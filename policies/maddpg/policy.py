@@ -1,0 +1,156 @@
+"""The MADDPG actor with numpy alone: its policy file, and stepping a batched environment with continuous moves.
+
+A policy file holds, for N agents, stacked actor weights ``layer{i}.weight [N, in, out]`` and ``layer{i}.bias
+[N, out]`` (float32), and in the safetensors metadata (key ``mad_ddqn``, as MAD-DDQN's files, so one header reader
+serves both) a JSON document whose ``format`` and ``kind`` are ``maddpg-actor``: the agent spec the observations are
+normalised with, the fixed altitude, the largest move, the training configuration and budget. :func:`policy_kind`
+tells the two kinds apart without loading the weights. A ``.json`` copy sits beside the file.
+
+Action of agent j: ``tanh`` outputs times ``max_move_m``, then scaled down to a length of at most ``max_move_m``;
+the position target is the current x, y plus that move, at ``altitude_m`` (climbing there at the vehicle's vertical
+speed from the start altitude).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from safetensors import SafetensorError
+from safetensors.numpy import load_file, save_file
+
+from ..checkpoint import CheckpointError
+from ..mdp import AgentSpec, fleet_observation
+
+__all__ = ["KIND", "MaddpgPolicy", "actor_forward", "load_maddpg", "policy_kind", "save_maddpg", "step_moves"]
+
+KIND = "maddpg-actor"
+FORMAT_VERSION = 1
+_META_KEY = "mad_ddqn"
+
+
+def actor_forward(layers: list[tuple[np.ndarray, np.ndarray]], obs: np.ndarray, max_move_m: float) -> np.ndarray:
+    """Moves ``[..., N, 2]`` in metres for observations ``[..., N, in]`` through stacked layers ``[N, in, out]``."""
+    n = layers[0][0].shape[0]
+    lead = obs.shape[:-2]
+    x = np.moveaxis(np.asarray(obs, dtype=np.float32).reshape(-1, n, obs.shape[-1]), 1, 0)  # [N, batch, in]
+    last = len(layers) - 1
+    for i, (w, b) in enumerate(layers):
+        x = np.matmul(x, w) + b[:, None, :]
+        x = np.maximum(x, 0.0) if i < last else np.tanh(x)
+    move = np.moveaxis(x, 0, 1).reshape(*lead, n, 2) * np.float32(max_move_m)
+    return clip_length(move, max_move_m)
+
+
+def clip_length(move_m: np.ndarray, max_move_m: float) -> np.ndarray:
+    """Scale each 2-D move down to a length of at most ``max_move_m`` (direction kept)."""
+    length = np.sqrt(np.sum(np.square(move_m), axis=-1, keepdims=True))
+    return move_m * np.minimum(1.0, max_move_m / np.maximum(length, 1e-9))
+
+
+class MaddpgPolicy:
+    """Decentralised MADDPG actors: ``moves_m(obs [..., N, 5]) -> [..., N, 2]``; :meth:`targets_m` for a world."""
+
+    name = "maddpg"
+    continuous = True  # the evaluation steps it with step_moves, not with the seven discrete actions
+
+    def __init__(self, layers: list[tuple[np.ndarray, np.ndarray]], metadata: dict[str, Any]):
+        self.layers = layers
+        self.metadata = metadata
+        self.n_agents = layers[0][0].shape[0]
+        self.spec = AgentSpec.from_dict(metadata["agent_spec"])
+        self.altitude_m = float(metadata["altitude_m"])
+        self.max_move_m = float(metadata["max_move_m"])
+
+    def moves_m(self, obs: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs)
+        if obs.shape[-2:] != (self.n_agents, self.spec.obs_dim):
+            raise ValueError(f"observations must end in ({self.n_agents}, {self.spec.obs_dim}), got {obs.shape}")
+        return actor_forward(self.layers, obs, self.max_move_m)
+
+    def act(self, obs: np.ndarray, env: Any = None) -> np.ndarray:
+        raise TypeError("maddpg moves continuously: step it with policies.maddpg.step_moves(env, policy.moves_m(obs), "
+                        "policy.altitude_m), as policies.sweep does")
+
+
+def step_moves(env: Any, moves_m: np.ndarray, altitude_m: float) -> np.ndarray:
+    """Step a :class:`~policies.env.BatchedFleetEnv` with continuous moves ``[B, N, 2]`` at ``altitude_m``.
+
+    The world flies, the episode metrics accumulate as in ``env.step``; returns the new observations (the env's
+    eq. 10-11 reward is not computed: a continuous policy is not trained on it). A UAV's target is clamped to the
+    bounds by the world.
+    """
+    w = env.world
+    target = w.uav_pos_m.copy()
+    target[..., :2] += moves_m
+    target[..., 2] = altitude_m
+    metrics = w.step(target)
+    env.episode.add(metrics, w.link.rate_bps, w.dt_s)
+    return fleet_observation(env.spec, w.uav_pos_m, w.link.served_count, w.uav_energy_j, w.alive)
+
+
+def save_maddpg(path: str | Path, layers: list[tuple[np.ndarray, np.ndarray]], metadata: dict[str, Any]) -> Path:
+    """Write actor ``layers`` and ``metadata`` (``agent_spec``, ``altitude_m``, ``max_move_m``, ...) to ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    meta = {"format": KIND, "kind": KIND, "format_version": FORMAT_VERSION, "n_agents": int(layers[0][0].shape[0]),
+            "layer_sizes": [int(layers[0][0].shape[1])] + [int(w.shape[2]) for w, _ in layers], **metadata}
+    tensors = {}
+    for i, (w, b) in enumerate(layers):
+        tensors[f"layer{i}.weight"] = np.ascontiguousarray(w, dtype=np.float32)
+        tensors[f"layer{i}.bias"] = np.ascontiguousarray(b, dtype=np.float32)
+    text = json.dumps(meta, indent=2, default=lambda v: v.item() if isinstance(v, np.generic) else str(v))
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    save_file(tensors, str(tmp), metadata={_META_KEY: text})
+    tmp.replace(path)
+    path.with_suffix(".json").write_text(text + "\n")
+    return path
+
+
+def _read_metadata(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        raise CheckpointError(f"no policy file at {path}")
+    try:
+        with open(path, "rb") as fh:  # safetensors header: 8-byte little-endian length, then JSON
+            header = json.loads(fh.read(int.from_bytes(fh.read(8), "little")))
+        return json.loads(header["__metadata__"][_META_KEY])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise CheckpointError(f"{path} is not a policy file of this project: {exc}") from exc
+
+
+def policy_kind(path: str | Path) -> str:
+    """``maddpg-actor`` or ``mad-ddqn-policy``: what a policy file holds, from its header alone."""
+    meta = _read_metadata(Path(path))
+    return str(meta.get("kind", meta.get("format")))
+
+
+def load_maddpg(path: str | Path, n_agents: int | None = None) -> MaddpgPolicy:
+    """Load a ``maddpg-actor`` file; ``n_agents``, if given, must match. Refuses other kinds and bad tensors."""
+    path = Path(path)
+    meta = _read_metadata(path)
+    if meta.get("kind") != KIND or meta.get("format_version") != FORMAT_VERSION:
+        raise CheckpointError(f"{path}: kind {meta.get('kind', meta.get('format'))!r} version "
+                              f"{meta.get('format_version')!r}; this loader reads {KIND!r} version {FORMAT_VERSION}")
+    try:
+        tensors = load_file(str(path))
+    except (SafetensorError, OSError) as exc:
+        raise CheckpointError(f"{path}: unreadable tensors: {exc}") from exc
+    sizes, n = meta["layer_sizes"], meta["n_agents"]
+    layers = []
+    for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+        w, b = tensors.get(f"layer{i}.weight"), tensors.get(f"layer{i}.bias")
+        if w is None or b is None or w.shape != (n, fan_in, fan_out) or b.shape != (n, fan_out):
+            raise CheckpointError(f"{path}: layer {i} should be weight {(n, fan_in, fan_out)} and bias {(n, fan_out)}")
+        if not (np.isfinite(w).all() and np.isfinite(b).all()):
+            raise CheckpointError(f"{path}: layer {i} holds non-finite values; every weight must be finite")
+        layers.append((w, b))
+    if sizes[-1] != 2:
+        raise CheckpointError(f"{path}: an actor ends in 2 outputs (dx, dy), this one in {sizes[-1]}")
+    if n_agents is not None and n_agents != n:
+        raise CheckpointError(f"{path} is a policy for {n} UAVs, not {n_agents}")
+    try:
+        return MaddpgPolicy(layers, meta)
+    except (KeyError, ValueError, TypeError) as exc:
+        raise CheckpointError(f"{path}: bad metadata: {exc}") from exc

@@ -1,0 +1,338 @@
+"""The Monte-Carlo grid of the letter's Fig. 3: policies x fleet sizes on the same seeded worlds.
+
+    python -m policies.sweep --policy mad-ddqn,random,hover,grid,kmeans,maddpg --uavs 2,4,6 \\
+        --episodes 200 --steps 1500 --seed 0 --out runs/grid        # uav-eval --policy a,b ... --out DIR too
+
+Every (policy, size) cell runs ``--episodes`` episodes, stepped in batches of ``--batch`` worlds; batch c's worlds
+come from stream ``world`` index c of ``--seed`` (:mod:`policies.seeding`), so every policy meets the same worlds,
+episode for episode, and a baseline's own draws (``baseline`` index c) are independent of them. Each finished cell
+is written to ``--out/cells/<policy>_n<N>.json`` (per-episode EE, outage, energy); a rerun skips cells already
+there with the same episodes, steps, seed, batch and scenario, so a stopped grid resumes by cell. A policy that does
+not exist for a size (no shipped checkpoint) is skipped with a note.
+
+From the cells: per policy and size the mean and the 95 % interval of the mean (Student t) of episode EE (total
+bits / total joules), outage and total energy, and the ratio of each mean to MAD-DDQN's with a paired 95 % interval
+(delta method on the same worlds: ``se(R) = sd(x - R m) / (sqrt(E) mean(m))``), in ``results.csv`` and
+``results.json`` (with the git commit, package versions and seeds).
+
+Policies: the baselines (``random``, ``hover``, ``climb``, ``grid``, ``kmeans``), ``mad-ddqn`` and
+``mad-ddqn-letter`` (shipped checkpoints), ``maddpg`` (``policies/checkpoints/maddpg_nN.safetensors``), or a path
+to a policy file of either kind.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import hashlib
+import json
+import logging
+import math
+import platform
+import subprocess
+import sys
+import time
+from importlib import metadata, resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sim_bridge.world import Scenario, ScenarioError, load_scenario, parse_override
+
+from .baselines import BASELINES, make_baseline
+from .checkpoint import CheckpointError, load_policy, shipped_policy_path
+from .env import BatchedFleetEnv
+from .evaluate import SHIPPED_RECIPES, policy_spec
+from .maddpg.policy import KIND as MADDPG_KIND
+from .maddpg.policy import load_maddpg, policy_kind, step_moves
+from .mdp import AgentSpec
+from .seeding import derive_seed
+
+__all__ = ["METRICS", "Unavailable", "main", "make_policy", "run_cell", "summarise"]
+
+log = logging.getLogger(__name__)
+
+METRICS = ("ee_bpj", "outage", "energy_j", "mean_step_ee_bpj")
+REFERENCE = "mad-ddqn"
+QUICK = {"episodes": 16, "steps": 200}
+# Student t quantiles t(0.975, df) for df 1..29; the normal's 1.96 beyond (within 2 % from df 30).
+_T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131,
+         2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045)
+
+
+class Unavailable(Exception):
+    """A policy that does not exist for a fleet size (no checkpoint): the cell is skipped with this note."""
+
+
+def t975(df: int) -> float:
+    return _T975[df - 1] if 1 <= df <= len(_T975) else 1.96
+
+
+def maddpg_path(n_uavs: int) -> Path:
+    return Path(str(resources.files("policies").joinpath("checkpoints"))) / f"maddpg_n{n_uavs}.safetensors"
+
+
+def make_policy(name: str, n_uavs: int, scenario: Scenario, seed: int, grid_altitude_m: float = 350.0) -> Any:
+    """The policy ``name`` for ``n_uavs``, seeded with ``seed``; raises :class:`Unavailable` when there is none."""
+    try:
+        if name in BASELINES:
+            options = {"altitude_m": grid_altitude_m} if name == "grid" else {}
+            return make_baseline(name, seed=seed, spec=AgentSpec.from_scenario(scenario), **options)
+        if name in SHIPPED_RECIPES:
+            return load_policy(shipped_policy_path(n_uavs, SHIPPED_RECIPES[name]), n_agents=n_uavs)
+        if name == "maddpg":
+            path = maddpg_path(n_uavs)
+            if not path.is_file():
+                raise Unavailable(f"no shipped maddpg policy for {n_uavs} UAVs ({path.name})")
+            return load_maddpg(path, n_agents=n_uavs)
+        path = Path(name)
+        if path.suffix == ".safetensors" or path.is_file():
+            if policy_kind(path) == MADDPG_KIND:
+                return load_maddpg(path, n_agents=n_uavs)
+            return load_policy(path, n_agents=n_uavs)
+    except CheckpointError as exc:
+        raise Unavailable(str(exc)) from None
+    known = sorted(BASELINES) + list(SHIPPED_RECIPES) + ["maddpg"]
+    raise ValueError(f"unknown policy {name!r}; choose from {', '.join(known)} or a policy file path")
+
+
+def policy_source(name: str, n_uavs: int) -> dict[str, Any] | None:
+    """The policy file behind ``name`` at ``n_uavs`` and its SHA-256 (None for a baseline)."""
+    if name in BASELINES:
+        return None
+    path = (shipped_policy_path(n_uavs, SHIPPED_RECIPES[name]) if name in SHIPPED_RECIPES
+            else maddpg_path(n_uavs) if name == "maddpg" else Path(name))
+    return {"path": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
+
+
+def policy_step(env: BatchedFleetEnv, policy: Any, obs: np.ndarray) -> np.ndarray:
+    """One step of ``policy`` in ``env``: continuous movers (MADDPG), world-readers (k-means) and plain policies."""
+    if getattr(policy, "continuous", False):
+        return step_moves(env, policy.moves_m(obs), policy.altitude_m)
+    actions = policy.act(obs, env) if getattr(policy, "needs_env", False) else policy.act(obs)
+    return env.step(actions)[0]
+
+
+def run_cell(name: str, scenario: Scenario, episodes: int, steps: int, seed: int, batch: int,
+             grid_altitude_m: float = 350.0, progress: Any = None) -> dict[str, Any]:
+    """Per-episode metrics of policy ``name`` on the grid's worlds (see the module docstring)."""
+    n = scenario.uav.count
+    scenario = scenario.with_overrides({"episode.max_steps": steps})
+    per_episode: dict[str, list[float]] = {m: [] for m in METRICS}
+    started = time.perf_counter()
+    for c, lo in enumerate(range(0, episodes, batch)):
+        size = min(batch, episodes - lo)
+        policy = make_policy(name, n, scenario, derive_seed(seed, "baseline", c), grid_altitude_m)
+        world_seed = derive_seed(seed, "world", c)
+        env = BatchedFleetEnv(scenario, n_worlds=size, seed=world_seed)
+        env.spec = policy_spec(policy, scenario)  # a checkpoint observes and moves with its own spec
+        obs = env.reset(world_seed)
+        for _ in range(steps):
+            obs = policy_step(env, policy, obs)
+            if progress is not None:
+                progress(size)
+        for m in METRICS:
+            per_episode[m].extend(np.asarray(getattr(env.episode, m), dtype=float).tolist())
+    return {"policy": name, "uavs": n, "episodes": episodes, "steps": steps, "seed": seed, "batch": batch,
+            "source": policy_source(name, n), "wall_s": round(time.perf_counter() - started, 2),
+            "per_episode": per_episode}
+
+
+def _interval(x: np.ndarray) -> float:
+    return float(t975(len(x) - 1) * x.std(ddof=1) / math.sqrt(len(x))) if len(x) > 1 else 0.0
+
+
+def summarise(cells: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per cell: means, 95 % intervals, and paired ratios to MAD-DDQN's cell of the same size."""
+    reference = {c["uavs"]: c for c in cells if c["policy"] == REFERENCE}
+    rows = []
+    for cell in cells:
+        row: dict[str, Any] = {k: cell[k] for k in ("policy", "uavs", "episodes", "steps", "seed")}
+        ref = reference.get(cell["uavs"])
+        for m in METRICS:
+            x = np.asarray(cell["per_episode"][m])
+            row[f"{m}_mean"], row[f"{m}_ci95"] = float(x.mean()), _interval(x)
+            row[f"{m}_ratio"] = row[f"{m}_ratio_ci95"] = None
+            if ref is not None and len(ref["per_episode"][m]) == len(x):
+                y = np.asarray(ref["per_episode"][m])
+                if y.mean() != 0:
+                    ratio = float(x.mean() / y.mean())
+                    row[f"{m}_ratio"], row[f"{m}_ratio_ci95"] = ratio, _interval(x - ratio * y) / abs(y.mean())
+        rows.append(row)
+    return rows
+
+
+def _git_commit() -> dict[str, Any]:
+    root = Path(__file__).resolve().parent.parent
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, timeout=10)
+        return {"commit": commit.stdout.strip() or None, "dirty": bool(dirty.stdout.strip())}
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": None, "dirty": None}
+
+
+def _versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for package in ("mad-ddqn-fleet", "numpy", "safetensors", "pettingzoo", "torch", "scipy"):
+        try:
+            out[package] = metadata.version(package)
+        except metadata.PackageNotFoundError:
+            out[package] = "absent"
+    return out
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m policies.sweep", description="The Monte-Carlo grid of Fig. 3.")
+    p.add_argument("--policy", default="mad-ddqn,random,hover,grid,kmeans,maddpg",
+                   help="comma-separated policies (baselines, mad-ddqn, mad-ddqn-letter, maddpg, or policy files)")
+    p.add_argument("--checkpoint", type=Path, help="a policy file, added to --policy (as uav-eval's option)")
+    p.add_argument("--uavs", default="2,4,6", help="comma-separated fleet sizes")
+    p.add_argument("--episodes", type=int, help="Monte-Carlo episodes per cell (default 200; --quick 16)")
+    p.add_argument("--steps", type=int, help="steps per episode (default: the scenario's; --quick 200)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--batch", type=int, default=500, help="worlds stepped together")
+    p.add_argument("--out", type=Path, help="folder of cells/, results.csv and results.json (none: print only)")
+    p.add_argument("--quick", action="store_true", help=f"a small grid: {QUICK['episodes']} episodes of "
+                                                        f"{QUICK['steps']} steps unless given")
+    p.add_argument("--scenario", type=Path)
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    p.add_argument("--grid-altitude", type=float, default=350.0, help="altitude of the grid baseline's cells, m")
+    p.add_argument("--json", type=Path, help="also write results.json here")
+    p.add_argument("--no-progress", action="store_true")
+    return p
+
+
+def _int_list(text: str, option: str) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise ValueError(f"{option} takes comma-separated integers, got {text!r}") from None
+    if not values or min(values) < 1:
+        raise ValueError(f"{option} takes fleet sizes of at least 1, got {text!r}")
+    return values
+
+
+def _cell_path(out: Path, name: str, n: int) -> Path:
+    safe = Path(name).stem if ("/" in name or name.endswith(".safetensors")) else name
+    return out / "cells" / f"{safe}_n{n}.json"
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    args = _parser().parse_args(argv)
+    try:
+        sizes = _int_list(args.uavs, "--uavs")
+        policies = [p.strip() for p in args.policy.split(",") if p.strip()]
+        if args.checkpoint:
+            policies.append(str(args.checkpoint))
+        episodes = args.episodes or (QUICK["episodes"] if args.quick else 200)
+        if episodes < 1 or args.batch < 1 or (args.steps is not None and args.steps < 1) or args.seed < 0:
+            raise ValueError("--episodes, --steps and --batch must be at least 1 and --seed non-negative")
+        overrides: dict[str, Any] = dict(parse_override(t) for t in args.overrides)
+        base = load_scenario(args.scenario, overrides)
+        steps = args.steps or (QUICK["steps"] if args.quick else base.episode.max_steps)
+        for name in policies:  # an unknown name is refused before anything runs
+            if name not in BASELINES and name not in SHIPPED_RECIPES and name != "maddpg" and not Path(name).exists():
+                make_policy(name, sizes[0], base, 0)
+    except (ValueError, ScenarioError) as exc:
+        print(f"sweep: {exc}", file=sys.stderr)
+        return 2
+    key = {"episodes": episodes, "steps": steps, "seed": args.seed, "batch": args.batch,
+           "scenario": str(args.scenario) if args.scenario else None, "overrides": args.overrides}
+    plan, cells, skipped = [], [], []
+    for n in sizes:
+        scenario = base.with_overrides({"uav.count": n})
+        for name in policies:
+            path = _cell_path(args.out, name, n) if args.out else None
+            if path is not None and path.is_file():
+                cell = json.loads(path.read_text())
+                if all(cell.get("key", {}).get(k) == v for k, v in key.items()):
+                    cells.append(cell)
+                    continue
+                log.info("note: %s was made with other settings; running it again", path)
+            try:
+                make_policy(name, n, scenario, 0, args.grid_altitude)
+            except Unavailable as exc:
+                log.info("note: skipping %s at %d UAVs: %s", name, n, exc)
+                skipped.append({"policy": name, "uavs": n, "reason": str(exc)})
+                continue
+            plan.append((name, n, scenario, path))
+    total = len(plan) * episodes * steps
+    log.info("grid: %d cells to run (%d already done, %d skipped), %d episodes x %d steps each: %.2g world steps",
+             len(plan), len(cells), len(skipped), episodes, steps, total)
+    started = time.perf_counter()
+    with _progress(total, disable=args.no_progress or not plan) as advance:
+        for name, _n, scenario, path in plan:
+            cell = run_cell(name, scenario, episodes, steps, args.seed, args.batch, args.grid_altitude, advance)
+            cell["key"] = key
+            cells.append(cell)
+            if path is not None:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                tmp = path.with_suffix(".tmp")
+                tmp.write_text(json.dumps(cell) + "\n")
+                tmp.replace(path)
+    order = {(p, n): i for i, (n, p) in enumerate((n, p) for n in sizes for p in policies)}
+    cells.sort(key=lambda c: order.get((c["policy"], c["uavs"]), 1 << 30))
+    rows = summarise(cells)
+    print(_table(rows))
+    result = {"meta": {**_git_commit(), "versions": _versions(), "argv": sys.argv[1:] if argv is None else argv,
+                       "created": time.strftime("%Y-%m-%dT%H:%M:%S+00:00", time.gmtime()),
+                       "wall_s_this_run": round(time.perf_counter() - started, 1),
+                       "wall_s_cells": round(sum(c["wall_s"] for c in cells), 1), **key, "policies": policies,
+                       "uavs": sizes,
+                       "world_seeds": [derive_seed(args.seed, "world", c) for c in range(-(-episodes // args.batch))],
+                       "baseline_seeds": [derive_seed(args.seed, "baseline", c)
+                                          for c in range(-(-episodes // args.batch))]},
+              "rows": rows, "skipped": skipped}
+    if args.out:
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "results.json").write_text(json.dumps(result, indent=2) + "\n")
+        with open(args.out / "results.csv", "w", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=list(rows[0]) if rows else ["policy", "uavs"])
+            writer.writeheader()
+            writer.writerows(rows)
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=2) + "\n")
+    return 0
+
+
+class _progress:
+    """A rich progress bar over world steps (to stderr), or nothing."""
+
+    def __init__(self, total: int, disable: bool):
+        self.total, self.disable = total, disable
+
+    def __enter__(self):
+        if self.disable:
+            return None
+        from rich.console import Console
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+        self._bar = Progress(TextColumn("grid"), BarColumn(), TextColumn("{task.percentage:>5.1f} %"),
+                             TimeElapsedColumn(), TimeRemainingColumn(), console=Console(stderr=True))
+        self._bar.__enter__()
+        task = self._bar.add_task("grid", total=self.total)
+        return lambda k: self._bar.advance(task, k)
+
+    def __exit__(self, *exc):
+        if not self.disable:
+            self._bar.__exit__(*exc)
+        return False
+
+
+def _table(rows: list[dict[str, Any]]) -> str:
+    lines = [f"{'policy':<18} {'N':>3} {'EE kbit/J':>17} {'x MAD-DDQN':>15} {'outage %':>13} {'energy kJ':>15}"]
+    for r in rows:
+        ratio = "" if r["ee_bpj_ratio"] is None else f"{r['ee_bpj_ratio']:.3f} +- {r['ee_bpj_ratio_ci95']:.3f}"
+        lines.append(f"{Path(r['policy']).stem if '/' in r['policy'] else r['policy']:<18} {r['uavs']:>3} "
+                     f"{r['ee_bpj_mean'] / 1e3:>8.1f} +- {r['ee_bpj_ci95'] / 1e3:<6.1f}{ratio:>15} "
+                     f"{100 * r['outage_mean']:>6.2f} +- {100 * r['outage_ci95']:<4.2f}"
+                     f"{r['energy_j_mean'] / 1e3:>8.1f} +- {r['energy_j_ci95'] / 1e3:<5.1f}")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
