@@ -154,6 +154,11 @@ def _policy_from_args(args: argparse.Namespace, scenario: Scenario) -> Any:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if _wants_grid(argv):  # lists, --out, or a policy that reads the world: the Monte-Carlo grid of policies.sweep
+        from .sweep import main as sweep_main
+
+        return sweep_main((["--episodes", "16"] if "--episodes" not in argv else []) + argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     args = _parser().parse_args(argv)
     if args.episodes < 1 or (args.steps is not None and args.steps < 1):
@@ -180,6 +185,28 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         args.json.write_text(json.dumps(result, indent=2) + "\n")
     return 0
+
+
+def _wants_grid(argv: list[str]) -> bool:
+    """A comma in --policy or --uavs, an --out, kmeans, maddpg or a maddpg checkpoint: policies.sweep's job."""
+    values = {}
+    for i, arg in enumerate(argv):
+        name, eq, value = arg.partition("=")
+        if name in ("--policy", "--uavs", "--checkpoint", "--out"):
+            values[name] = value if eq else (argv[i + 1] if i + 1 < len(argv) else "")
+    if "--out" in values or "," in values.get("--policy", "") + values.get("--uavs", ""):
+        return True
+    if values.get("--policy") in ("kmeans", "maddpg"):
+        return True
+    checkpoint = values.get("--checkpoint")
+    if checkpoint and Path(checkpoint).is_file():
+        from .maddpg.policy import KIND, policy_kind
+
+        try:
+            return policy_kind(checkpoint) == KIND
+        except CheckpointError:
+            return False
+    return False
 
 
 def _format(r: Mapping[str, Any]) -> str:

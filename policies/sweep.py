@@ -40,7 +40,7 @@ import numpy as np
 
 from sim_bridge.world import Scenario, ScenarioError, load_scenario, parse_override
 
-from .baselines import BASELINES, make_baseline
+from .baselines import BASELINES, WORLD_BASELINES, make_baseline
 from .checkpoint import CheckpointError, load_policy, shipped_policy_path
 from .env import BatchedFleetEnv
 from .evaluate import SHIPPED_RECIPES, policy_spec
@@ -79,6 +79,8 @@ def make_policy(name: str, n_uavs: int, scenario: Scenario, seed: int, grid_alti
         if name in BASELINES:
             options = {"altitude_m": grid_altitude_m} if name == "grid" else {}
             return make_baseline(name, seed=seed, spec=AgentSpec.from_scenario(scenario), **options)
+        if name in WORLD_BASELINES:
+            return WORLD_BASELINES[name](seed)
         if name in SHIPPED_RECIPES:
             return load_policy(shipped_policy_path(n_uavs, SHIPPED_RECIPES[name]), n_agents=n_uavs)
         if name == "maddpg":
@@ -93,13 +95,13 @@ def make_policy(name: str, n_uavs: int, scenario: Scenario, seed: int, grid_alti
             return load_policy(path, n_agents=n_uavs)
     except CheckpointError as exc:
         raise Unavailable(str(exc)) from None
-    known = sorted(BASELINES) + list(SHIPPED_RECIPES) + ["maddpg"]
+    known = sorted(BASELINES) + list(WORLD_BASELINES) + list(SHIPPED_RECIPES) + ["maddpg"]
     raise ValueError(f"unknown policy {name!r}; choose from {', '.join(known)} or a policy file path")
 
 
 def policy_source(name: str, n_uavs: int) -> dict[str, Any] | None:
     """The policy file behind ``name`` at ``n_uavs`` and its SHA-256 (None for a baseline)."""
-    if name in BASELINES:
+    if name in BASELINES or name in WORLD_BASELINES:
         return None
     path = (shipped_policy_path(n_uavs, SHIPPED_RECIPES[name]) if name in SHIPPED_RECIPES
             else maddpg_path(n_uavs) if name == "maddpg" else Path(name))
@@ -186,10 +188,10 @@ def _versions() -> dict[str, str]:
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m policies.sweep", description="The Monte-Carlo grid of Fig. 3.")
-    p.add_argument("--policy", default="mad-ddqn,random,hover,grid,kmeans,maddpg",
-                   help="comma-separated policies (baselines, mad-ddqn, mad-ddqn-letter, maddpg, or policy files)")
+    p.add_argument("--policy", help="comma-separated policies (default: mad-ddqn,random,hover,grid,kmeans,maddpg, "
+                                    "or only --checkpoint's): baselines, mad-ddqn, mad-ddqn-letter, maddpg, or files")
     p.add_argument("--checkpoint", type=Path, help="a policy file, added to --policy (as uav-eval's option)")
-    p.add_argument("--uavs", default="2,4,6", help="comma-separated fleet sizes")
+    p.add_argument("--uavs", help="comma-separated fleet sizes (default: the scenario's uav.count)")
     p.add_argument("--episodes", type=int, help="Monte-Carlo episodes per cell (default 200; --quick 16)")
     p.add_argument("--steps", type=int, help="steps per episode (default: the scenario's; --quick 200)")
     p.add_argument("--seed", type=int, default=0)
@@ -224,8 +226,8 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     args = _parser().parse_args(argv)
     try:
-        sizes = _int_list(args.uavs, "--uavs")
-        policies = [p.strip() for p in args.policy.split(",") if p.strip()]
+        default = "" if args.checkpoint else "mad-ddqn,random,hover,grid,kmeans,maddpg"
+        policies = [p.strip() for p in (args.policy or default).split(",") if p.strip()]
         if args.checkpoint:
             policies.append(str(args.checkpoint))
         episodes = args.episodes or (QUICK["episodes"] if args.quick else 200)
@@ -233,9 +235,10 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError("--episodes, --steps and --batch must be at least 1 and --seed non-negative")
         overrides: dict[str, Any] = dict(parse_override(t) for t in args.overrides)
         base = load_scenario(args.scenario, overrides)
+        sizes = _int_list(args.uavs, "--uavs") if args.uavs else [base.uav.count]
         steps = args.steps or (QUICK["steps"] if args.quick else base.episode.max_steps)
         for name in policies:  # an unknown name is refused before anything runs
-            if name not in BASELINES and name not in SHIPPED_RECIPES and name != "maddpg" and not Path(name).exists():
+            if name not in {*BASELINES, *WORLD_BASELINES, *SHIPPED_RECIPES, "maddpg"} and not Path(name).exists():
                 make_policy(name, sizes[0], base, 0)
     except (ValueError, ScenarioError) as exc:
         print(f"sweep: {exc}", file=sys.stderr)

@@ -33,8 +33,9 @@ def make_baseline(name: str, seed: int | None = None, spec: AgentSpec | None = N
         raise ValueError(f"baseline {name!r} takes no options, got {sorted(options)}")
     return cls(seed)
 
-# The centralised k-means placement reads the world (evaluation only): see KMeansPolicy.bind / act(obs, env).
+# Baselines that read the world, not only observations (evaluation only: uav-eval and policies.sweep give them
+# the environment through bind(env) / act(obs, env)); kept out of BASELINES, whose members act on observations.
 from .kmeans import KMeansPolicy  # noqa: E402
 
-BASELINES["kmeans"] = KMeansPolicy
-__all__ += ["KMeansPolicy"]
+WORLD_BASELINES = {"kmeans": KMeansPolicy}
+__all__ += ["KMeansPolicy", "WORLD_BASELINES"]
