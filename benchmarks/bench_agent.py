@@ -11,9 +11,9 @@ shipped 6-UAV checkpoint (UAV j flies network (j - 1) mod 6).
   inference and the target on the wire. Target p99 < 1 ms; the letter reports 5.6 ms per decision.
 - ``agent_rss_mb``: peak resident memory (VmHWM) of one agent process. Target < 80 MB.
 - ``uavs_realtime``: the largest fleet (agent processes and one ``uav-sim`` at speed-up 1) whose decisions are
-  under 1 % late over ``--episode-steps`` world steps. A decision is late when its target reached the vehicle
-  after the step's first physics tick had run (``target_late`` in the simulator's record), or when the agent
-  missed the step altogether. Target 50.
+  under 1 % late over ``--episode-steps`` world steps, as every smaller size tried. A decision is late when its
+  target reached the vehicle after the step's first physics tick had run (``target_late`` in the simulator's
+  record), or when the agent missed the step altogether. Target 50.
 Prints figures and writes JSON; asserts nothing about time.
 """
 
@@ -133,6 +133,11 @@ def main() -> None:
         print(f"6 UAVs at speed-up 10: p50 {latency['latency_p50_ms']:.3f} ms, p99 {latency['latency_p99_ms']:.3f} "
               f"ms, max {latency['latency_max_ms']:.2f} ms; agent peak RSS {latency['agent_rss_mb_max']:.1f} MB",
               flush=True)
+        folder = Path(tmp) / "single"
+        folder.mkdir()
+        single = fly(1, 1.0, args.episode_steps, folder, args.climb_mps)
+        print(f"1 UAV in real time: p50 {single['latency_p50_ms']:.3f} ms, p99 {single['latency_p99_ms']:.3f} ms",
+              flush=True)
         best = 0
         for n in (int(x) for x in args.sizes.split(",")):
             folder = Path(tmp) / f"rt{n}"
@@ -142,15 +147,19 @@ def main() -> None:
             print(f"{n} UAVs in real time: {100 * run['late_fraction']:.2f} % late ({run['late_targets']} late, "
                   f"{run['missed']} missed of {run['target_slots']}), p99 {run['latency_p99_ms']:.3f} ms, "
                   f"RSS {run['agent_rss_mb_max']:.1f} MB", flush=True)
-            if run["late_fraction"] < 0.01:
-                best = max(best, n)
+            if run["late_fraction"] < 0.01 and all(r["late_fraction"] < 0.01 for r in runs):
+                best = n  # the largest size such that it and every smaller size tried stayed under 1 % late
     path = write("agent", {
         "decision_latency_p50_ms": round(latency["latency_p50_ms"], 4),
         "decision_latency_p99_ms": round(latency["latency_p99_ms"], 4),
         "decision_latency_target_p99_ms": 1.0, "letter_decision_ms": 5.6,
         "p99_over_target": round(latency["latency_p99_ms"] / 1.0, 3),
+        "letter_over_p99": round(5.6 / latency["latency_p99_ms"], 2),
+        "single_agent_realtime_latency_p50_ms": round(single["latency_p50_ms"], 4),
+        "single_agent_realtime_latency_p99_ms": round(single["latency_p99_ms"], 4),
         "agent_rss_mb": round(latency["agent_rss_mb_max"], 1), "agent_rss_target_mb": 80,
-        "uavs_realtime": best, "uavs_realtime_target": 50, "latency_run": latency, "realtime_runs": runs,
+        "uavs_realtime": best, "uavs_realtime_target": 50, "latency_run": latency, "single_agent_run": single,
+        "realtime_runs": runs,
     })
     print(f"uavs_realtime {best} (target 50); wrote {path}")
 

@@ -9,8 +9,10 @@ Life of the agent (one asyncio task supervises, decisions run on the receive pat
    (a position target) until the first world step. A vehicle already flying in GUIDED is taken over where it is.
 3. Decide, once per ``dt`` of vehicle time: the NAMED_VALUE_INT ``SERVED`` datagram closes a world step; on it
    the agent builds the observation with :mod:`policies.mdp` from telemetry (position, users served, the step's
-   energy from SYS_STATUS voltage x current), runs its network, sends exactly one SET_POSITION_TARGET_LOCAL_NED,
-   publishes its neighbour message, and computes and logs the step's reward with the training code's functions.
+   energy from SYS_STATUS voltage x current), runs its network and sends exactly one SET_POSITION_TARGET_LOCAL_NED;
+   a few physics ticks later (its own tick, by system id, so that a fleet's bus messages do not all land at the
+   step boundary) it publishes its neighbour message and computes and logs the step's reward with the training
+   code's functions.
    Without a radio payload (``decide_on="time"``) the step is closed by the first position report of a new step.
 4. Guest: out of GUIDED (pilot, ground station, failsafe) it stops commanding and says so; back in GUIDED it
    resumes. Telemetry silent for ``silence_s``: stop commanding, reconnect. A reboot (``time_boot_ms`` jumps back)
