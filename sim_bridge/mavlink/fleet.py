@@ -34,11 +34,12 @@ import numpy as np
 
 from sim_bridge.world import Scenario, StepMetrics, World
 
-from .copter import MESSAGE_IDS, CopterMode, SimCopter
+from .copter import CopterMode, SimCopter
 from .episode import EpisodeStart, Release
 from .link import VehicleLink
 from .record import StepRecord, step_row
 from .signing import RecentSignatures
+from .telemetry import MESSAGE_IDS
 
 __all__ = ["FleetError", "SimFleet", "plan_ports"]
 

@@ -31,7 +31,9 @@ __all__ = ["VehicleLink", "mavlink_timestamp_now", "CONTROL_MESSAGES"]
 log = logging.getLogger(__name__)
 
 # Messages that make their sender the vehicle's controller (its silence then triggers the failsafe).
-CONTROL_MESSAGES = {"SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT"}
+# (MISSION_ITEM with current = 2 is a guided goto, as DroneKit's simple_goto sends it.)
+CONTROL_MESSAGES = {"SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT", "MISSION_ITEM",
+                    "MISSION_ITEM_INT"}
 CONTROL_COMMANDS = {mavlink.MAV_CMD_DO_REPOSITION}
 
 

@@ -99,3 +99,19 @@ vehicle:                        # the built-in MAVLink vehicles (uav-sim), behav
   max_peers: 32                 # clients a vehicle streams to at once (newcomers get answers only); ours
   signature_memory_frames: 65536  # signed frames the fleet remembers to refuse a replay on another vehicle; ours
   velocity_timeout_s: 3.0       # s, vehicle time a velocity target is flown without a new one; ours (ArduPilot GUIDED)
+  heading_min_speed_mps: 0.1    # m/s, ground speed above which the vehicle turns to face its travel; ours (ArduPilot WP_YAW_BEHAVIOR 2)
+  battery_cells: 6              # cells in series reported in BATTERY_STATUS (a 6S pack, as battery.nominal_voltage_v); SPEC.md
+  full_throttle_power_w: 400.0  # W, propulsion power shown as 100 % throttle in VFR_HUD; ours (about 2.3 x hover)
+  gps_fix_type: 3               # GPS_FIX_TYPE in GPS_RAW_INT (3: 3-D fix); ours (a healthy GPS, as ArduPilot SITL)
+  gps_hdop: 0.8                 # horizontal dilution of precision (unitless) in GPS_RAW_INT; ours (typical open sky)
+  gps_vdop: 1.2                 # vertical dilution of precision (unitless) in GPS_RAW_INT; ours (typical open sky)
+  gps_satellites: 12            # satellites visible in GPS_RAW_INT; ours (typical open sky)
+  firmware_version: 4.5.0       # ArduCopter version reported in AUTOPILOT_VERSION (official release); ours
+  heartbeat_interval_s: 1.0     # s, default HEARTBEAT interval (SET_MESSAGE_INTERVAL changes it); SPEC.md (ArduPilot 1 Hz)
+  position_interval_s: 0.1      # s, default GLOBAL_POSITION_INT and LOCAL_POSITION_NED interval; SPEC.md
+  attitude_interval_s: 0.1      # s, default ATTITUDE interval; SPEC.md
+  vfr_hud_interval_s: 0.25      # s, default VFR_HUD interval; SPEC.md
+  sys_status_interval_s: 0.5    # s, default SYS_STATUS interval; SPEC.md
+  battery_status_interval_s: 0.5  # s, default BATTERY_STATUS interval; SPEC.md
+  gps_raw_interval_s: 0.5       # s, default GPS_RAW_INT interval; SPEC.md
+  extended_sys_state_interval_s: 1.0  # s, default EXTENDED_SYS_STATE interval; SPEC.md

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from .battery import BatteryModel
 from .energy import PropulsionModel
 from .kinematics import Kinematics
 from .metrics import StepMetrics
@@ -41,7 +42,8 @@ class World:
         self.kinematics = Kinematics.from_scenario(s)
         self.bounds_lo_m = np.array([s.uav.x_min_m, s.uav.y_min_m, s.uav.h_min_m])
         self.bounds_hi_m = np.array([s.uav.x_max_m, s.uav.y_max_m, s.uav.h_max_m])
-        self.battery_capacity_j = s.battery.capacity_j
+        self.battery = BatteryModel.from_scenario(s)
+        self.battery_capacity_j = self.battery.capacity_j
         self.rng = np.random.default_rng(seed)
         self.reset(seed)
 
@@ -108,9 +110,8 @@ class World:
             pos = np.where(alive[..., None], pos, self.uav_pos_m)
             vel = np.where(alive[..., None], vel, 0.0)
             energy = np.where(alive, energy, 0.0)
-        energy = np.minimum(energy, self.battery_j)
-        self.battery_j = self.battery_j - energy
-        self.alive = alive & (self.battery_j > 0.0)
+        self.battery_j, energy = self.battery.drain(self.battery_j, energy)
+        self.alive = alive & ~self.battery.empty(self.battery_j)
         self.uav_pos_m, self.uav_vel_mps, self.uav_energy_j = pos, vel, energy
         self.move_users()
         self.steps += 1
