@@ -1,10 +1,12 @@
-"""Shipped MAD-DDQN policies against the random and hover baselines on the same Monte-Carlo worlds.
+"""Shipped MAD-DDQN policies (both recipes) against the baselines on the same Monte-Carlo worlds.
 
-    python benchmarks/eval_shipped.py [--episodes 500] [--steps 1500]   # writes benchmarks/results/shipped.json
+    python benchmarks/eval_shipped.py [--episodes 200] [--steps 1500]   # writes benchmarks/results/shipped.json
 
-Every policy runs on the same seeded worlds through the batched environment (the letter uses 2,000 Monte-Carlo
-runs); reported per fleet size: episode EE, outage and energy of each policy, and MAD-DDQN's EE gain over random
-and hover with a paired standard error.
+Per fleet size with a shipped policy: the project's recipe (``mad_ddqn_nN``), the letter's (``mad_ddqn_letter_nN``),
+random, hover, climb, the grid at 350 m (the issue's) and the grid at its best altitude for N
+(``policies.baselines.grid.TUNED_ALTITUDE_M``), every one on the same seeded worlds (a seed no training or
+validation run draws from). Reported: EE with the 95 % interval of the mean, outage, energy, and each policy's EE
+ratio to random and to both grids with a paired 95 % bootstrap interval (the same worlds resampled together).
 """
 
 from __future__ import annotations
@@ -18,41 +20,71 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import write  # noqa: E402
 
-from policies.baselines import HoverPolicy, RandomPolicy  # noqa: E402
+from policies.baselines import ClimbPolicy, GridPolicy, HoverPolicy, RandomPolicy  # noqa: E402
+from policies.baselines.grid import TUNED_ALTITUDE_M  # noqa: E402
 from policies.checkpoint import load_policy  # noqa: E402
 from policies.evaluate import evaluate  # noqa: E402
+from policies.mdp import AgentSpec  # noqa: E402
 from sim_bridge.world import load_scenario  # noqa: E402
 
 CHECKPOINTS = Path(__file__).resolve().parents[1] / "policies" / "checkpoints"
-SEED = 20_220_808  # evaluation worlds: never a training episode's seed (those come from SeedSequence([seed, ep]))
+SEED = 20_220_808  # evaluation worlds: never a training episode's (SeedSequence(seed, (0, ep))) nor validation's
+REFERENCES = ("random", "grid_350m", "grid_tuned")
+
+
+def ratio_interval(a: np.ndarray, b: np.ndarray, rng: np.random.Generator, n_boot: int = 4000) -> list[float]:
+    """Paired bootstrap 95 % interval of mean(a) / mean(b) over the same worlds."""
+    idx = rng.integers(0, len(a), size=(n_boot, len(a)))
+    ratios = a[idx].mean(axis=1) / b[idx].mean(axis=1)
+    return [float(np.quantile(ratios, 0.025)), float(np.quantile(ratios, 0.975))]
+
+
+def fleet_sizes() -> list[int]:
+    sizes = {int(p.stem.rsplit("_n", 1)[-1]) for p in CHECKPOINTS.glob("mad_ddqn*_n*.safetensors")}
+    return sorted(sizes)
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--episodes", type=int, default=500)
+    p.add_argument("--episodes", type=int, default=200)
     p.add_argument("--steps", type=int, default=1500)
     args = p.parse_args()
     figures: dict[str, object] = {"episodes": args.episodes, "steps": args.steps, "seed": SEED}
-    for path in sorted(CHECKPOINTS.glob("mad_ddqn_n*.safetensors"), key=lambda q: int(q.stem.split("_n")[-1])):
-        policy = load_policy(path)
-        n = policy.n_agents
-        scenario = load_scenario(policy.metadata["scenario"])
+    rng = np.random.default_rng(0)
+    for n in fleet_sizes():
+        scenario = load_scenario(None, {"uav.count": n})
+        spec = AgentSpec.from_scenario(scenario)
+        policies: dict[str, object] = {}
+        for label, prefix in (("mad_ddqn", "mad_ddqn"), ("mad_ddqn_letter", "mad_ddqn_letter")):
+            path = CHECKPOINTS / f"{prefix}_n{n}.safetensors"
+            if path.is_file():
+                policies[label] = load_policy(path, n_agents=n)
+        policies.update({"random": RandomPolicy(seed=1), "hover": HoverPolicy(), "climb": ClimbPolicy(),
+                         "grid_350m": GridPolicy(spec, 350.0),
+                         "grid_tuned": GridPolicy(spec, TUNED_ALTITUDE_M.get(n, 350.0))})
         runs = {name: evaluate(pol, scenario, episodes=args.episodes, steps=args.steps, seed=SEED)
-                for name, pol in (("mad_ddqn", policy), ("random", RandomPolicy(seed=1)), ("hover", HoverPolicy()))}
-        entry: dict[str, object] = {"budget": policy.metadata["budget"]}
+                for name, pol in policies.items()}
+        per = {name: np.array(r["per_episode_ee_bpj"]) for name, r in runs.items()}
+        entry: dict[str, object] = {"grid_tuned_altitude_m": TUNED_ALTITUDE_M.get(n, 350.0)}
         for name, r in runs.items():
-            entry[name] = {k: r[k] for k in ("ee_bpj", "ee_bpj_sem", "outage", "energy_j", "jain")}
-        ours = np.array(runs["mad_ddqn"]["per_episode_ee_bpj"])
-        for base in ("random", "hover"):
-            diff = ours - np.array(runs[base]["per_episode_ee_bpj"])
-            entry[f"ee_gain_over_{base}"] = float(ours.mean() / np.mean(runs[base]["per_episode_ee_bpj"]) - 1)
-            entry[f"ee_gain_over_{base}_paired_sem_bpj"] = float(diff.std(ddof=1) / np.sqrt(len(diff)))
+            row = {k: r[k] for k in ("ee_bpj", "ee_bpj_sem", "outage", "energy_j", "jain")}
+            row["ee_bpj_ci95"] = [r["ee_bpj"] - 1.96 * r["ee_bpj_sem"], r["ee_bpj"] + 1.96 * r["ee_bpj_sem"]]
+            for ref in REFERENCES:
+                row[f"x_{ref}"] = float(per[name].mean() / per[ref].mean())
+                row[f"x_{ref}_ci95"] = ratio_interval(per[name], per[ref], rng)
+            meta = getattr(policies[name], "metadata", None)
+            if meta is not None:
+                row["recipe"] = meta.get("recipe", "letter")
+                row["budget"] = meta.get("budget")
+            entry[name] = row
         figures[f"n{n}"] = entry
-        print(f"N={n:2d}: MAD-DDQN {runs['mad_ddqn']['ee_bpj'] / 1e3:7.1f} kbit/J, random "
-              f"{runs['random']['ee_bpj'] / 1e3:7.1f}, hover {runs['hover']['ee_bpj'] / 1e3:7.1f} "
-              f"(+{100 * entry['ee_gain_over_random']:.0f} % over random); outage "
-              f"{100 * runs['mad_ddqn']['outage']:.1f} / {100 * runs['random']['outage']:.1f} %; energy "
-              f"{runs['mad_ddqn']['energy_j'] / 1e3:.0f} / {runs['random']['energy_j'] / 1e3:.0f} kJ")
+        for name, row in entry.items():
+            if isinstance(row, dict):
+                print(f"N={n:2d} {name:16s} EE {row['ee_bpj'] / 1e3:7.0f} +- {1.96 * row['ee_bpj_sem'] / 1e3:4.0f} "
+                      f"kbit/J  x random {row['x_random']:.2f} [{row['x_random_ci95'][0]:.2f}, "
+                      f"{row['x_random_ci95'][1]:.2f}]  x grid350 {row['x_grid_350m']:.2f}  x grid_tuned "
+                      f"{row['x_grid_tuned']:.2f} [{row['x_grid_tuned_ci95'][0]:.2f}, "
+                      f"{row['x_grid_tuned_ci95'][1]:.2f}]  outage {100 * row['outage']:.1f} %", flush=True)
     print(f"wrote {write('shipped', figures)}")
 
 

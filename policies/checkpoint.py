@@ -23,7 +23,7 @@ import numpy as np
 from safetensors import SafetensorError
 from safetensors.numpy import load_file, save_file
 
-from .mdp import N_ACTIONS, OBS_DIM, SPEC_VERSION, AgentSpec
+from .mdp import N_ACTIONS, SPEC_VERSION, SPEC_VERSIONS, AgentSpec
 
 __all__ = ["CheckpointError", "NumpyPolicy", "load_policy", "save_policy", "shipped_policy_path", "FORMAT"]
 
@@ -50,10 +50,11 @@ class NumpyPolicy:
     def q_values(self, obs: np.ndarray) -> np.ndarray:
         """``Q [..., N, A]`` for observations ``[..., N, obs_dim]`` (agent j's row goes through network j)."""
         obs = np.asarray(obs, dtype=np.float32)
-        if obs.shape[-2:] != (self.n_agents, OBS_DIM):
-            raise ValueError(f"observations must end in ({self.n_agents}, {OBS_DIM}), got {obs.shape}")
+        dim = self.spec.obs_dim
+        if obs.shape[-2:] != (self.n_agents, dim):
+            raise ValueError(f"observations must end in ({self.n_agents}, {dim}), got {obs.shape}")
         lead = obs.shape[:-2]
-        x = np.moveaxis(obs.reshape(-1, self.n_agents, OBS_DIM), 1, 0)  # [N, batch, in]
+        x = np.moveaxis(obs.reshape(-1, self.n_agents, dim), 1, 0)  # [N, batch, in]
         last = len(self.layers) - 1
         for i, (w, b) in enumerate(self.layers):
             x = np.matmul(x, w) + b[:, None, :]
@@ -75,7 +76,8 @@ def save_policy(path: str | Path, layers: list[tuple[np.ndarray, np.ndarray]], m
     """Write ``layers`` and ``metadata`` (format fields are added) as safetensors plus a ``.json`` copy."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    meta = {"format": FORMAT, "format_version": FORMAT_VERSION, "spec_version": SPEC_VERSION,
+    spec_version = metadata.get("agent_spec", {}).get("version", SPEC_VERSION)
+    meta = {"format": FORMAT, "format_version": FORMAT_VERSION, "spec_version": spec_version,
             "n_agents": int(layers[0][0].shape[0]),
             "layer_sizes": [int(layers[0][0].shape[1])] + [int(w.shape[2]) for w, _ in layers], **metadata}
     tensors = {}
@@ -108,13 +110,17 @@ def load_policy(path: str | Path, n_agents: int | None = None) -> NumpyPolicy:
     if meta.get("format") != FORMAT or meta.get("format_version") != FORMAT_VERSION:
         raise CheckpointError(f"{path}: format {meta.get('format')!r} version {meta.get('format_version')!r}; "
                               f"this code reads {FORMAT!r} version {FORMAT_VERSION}")
-    if meta.get("spec_version") != SPEC_VERSION:
+    if meta.get("spec_version") not in SPEC_VERSIONS:
         raise CheckpointError(f"{path}: observation/action spec version {meta.get('spec_version')}, but this code "
-                              f"speaks version {SPEC_VERSION}; retrain or use a matching release")
+                              f"reads versions {', '.join(map(str, SPEC_VERSIONS))}; retrain or use a matching release")
+    try:
+        spec = AgentSpec.from_dict(meta["agent_spec"])
+    except (KeyError, ValueError, TypeError) as exc:
+        raise CheckpointError(f"{path}: bad agent spec in metadata: {exc}") from exc
     sizes = meta["layer_sizes"]
-    if sizes[0] != OBS_DIM or sizes[-1] != N_ACTIONS:
+    if sizes[0] != spec.obs_dim or sizes[-1] != N_ACTIONS:
         raise CheckpointError(
-            f"{path}: network maps {sizes[0]} -> {sizes[-1]}, the spec needs {OBS_DIM} -> {N_ACTIONS}")
+            f"{path}: network maps {sizes[0]} -> {sizes[-1]}, the spec needs {spec.obs_dim} -> {N_ACTIONS}")
     n = meta["n_agents"]
     layers = []
     for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):

@@ -21,15 +21,29 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-__all__ = ["TrainConfig"]
+__all__ = ["REWARDS", "TrainConfig"]
 
 
 def _doc(text: str, **kw: Any) -> Any:
     return field(metadata={"doc": text}, **kw)
 
 
+REWARDS = ("letter", "fleet_ee_difference")
+
+
 @dataclass(frozen=True)
 class TrainConfig:
+    recipe: str = _doc("the named recipe these values came from (policies.recipes); recorded in the checkpoint",
+                       default="letter")
+    reward: str = _doc("letter: eq. 10-11 of the letter; fleet_ee_difference: the difference reward of the fleet's "
+                       "EE, D_j = G(z) - G(z without j) (policies.rewards)", default="letter")
+    reward_scale_bpj: float = _doc("fleet_ee_difference is divided by this (bit/J) so that rewards are about 1 "
+                                   "(a UAV's share of the fleet's EE is of the order of 1 Mbit/J; ours)",
+                                   default=1e6)
+    neighbour_slots: int = _doc("neighbours in the observation (nearest first, from what the bus carries: position "
+                                "and users served); 0 is the letter's observation (policies.mdp)", default=0)
+    n_worlds: int = _doc("worlds stepped together (BatchedFleetEnv); each step stores one transition per agent and "
+                         "world, and learns once (paper: 1)", default=1)
     hidden_sizes: tuple[int, ...] = _doc("hidden layer widths, ReLU (paper: 5-128-64-7)", default=(128, 64))
     learning_rate: float = _doc("RMSprop learning rate (paper, table I)", default=1e-4)
     rmsprop_alpha: float = _doc("RMSprop smoothing constant (PyTorch default, as the paper's PyTorch 1.8.1)",
@@ -54,6 +68,11 @@ class TrainConfig:
     episodes: int = _doc("training episodes (paper, table I)", default=250)
     seed: int = _doc("seed of the networks, and (through independent streams) of exploration, replay sampling and "
                      "the episodes' worlds", default=0)
+    validate_every: int = _doc("episodes between snapshots evaluated frozen and greedy on the validation worlds "
+                               "(model selection; ours)", default=10)
+    validation_worlds: int = _doc("validation worlds, run together for episode.max_steps steps (ours)", default=16)
+    validation_seed: int = _doc("seed of the validation worlds: uav-eval's world stream of this seed, which no "
+                                "training episode draws from (ours)", default=90_210)
 
     def __post_init__(self) -> None:
         checks = {
@@ -68,6 +87,13 @@ class TrainConfig:
             "epsilon_decay_fraction": 0 <= self.epsilon_decay_fraction <= 1,
             "episodes": self.episodes >= 1,
             "seed": self.seed >= 0,
+            "reward": self.reward in REWARDS,
+            "reward_scale_bpj": self.reward_scale_bpj > 0,
+            "n_worlds": self.n_worlds >= 1,
+            "neighbour_slots": self.neighbour_slots >= 0,
+            "validate_every": self.validate_every >= 1,
+            "validation_worlds": self.validation_worlds >= 1,
+            "validation_seed": self.validation_seed >= 0,
         }
         bad = [name for name, ok in checks.items() if not ok]
         if bad:

@@ -22,7 +22,8 @@ from pettingzoo import ParallelEnv
 
 from sim_bridge.world import EpisodeMetrics, Scenario, StepMetrics, World, load_scenario
 
-from .mdp import N_ACTIONS, OBS_DIM, AgentSpec, action_targets, encode_observation, neighbourhood_connectivity, reward
+from .mdp import N_ACTIONS, AgentSpec, action_targets, fleet_observation, neighbourhood_connectivity, reward
+from .rewards import fleet_ee_difference
 
 __all__ = ["BatchedFleetEnv", "FleetParallelEnv", "parallel_env", "make_scenario"]
 
@@ -45,14 +46,23 @@ class BatchedFleetEnv:
         scenario: Scenario | str | Mapping[str, Any] | None = None,
         n_worlds: int = 1,
         seed: int | None = None,
+        reward: str = "letter",
+        reward_scale_bpj: float = 1e6,
+        neighbour_slots: int = 0,
         **overrides: Any,
     ):
+        """``reward``: ``letter`` (eq. 10-11, :func:`policies.mdp.reward`) or ``fleet_ee_difference``
+        (:func:`policies.rewards.fleet_ee_difference` divided by ``reward_scale_bpj``); ``neighbour_slots``: neighbours
+        in the observation (:func:`policies.mdp.encode_neighbour_observation`), 0 for the letter's."""
+        if reward not in ("letter", "fleet_ee_difference"):
+            raise ValueError(f"reward must be 'letter' or 'fleet_ee_difference', got {reward!r}")
+        self.reward_kind, self.reward_scale_bpj = reward, float(reward_scale_bpj)
         self.scenario = make_scenario(scenario, **overrides)
-        self.spec = AgentSpec.from_scenario(self.scenario)
+        self.spec = AgentSpec.from_scenario(self.scenario, neighbour_slots)
         self.world = World(self.scenario, n_worlds=n_worlds, seed=seed)
         self.n_worlds = n_worlds
         self.n_agents = self.scenario.uav.count
-        self.obs_dim = OBS_DIM
+        self.obs_dim = self.spec.obs_dim
         self.n_actions = N_ACTIONS
         self.max_steps = self.scenario.episode.max_steps
         self._init_episode()
@@ -63,7 +73,7 @@ class BatchedFleetEnv:
         self._energy_prev = w.uav_energy_j.copy()
         self._neighbourhood_prev = self._neighbourhood(w.link.served_count)
         self.episode = EpisodeMetrics(self.n_worlds, w.n_users)
-        self._obs = encode_observation(self.spec, w.uav_pos_m, w.link.served_count, w.uav_energy_j)
+        self._obs = fleet_observation(self.spec, w.uav_pos_m, w.link.served_count, w.uav_energy_j, w.alive)
 
     def _neighbourhood(self, served_count: np.ndarray) -> np.ndarray:
         w = self.world
@@ -94,11 +104,16 @@ class BatchedFleetEnv:
         metrics: StepMetrics = w.step(action_targets(self.spec, w.uav_pos_m, actions))
         served, energy = w.link.served_count, w.uav_energy_j
         neighbourhood = self._neighbourhood(served)
-        rew = reward(served, self._served_prev, neighbourhood, self._neighbourhood_prev, energy, self._energy_prev)
+        if self.reward_kind == "letter":
+            rew = reward(served, self._served_prev, neighbourhood, self._neighbourhood_prev, energy, self._energy_prev)
+        else:
+            active = w.alive if w.transmitting.all() else w.alive & w.transmitting
+            rew = fleet_ee_difference(w.radio, w.uav_pos_m, w.user_xy_m, active, energy, w.dt_s)
+            rew /= self.reward_scale_bpj
         rew *= was_alive
         self._served_prev, self._energy_prev, self._neighbourhood_prev = served, energy, neighbourhood
         self.episode.add(metrics, w.link.rate_bps, w.dt_s)
-        self._obs = encode_observation(self.spec, w.uav_pos_m, served, energy)
+        self._obs = fleet_observation(self.spec, w.uav_pos_m, served, energy, w.alive)
         terminated = ~w.alive
         truncated = np.full(terminated.shape, w.steps >= self.max_steps)
         return self._obs, rew, terminated, truncated, {"metrics": metrics}
@@ -116,8 +131,10 @@ class FleetParallelEnv(ParallelEnv):
         self.possible_agents = [f"uav_{j}" for j in range(self._batched.n_agents)]
         self.agents: list[str] = []
         self._index = {agent: j for j, agent in enumerate(self.possible_agents)}
-        high = np.array([1.0, 1.0, 1.0, 1.0, np.inf], dtype=np.float32)
-        self._obs_space = {a: spaces.Box(0.0, high, dtype=np.float32) for a in self.possible_agents}
+        dim = self._batched.obs_dim
+        low = np.concatenate([np.zeros(5), np.tile([-1.0, -1.0, -1.0, 0.0, 0.0], (dim - 5) // 5)]).astype(np.float32)
+        high = np.concatenate([[1.0, 1.0, 1.0, 1.0, np.inf], np.ones(dim - 5)]).astype(np.float32)
+        self._obs_space = {a: spaces.Box(low, high, dtype=np.float32) for a in self.possible_agents}
         self._act_space = {a: spaces.Discrete(N_ACTIONS) for a in self.possible_agents}
         self._actions = np.full((1, len(self.possible_agents)), N_ACTIONS - 1)
 

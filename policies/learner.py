@@ -114,6 +114,14 @@ class StackedDDQN:
         return greedy_epsilon_actions(self.q_values(obs), epsilon, rng)
 
     @torch.no_grad()
+    def act_batch(self, obs: np.ndarray, epsilon: float, rng: np.random.Generator) -> np.ndarray:
+        """Epsilon-greedy actions ``[B, N]`` for ``obs [B, N, obs_dim]`` (B worlds); with B = 1 it draws exactly
+        what :meth:`act` draws."""
+        x = torch.from_numpy(np.ascontiguousarray(np.swapaxes(obs, 0, 1), dtype=np.float32))  # [N, B, in]
+        q = self.online(x).numpy().swapaxes(0, 1)  # [B, N, A]
+        return greedy_epsilon_actions(q, epsilon, rng)
+
+    @torch.no_grad()
     def update(self, batch: ReplayBatch) -> float:
         """One learning step on ``batch`` (``[N, B, ...]``); returns the summed per-agent mean loss."""
         c, n = self.config, self.n_agents

@@ -5,7 +5,12 @@ sees the same numbers in the air. It depends on numpy only (no simulator, no tor
 arrays with any leading dimensions ``[..., N]`` (N UAVs).
 
 - Observation of UAV j: ``(x, y, h, C_j, e_j)`` scaled to about [0, 1]: position by the UAV bounds, the number of
-  users it serves by the number of users, the energy it spent in the last step by a fixed energy scale.
+  users it serves by the number of users, the energy it spent in the last step by a fixed energy scale. Spec
+  version 2 may add ``neighbour_slots`` K: then K slots of ``(dx, dy, dh, C, present)`` follow, one per neighbour
+  heard within ``broadcast_range_m`` (nearest first by 3-D distance), built only from what the neighbour bus
+  carries (position, users served): offsets by the broadcast range in [-1, 1], users by the number of users,
+  ``present`` 1, and all zeros for an empty slot (:func:`encode_neighbour_observation`). K = 0 is version 1's
+  observation.
 - Actions: ``+x, -x, +y, -y, +z, -z, hover``; horizontal moves of ``horizontal_step_m``, vertical of
   ``vertical_step_m``; a move that would leave the bounds stops at the bound.
 - Reward (eq. 10-11): ``coop + omega + sign(C_j - C_j_prev)`` with ``omega = (e_prev - e_now) / (e_now + e_prev)``
@@ -30,17 +35,24 @@ __all__ = [
     "ACTION_UNIT_MOVES",
     "N_ACTIONS",
     "OBS_DIM",
+    "NEIGHBOUR_FEATURES",
     "SPEC_VERSION",
+    "SPEC_VERSIONS",
     "AgentSpec",
     "action_targets",
+    "encode_neighbour_observation",
     "encode_observation",
+    "fleet_observation",
     "neighbourhood_connectivity",
     "reward",
 ]
 
 # Bumped whenever the observation encoding, the action table or the reward changes meaning; checkpoints record it.
-SPEC_VERSION = 1
-OBS_DIM = 5
+# Version 2: neighbour slots in the observation (neighbour_slots = 0 observes exactly as version 1).
+SPEC_VERSION = 2
+SPEC_VERSIONS = (1, 2)  # every version this code reads
+OBS_DIM = 5  # the agent's own features; spec.obs_dim adds the neighbour slots
+NEIGHBOUR_FEATURES = 5  # per slot: dx, dy, dh, users served, present
 ACTION_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z", "hover")
 # Unit moves in the local frame (x north, y east, h up); scaled by the step lengths of AgentSpec.
 ACTION_UNIT_MOVES = np.array(
@@ -64,10 +76,21 @@ class AgentSpec:
     horizontal_step_m: float
     vertical_step_m: float
     broadcast_range_m: float
+    neighbour_slots: int = 0
     version: int = SPEC_VERSION
 
+    def __post_init__(self) -> None:
+        if self.neighbour_slots < 0 or (self.version == 1 and self.neighbour_slots):
+            raise ValueError(f"neighbour_slots must be a non-negative integer (0 in spec version 1), got "
+                             f"{self.neighbour_slots} in version {self.version}")
+
+    @property
+    def obs_dim(self) -> int:
+        """Length of one agent's observation: 5 own features and 5 per neighbour slot."""
+        return OBS_DIM + NEIGHBOUR_FEATURES * self.neighbour_slots
+
     @classmethod
-    def from_scenario(cls, scenario: Any) -> AgentSpec:
+    def from_scenario(cls, scenario: Any, neighbour_slots: int = 0) -> AgentSpec:
         """From a ``sim_bridge`` scenario (duck-typed, so the flying agent needs no simulator)."""
         u, a = scenario.uav, scenario.agent
         return cls(
@@ -76,6 +99,7 @@ class AgentSpec:
             n_users=scenario.users.static_count + scenario.users.mobile_count,
             energy_scale_j=a.energy_scale_j, horizontal_step_m=a.horizontal_step_m,
             vertical_step_m=a.vertical_step_m, broadcast_range_m=a.broadcast_range_m,
+            neighbour_slots=neighbour_slots,
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -83,14 +107,16 @@ class AgentSpec:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> AgentSpec:
-        """Rebuild from :meth:`to_dict`; refuses another spec version or missing/unknown fields, naming them."""
+        """Rebuild from :meth:`to_dict` of any version in :data:`SPEC_VERSIONS`; refuses another version or
+        missing/unknown fields, naming them (version 1 has no ``neighbour_slots``: it reads as 0)."""
         fields = {f.name for f in dataclasses.fields(cls)}
-        missing, unknown = fields - set(data) - {"version"}, set(data) - fields
+        missing, unknown = fields - set(data) - {"version", "neighbour_slots"}, set(data) - fields
         if missing or unknown:
             raise ValueError(f"agent spec: missing {sorted(missing)}, unknown {sorted(unknown)}")
         version = data.get("version", SPEC_VERSION)
-        if version != SPEC_VERSION:
-            raise ValueError(f"agent spec version {version} is not supported; this code speaks version {SPEC_VERSION}")
+        if version not in SPEC_VERSIONS:
+            raise ValueError(f"agent spec version {version} is not supported; this code reads versions "
+                             f"{', '.join(map(str, SPEC_VERSIONS))}")
         return cls(**dict(data))
 
     # Derived arrays, computed once per spec (they sit on the per-step path). cached_property works on a frozen
@@ -139,6 +165,65 @@ def encode_observation(
     np.clip(obs[..., :4], 0.0, 1.0, out=obs[..., :4])
     np.maximum(obs[..., 4], 0.0, out=obs[..., 4])
     return obs
+
+
+def encode_neighbour_observation(
+    spec: AgentSpec,
+    pos_m: np.ndarray,
+    served_count: np.ndarray,
+    energy_j: np.ndarray,
+    neighbour_pos_m: np.ndarray,
+    neighbour_served: np.ndarray,
+    neighbour_valid: np.ndarray | None = None,
+) -> np.ndarray:
+    """``[..., spec.obs_dim]`` float32: the own features of :func:`encode_observation`, then the neighbour slots.
+
+    ``pos_m [..., 3]``, ``served_count [...]``, ``energy_j [...]``: the agent's own; ``neighbour_pos_m [..., M, 3]``
+    and ``neighbour_served [..., M]``: what M neighbours broadcast (M may be 0), ``neighbour_valid [..., M]`` which
+    of them count (default all). Only valid neighbours within ``broadcast_range_m`` (3-D) fill slots, nearest first.
+    A drone calls it with ``pos_m (3,)`` and its neighbour table; the training environment with every UAV at once.
+    """
+    pos_m = np.asarray(pos_m, dtype=float)
+    own = encode_observation(spec, pos_m, np.asarray(served_count), np.asarray(energy_j))
+    k = spec.neighbour_slots
+    if k == 0:
+        return own
+    lead = pos_m.shape[:-1]
+    nb_pos = np.asarray(neighbour_pos_m, dtype=float).reshape(*lead, -1, 3)
+    nb_served = np.asarray(neighbour_served, dtype=float).reshape(*lead, -1)
+    rel = nb_pos - pos_m[..., None, :]
+    dist2 = np.einsum("...k,...k->...", rel, rel)
+    heard = dist2 <= spec.broadcast_range_m**2
+    if neighbour_valid is not None:
+        heard &= np.asarray(neighbour_valid, dtype=bool).reshape(heard.shape)
+    m = nb_pos.shape[-2]
+    if m < k:  # fewer neighbours than slots: pad with unheard ones
+        pad = k - m
+        rel = np.concatenate([rel, np.zeros((*lead, pad, 3))], axis=-2)
+        nb_served = np.concatenate([nb_served, np.zeros((*lead, pad))], axis=-1)
+        heard = np.concatenate([heard, np.zeros((*lead, pad), dtype=bool)], axis=-1)
+        dist2 = np.concatenate([dist2, np.zeros((*lead, pad))], axis=-1)
+    order = np.argsort(np.where(heard, dist2, np.inf), axis=-1, kind="stable")[..., :k]
+    slots = np.empty((*lead, k, NEIGHBOUR_FEATURES), dtype=np.float32)
+    slots[..., :3] = np.clip(np.take_along_axis(rel, order[..., None], -2) / spec.broadcast_range_m, -1.0, 1.0)
+    slots[..., 3] = np.clip(np.take_along_axis(nb_served, order, -1) / max(1, spec.n_users), 0.0, 1.0)
+    slots[..., 4] = np.take_along_axis(heard, order, -1)
+    slots *= slots[..., 4:5]  # an empty slot is all zeros
+    return np.concatenate([own, slots.reshape(*lead, k * NEIGHBOUR_FEATURES)], axis=-1)
+
+
+def fleet_observation(spec: AgentSpec, pos_m: np.ndarray, served_count: np.ndarray, energy_j: np.ndarray,
+                      active: np.ndarray | None = None) -> np.ndarray:
+    """``[..., N, spec.obs_dim]`` for a whole fleet ``pos_m [..., N, 3]``: each UAV hears every other active one."""
+    if spec.neighbour_slots == 0:
+        return encode_observation(spec, pos_m, served_count, energy_j)
+    n = pos_m.shape[-2]
+    others = ~np.eye(n, dtype=bool)
+    valid = others if active is None else others & np.asarray(active, dtype=bool)[..., None, :]
+    nb_pos = np.broadcast_to(pos_m[..., None, :, :], (*pos_m.shape[:-1], n, 3))
+    nb_served = np.broadcast_to(np.asarray(served_count)[..., None, :], (*pos_m.shape[:-1], n))
+    return encode_neighbour_observation(spec, pos_m, served_count, energy_j, nb_pos, nb_served,
+                                        np.broadcast_to(valid, nb_served.shape))
 
 
 def action_targets(spec: AgentSpec, pos_m: np.ndarray, actions: np.ndarray) -> np.ndarray:

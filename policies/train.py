@@ -39,10 +39,12 @@ import torch
 from sim_bridge.world import Scenario, ScenarioError, load_scenario, parse_override
 
 from . import __version__
-from .checkpoint import save_policy
+from .checkpoint import NumpyPolicy, save_policy
 from .config import TrainConfig
 from .env import BatchedFleetEnv
+from .evaluate import evaluate
 from .learner import StackedDDQN
+from .recipes import RECIPES, recipe_config
 from .replay import ReplayMemory
 from .seeding import derive_seed
 
@@ -55,6 +57,7 @@ METRIC_FIELDS = ["episode", "env_steps", "learning_steps", "epsilon", "ee_bpj", 
 STATE_FILE = "train_state.pt"
 STATE_FORMAT, STATE_VERSION = "mad-ddqn-train-state", 2
 POLICY_FILE = "policy.safetensors"
+LAST_POLICY_FILE = "policy_last.safetensors"
 
 
 def episode_seed(seed: int, episode: int) -> int:
@@ -66,7 +69,8 @@ class Trainer:
     def __init__(self, scenario: Scenario, config: TrainConfig, out_dir: str | Path):
         self.scenario, self.config = scenario, config
         self.out = Path(out_dir)
-        self.env = BatchedFleetEnv(scenario, n_worlds=1)
+        self.env = BatchedFleetEnv(scenario, n_worlds=config.n_worlds, reward=config.reward,
+                                   reward_scale_bpj=config.reward_scale_bpj, neighbour_slots=config.neighbour_slots)
         n = self.env.n_agents
         self.learner = StackedDDQN(n, self.env.obs_dim, self.env.n_actions, config)
         self.exploration_rng = np.random.default_rng(derive_seed(config.seed, "exploration"))
@@ -80,6 +84,9 @@ class Trainer:
         self.wall_s = 0.0
         self.stop_requested = False
         self.interrupted = False
+        # Model selection: every snapshot's validation result, and the best snapshot's weights.
+        self.snapshots: list[dict[str, float]] = []
+        self.best_layers: list[tuple[np.ndarray, np.ndarray]] | None = None
 
     def request_stop(self) -> None:
         """Stop after the step under way and save (safe to call from a signal handler: it only sets a flag)."""
@@ -94,7 +101,9 @@ class Trainer:
                 "exploration_rng": self.exploration_rng.bit_generator.state,
                 "replay_rng": self.memory.rng.bit_generator.state, "episode": self.episode,
                 "env_steps": self.env_steps, "epsilon_decay_steps": self.epsilon_decay_steps, "rows": self.rows,
-                "wall_s": self.wall_s}
+                "wall_s": self.wall_s, "snapshots": self.snapshots,
+                "best_layers": None if self.best_layers is None else
+                [[torch.from_numpy(w), torch.from_numpy(b)] for w, b in self.best_layers]}
 
     def save_state(self) -> Path:
         self.out.mkdir(parents=True, exist_ok=True)
@@ -115,13 +124,15 @@ class Trainer:
                              f"version {STATE_VERSION} only: use --restart to start over, or another --out")
         # The number of episodes may grow on resume (train longer); everything else must match.
         mine = {**self.config.to_dict(), "episodes": None}
+        # A state written before a configuration field existed ran with that field's default.
+        saved_config = TrainConfig.from_dict({**TrainConfig().to_dict(), **state["config"]}).to_dict()
         # The saved scenario is read through load_scenario, so that keys added to the defaults since (with their
         # default values) do not count as a change.
         try:
             same_scenario = load_scenario(state["scenario"]) == self.scenario
         except ScenarioError:
             same_scenario = False
-        if {**state["config"], "episodes": None} != mine or not same_scenario:
+        if {**saved_config, "episodes": None} != mine or not same_scenario:
             raise ValueError(f"{path} was written for another scenario or configuration; use another --out or "
                              f"--restart to start over")
         self.learner.load_state_dict(state["learner"])
@@ -131,27 +142,77 @@ class Trainer:
         self.episode, self.env_steps = int(state["episode"]), int(state["env_steps"])
         self.epsilon_decay_steps = int(state["epsilon_decay_steps"])
         self.rows, self.wall_s = list(state["rows"]), float(state["wall_s"])
+        self.snapshots = list(state.get("snapshots", []))
+        best = state.get("best_layers")
+        self.best_layers = None if best is None else [(w.numpy(), b.numpy()) for w, b in best]
+
+    def validate(self) -> dict[str, float]:
+        """Evaluate the online network frozen and greedy on the validation worlds; keep it if it is the best."""
+        c = self.config
+        layers = self.learner.online.numpy_layers()
+        policy = NumpyPolicy(layers, {"agent_spec": self.env.spec.to_dict()})
+        result = evaluate(policy, self.scenario, episodes=c.validation_worlds, seed=c.validation_seed)
+        snap = {"episode": self.episode, "env_steps": self.env_steps, "ee_bpj": result["ee_bpj"],
+                "ee_bpj_sem": result["ee_bpj_sem"], "outage": result["outage"]}
+        if not self.snapshots or snap["ee_bpj"] > max(s["ee_bpj"] for s in self.snapshots):
+            self.best_layers = layers
+        self.snapshots.append(snap)
+        path = self.out / "validation.csv"
+        with path.open("w", newline="") as fh:  # rewritten whole: a resumed run keeps every snapshot's row
+            w = csv.DictWriter(fh, fieldnames=list(snap))
+            w.writeheader()
+            w.writerows(self.snapshots)
+        return snap
+
+    def selection(self) -> dict[str, Any] | None:
+        """Which snapshot the policy file holds, and why (metadata)."""
+        if not self.snapshots:
+            return None
+        best = max(self.snapshots, key=lambda s: s["ee_bpj"])
+        c = self.config
+        return {"rule": "the snapshot of highest EE on the validation worlds, evaluated frozen and greedy",
+                "chosen_episode": best["episode"], "chosen_env_steps": best["env_steps"],
+                "validation_ee_bpj": best["ee_bpj"], "validation_ee_bpj_sem": best["ee_bpj_sem"],
+                "validation_seed": c.validation_seed, "validation_worlds": c.validation_worlds,
+                "validation_steps": self.env.max_steps, "validate_every_episodes": c.validate_every,
+                "snapshots": [[s["episode"], round(s["ee_bpj"], 1)] for s in self.snapshots]}
 
     def save_policy(self) -> Path:
+        """Write the best validated snapshot as the policy (the last network if none was validated yet), and
+        the last network as ``policy_last.safetensors``."""
+        metadata = self._metadata()
+        save_policy(self.out / LAST_POLICY_FILE, self.learner.online.numpy_layers(),
+                    {**metadata, "selection": {"rule": "the last network of the run"}})
+        selection = self.selection()
+        layers = self.best_layers if selection is not None else self.learner.online.numpy_layers()
+        return save_policy(self.out / POLICY_FILE, layers,
+                           {**metadata, "selection": selection or {"rule": "the last network (none validated)"}})
+
+    def _metadata(self) -> dict[str, Any]:
         last = self.rows[-10:]
         final = {k: float(np.mean([r[k] for r in last])) for k in METRIC_FIELDS[4:11]} if last else {}
         c = self.config
         metadata = {
+            "recipe": c.recipe,
+            "reward": c.reward,
+            "setup": "letter",  # the letter's world: users and start positions drawn afresh each episode
             "agent_spec": self.env.spec.to_dict(),
             "scenario": self.scenario.to_dict(),
             "train_config": c.to_dict(),
             "budget": {"episodes_run": self.episode, "episodes_planned": c.episodes,
                        "steps_per_episode": self.env.max_steps, "env_steps": self.env_steps,
+                       "worlds_per_step": self.env.n_worlds,
+                       "transitions_per_agent": self.env_steps * self.env.n_worlds,
                        "learning_steps": self.learner.learning_steps,
                        "epsilon_decay_steps": self.epsilon_decay_steps,
-                       "paper_budget": self.episode >= 250 and self.env.max_steps >= 1500,
+                       "paper_budget": self.env_steps * self.env.n_worlds >= 250 * 1500,
                        "wall_s": round(self.wall_s, 1)},
             "seed": c.seed,
             "final_metrics": {"window_episodes": len(last), **final},
             "package_version": __version__,
             "created": datetime.now(UTC).isoformat(timespec="seconds"),
         }
-        return save_policy(self.out / POLICY_FILE, self.learner.online.numpy_layers(), metadata)
+        return metadata
 
     # -- the loop -------------------------------------------------------------------------------------------
     def run(self, save_every: int = 10, progress: bool = True) -> Path:
@@ -167,21 +228,22 @@ class Trainer:
         started = time.perf_counter() - self.wall_s
         try:
             while self.episode < c.episodes and not self.stop_requested:
-                obs = env.reset(episode_seed(c.seed, self.episode))[0]
+                obs = env.reset(episode_seed(c.seed, self.episode))
                 # UAVs whose episode goes on: a UAV stores its terminal transition, then nothing more.
-                flying = np.ones(env.n_agents, dtype=bool)
+                flying = np.ones((env.n_worlds, env.n_agents), dtype=bool)
                 rewards, losses = [], []
                 while True:
                     epsilon = c.epsilon(self.env_steps, self.epsilon_decay_steps)
-                    actions = learner.act(obs, epsilon, self.exploration_rng)
-                    next_obs, reward, terminated, truncated, _ = env.step(actions[None])
-                    memory.add(obs, actions, reward[0], next_obs[0], terminated[0], store=flying)
-                    flying = ~terminated[0]
+                    actions = learner.act_batch(obs, epsilon, self.exploration_rng)
+                    next_obs, reward, terminated, truncated, _ = env.step(actions)
+                    for b in range(env.n_worlds):
+                        memory.add(obs[b], actions[b], reward[b], next_obs[b], terminated[b], store=flying[b])
+                    flying = ~terminated
                     self.env_steps += 1
-                    rewards.append(reward[0].mean())
+                    rewards.append(reward.mean())
                     if len(memory) >= c.batch_size and self.env_steps % c.learn_every == 0:
                         losses.append(learner.update(memory.sample(c.batch_size)))
-                    obs = next_obs[0]
+                    obs = next_obs
                     if bar is not None and self.env_steps % 100 == 0:
                         bar.update(100)
                         bar.set_postfix(ep=self.episode, ee_kbpj=f"{env.episode.ee_bpj[0] / 1e3:.0f}",
@@ -195,6 +257,10 @@ class Trainer:
                 self.episode += 1
                 self.wall_s = time.perf_counter() - started
                 row = self._log_episode(env, rewards, losses, epsilon, writer)
+                if self.episode % c.validate_every == 0 or self.episode == c.episodes:
+                    snap = self.validate()
+                    log.info("episode %d: validation EE %.1f kbit/J (training %.1f), epsilon %.2f", self.episode,
+                             snap["ee_bpj"] / 1e3, row["ee_bpj"] / 1e3, epsilon)
                 log.debug("episode %d: %s", self.episode, row)
                 self.save_state()
                 if self.episode % save_every == 0 or self.episode == c.episodes:
@@ -272,7 +338,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override a scenario value (repeatable)")
     p.add_argument("--uavs", type=int, help="fleet size (same as --set uav.count=N)")
-    p.add_argument("--episodes", type=int, help=TrainConfig.help_of("episodes") + " [250]")
+    p.add_argument("--recipe", default="letter", choices=sorted(RECIPES),
+                   help="training recipe (policies.recipes): letter, the letter's as published [default], or "
+                        "difference, the project's (difference reward of the fleet's EE, 16 worlds per step)")
+    p.add_argument("--episodes", type=int, help=TrainConfig.help_of("episodes") + " [recipe's: 250 or 16]")
     p.add_argument("--steps", type=int, help="steps per episode: the environment's truncation (same as --set "
                    "episode.max_steps=N) [1500]")
     p.add_argument("--seed", type=int, help=TrainConfig.help_of("seed") + " [0]")
@@ -302,7 +371,7 @@ def main(argv: list[str] | None = None) -> int:
                             ("target_update_every", args.target_update_every)):
             if value is not None:
                 fields[name] = value
-        config = TrainConfig.from_dict({**TrainConfig().to_dict(), **fields})
+        config = recipe_config(args.recipe, **fields)
     except (ScenarioError, ValueError, TypeError) as exc:
         print(f"uav-train: {exc}", file=sys.stderr)
         return 2

@@ -6,9 +6,12 @@ import pytest
 from policies.mdp import (
     ACTION_NAMES,
     SPEC_VERSION,
+    SPEC_VERSIONS,
     AgentSpec,
     action_targets,
+    encode_neighbour_observation,
     encode_observation,
+    fleet_observation,
     neighbourhood_connectivity,
     reward,
 )
@@ -93,3 +96,48 @@ def test_spec_round_trips_and_refuses_another_version(spec):
     with pytest.raises(ValueError, match="missing"):
         AgentSpec.from_dict({"x_min_m": 0})
     assert spec.version == SPEC_VERSION
+
+
+def test_neighbour_slots_hold_the_nearest_heard_neighbours_offsets_and_users_then_zeros(scenario):
+    spec = AgentSpec.from_scenario(scenario, neighbour_slots=3)
+    assert spec.obs_dim == 20 and spec.version == SPEC_VERSION == 2
+    own = np.array([500.0, 500.0, 300.0])
+    neighbours = np.array([[500.0, 900.0, 300.0],   # 400 m: heard, second nearest
+                           [600.0, 500.0, 240.0],   # 117 m: heard, nearest
+                           [500.0, 50.0, 300.0],    # 450 m but flagged invalid (e.g. a stale entry)
+                           [950.0, 950.0, 400.0]])  # 644 m: beyond the 500 m broadcast range
+    obs = encode_neighbour_observation(spec, own, 40, 168.48, neighbours, np.array([20, 40, 80, 100]),
+                                       np.array([True, True, False, True]))
+    assert obs.shape == (20,) and obs.dtype == np.float32
+    assert obs[:5] == pytest.approx(encode_observation(spec, own, np.array(40), np.array(168.48)))
+    assert obs[5:10] == pytest.approx([100 / 500, 0.0, -60 / 500, 40 / 400, 1.0])
+    assert obs[10:15] == pytest.approx([0.0, 400 / 500, 0.0, 20 / 400, 1.0])
+    assert obs[15:].tolist() == [0.0] * 5  # nobody else heard: an empty slot
+    # a drone that hears nobody, and the letter's observation (no slots) from the same call
+    alone = encode_neighbour_observation(spec, own, 40, 168.48, np.zeros((0, 3)), np.zeros(0))
+    assert alone[5:].tolist() == [0.0] * 15
+    letter = AgentSpec.from_scenario(scenario)
+    assert encode_neighbour_observation(letter, own, 40, 168.48, neighbours, np.ones(4)).shape == (5,)
+
+
+def test_the_fleet_observation_gives_each_uav_the_others_and_never_itself(scenario):
+    spec = AgentSpec.from_scenario(scenario, neighbour_slots=2)
+    pos = np.array([[[100.0, 100, 300], [200, 100, 300], [900, 900, 300]]])
+    obs = fleet_observation(spec, pos, np.array([[10, 20, 30]]), np.full((1, 3), 168.0),
+                            active=np.array([[True, True, True]]))
+    assert obs.shape == (1, 3, 15)
+    assert obs[0, 0, 5:10] == pytest.approx([0.2, 0.0, 0.0, 20 / 400, 1.0])  # UAV 1 seen from UAV 0
+    assert obs[0, 1, 5:10] == pytest.approx([-0.2, 0.0, 0.0, 10 / 400, 1.0])
+    assert obs[0, 0, 10:].tolist() == [0.0] * 5 and obs[0, 2, 5:].tolist() == [0.0] * 10  # UAV 2 is out of range
+    dead = fleet_observation(spec, pos, np.array([[10, 20, 30]]), np.full((1, 3), 168.0),
+                             active=np.array([[True, False, True]]))
+    assert dead[0, 0, 5:].tolist() == [0.0] * 10  # an inactive UAV broadcasts nothing
+
+
+def test_a_version_1_spec_reads_as_no_neighbour_slots_and_cannot_have_any(spec):
+    v1 = {k: v for k, v in spec.to_dict().items() if k != "neighbour_slots"} | {"version": 1}
+    old = AgentSpec.from_dict(v1)
+    assert (old.version, old.neighbour_slots, old.obs_dim) == (1, 0, 5)
+    with pytest.raises(ValueError, match="neighbour_slots must be a non-negative integer"):
+        AgentSpec.from_dict({**v1, "neighbour_slots": 2})
+    assert SPEC_VERSIONS == (1, 2)

@@ -16,7 +16,11 @@ import numpy as np
 
 from ..mdp import ACTION_NAMES, AgentSpec
 
-__all__ = ["GridPolicy", "grid_cells_m", "grid_shape"]
+__all__ = ["TUNED_ALTITUDE_M", "GridPolicy", "grid_cells_m", "grid_shape"]
+
+# The grid's best altitude per fleet size on the default scenario, on a 20 m grid from 210 m (16 worlds, seed 5:
+# policies/study/results.md, section 2). A reference, not a default: the issue's grid is at 350 m.
+TUNED_ALTITUDE_M = {2: 390.0, 4: 370.0, 6: 330.0, 8: 230.0, 10: 230.0, 12: 230.0}
 
 HOVER = ACTION_NAMES.index("hover")
 # Action for a positive / negative error along x, y, h.
@@ -52,8 +56,8 @@ class GridPolicy:
     name = "grid"
 
     def __init__(self, spec: AgentSpec | None = None, altitude_m: float = 350.0, seed: int | None = None):
-        """``altitude_m``: the altitude of every cell, within the spec's bounds (350 m: the best of 210..400 m in
-        steps of 10 for 6 UAVs on the default scenario, measured in results/recipes.md)."""
+        """``altitude_m``: the altitude of every cell, within the spec's bounds (default 350 m, the issue's; the best
+        altitude depends on the fleet size: :data:`TUNED_ALTITUDE_M`)."""
         del seed
         if spec is None:
             from sim_bridge.world import load_scenario  # only for the default; a drone passes its own spec

@@ -1,0 +1,1 @@
+"""Studies behind the training recipes: scripts that measure, and the results they wrote (``results.md``)."""

@@ -1,0 +1,41 @@
+"""Copy a training run into ``policies/checkpoints/`` as a shipped policy, with its metrics and learning curve.
+
+    python -m policies.study.ship RUN_DIR NAME     # e.g. runs/recipe/difference_n6_s0 mad_ddqn_n6
+
+Writes ``NAME.safetensors`` (+ ``.json``) from the run's ``policy.safetensors`` (the snapshot chosen on the
+validation worlds), ``NAME_metrics.csv``, ``NAME_validation.csv`` and ``NAME_curve.svg``. It refuses a file whose
+metadata names no recipe.
+"""
+
+from __future__ import annotations
+
+import shutil
+import sys
+from pathlib import Path
+
+from ..checkpoint import load_policy
+from ..curves import learning_curve_svg
+
+CHECKPOINTS = Path(__file__).resolve().parents[1] / "checkpoints"
+
+
+def ship(run: Path, name: str) -> Path:
+    policy = load_policy(run / "policy.safetensors")
+    recipe = policy.metadata.get("recipe")
+    if recipe is None:
+        raise ValueError(f"{run}/policy.safetensors names no recipe")
+    target = CHECKPOINTS / f"{name}.safetensors"
+    shutil.copyfile(run / "policy.safetensors", target)
+    shutil.copyfile(run / "policy.json", target.with_suffix(".json"))
+    shutil.copyfile(run / "metrics.csv", CHECKPOINTS / f"{name}_metrics.csv")
+    if (run / "validation.csv").is_file():
+        shutil.copyfile(run / "validation.csv", CHECKPOINTS / f"{name}_validation.csv")
+    sel = policy.metadata.get("selection", {})
+    title = (f"{name}: recipe {recipe}, {policy.n_agents} UAVs, seed {policy.metadata.get('seed')}, "
+             f"snapshot of episode {sel.get('chosen_episode', 'last')}")
+    (CHECKPOINTS / f"{name}_curve.svg").write_text(learning_curve_svg(run / "metrics.csv", title))
+    return target
+
+
+if __name__ == "__main__":
+    print(ship(Path(sys.argv[1]), sys.argv[2]))

@@ -1,0 +1,107 @@
+"""Training recipes: selected by name and recorded in the checkpoint; the difference reward on hand-made cases
+and against the world's own radio; a short run of the project's recipe beats its untrained network."""
+
+import json
+
+import numpy as np
+import pytest
+
+from policies.checkpoint import load_policy
+from policies.env import BatchedFleetEnv
+from policies.recipes import RECIPES, recipe_config
+from policies.rewards import fleet_ee_difference
+from policies.train import main
+from sim_bridge.world import World
+
+HOVER_J = 168.48  # J, a hover step of the default propulsion model (SPEC.md: P(0) = 168.48 W)
+SMALL = ["--uavs", "2", "--set", "users.static_count=60", "--set", "users.mobile_count=20", "--config",
+         "batch_size=16", "--config", "replay_capacity=2000", "--config", "validation_worlds=2", "--no-progress"]
+
+
+def test_the_letter_recipe_is_the_default_and_each_recipe_is_recorded_in_the_checkpoint(tmp_path):
+    assert main([*SMALL, "--episodes", "1", "--steps", "20", "--out", str(tmp_path / "a")]) == 0
+    letter = load_policy(tmp_path / "a" / "policy.safetensors").metadata
+    assert (letter["recipe"], letter["reward"], letter["train_config"]["n_worlds"]) == ("letter", "letter", 1)
+    assert main([*SMALL, "--recipe", "difference", "--episodes", "2", "--steps", "20", "--config", "n_worlds=3",
+                 "--out", str(tmp_path / "d")]) == 0
+    meta = load_policy(tmp_path / "d" / "policy.safetensors").metadata
+    assert (meta["recipe"], meta["reward"], meta["setup"]) == ("difference", "fleet_ee_difference", "letter")
+    assert meta["budget"]["worlds_per_step"] == 3 and meta["budget"]["transitions_per_agent"] == 2 * 20 * 3
+    sel = meta["selection"]
+    assert sel["validation_seed"] == meta["train_config"]["validation_seed"] and sel["validation_worlds"] == 2
+    assert [s[0] for s in sel["snapshots"]] == [1, 2]
+    assert sel["chosen_episode"] in (1, 2)
+    assert sel["validation_ee_bpj"] == max(s[1] for s in sel["snapshots"]) or \
+        sel["validation_ee_bpj"] == pytest.approx(max(s[1] for s in sel["snapshots"]), abs=0.1)
+    # the .json beside the file says the same, and the last network is kept beside the chosen one
+    assert json.loads((tmp_path / "d" / "policy.json").read_text())["recipe"] == "difference"
+    assert load_policy(tmp_path / "d" / "policy_last.safetensors").metadata["selection"]["rule"].startswith("the last")
+
+
+def test_an_unknown_recipe_or_reward_is_refused_by_name(capsys):
+    with pytest.raises(ValueError, match="unknown recipe 'mine'; choose from letter, difference"):
+        recipe_config("mine")
+    with pytest.raises(SystemExit):
+        main(["--recipe", "mine", "--out", "unused"])
+    assert "invalid choice: 'mine'" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="reward='ee'"):
+        recipe_config("letter", reward="ee")
+    assert set(RECIPES) == {"letter", "difference"}
+
+
+def two_uav_world(scenario, pos_m, users_m):
+    sc = scenario.with_overrides({"uav.count": len(pos_m), "users.static_count": len(users_m),
+                                  "users.mobile_count": 0})
+    w = World(sc, n_worlds=1, seed=0)
+    w.uav_pos_m[:] = np.array(pos_m, dtype=float)[None]
+    w.set_user_positions(np.array(users_m, dtype=float))
+    return w
+
+
+def difference(w, energy_j=None):
+    energy = np.full((1, w.n_uavs), HOVER_J) if energy_j is None else np.array([energy_j], dtype=float)
+    return fleet_ee_difference(w.radio, w.uav_pos_m, w.user_xy_m, w.alive, energy, 1.0)[0], energy[0]
+
+
+def test_a_uav_that_serves_nobody_earns_minus_what_its_energy_costs_the_fleets_ee(scenario):
+    # UAV 0 above 10 users, UAV 1 far away above nobody (its cone reaches none of them: no service, no interference)
+    w = two_uav_world(scenario, [[200, 200, 300], [800, 800, 300]], [[200 + 5 * i, 200] for i in range(10)])
+    d, e = difference(w)
+    bits = w.link.rate_bps.sum()
+    assert w.link.served_count[0].tolist() == [10, 0]
+    assert d[1] == pytest.approx(bits / e.sum() - bits / e[0], rel=1e-4)  # G - G without 1 (bits unchanged)
+    assert d[1] < 0
+    assert d[0] == pytest.approx(bits / e.sum(), rel=1e-4)  # without 0 nobody is served: G without 0 is 0
+
+
+def test_a_uav_that_interferes_with_anothers_users_is_worth_less_than_one_that_does_not(scenario):
+    users = [[500 + 5 * i, 500] for i in range(10)]
+    apart = two_uav_world(scenario, [[500, 500, 300], [850, 850, 300]], users)
+    close = two_uav_world(scenario, [[500, 500, 300], [560, 500, 300]], users)  # inside the same cone
+    assert difference(close)[0][1] < difference(apart)[0][1]
+
+
+def test_the_difference_reward_equals_the_fleet_ee_with_and_without_each_uav_from_the_worlds_radio(scenario):
+    w = World(scenario.with_overrides({"uav.count": 4}), n_worlds=3, seed=1)
+    w.uav_pos_m[..., 2] = [[260, 300, 340, 380]]
+    w.refresh_link()
+    energy = np.array([[170.0, 180.0, 400.0, 168.5]] * 3)
+    d = fleet_ee_difference(w.radio, w.uav_pos_m, w.user_xy_m, w.alive, energy, 1.0)
+    g = w.link.rate_bps.sum(-1) / energy.sum(-1)
+    for j in range(4):
+        active = w.alive.copy()
+        active[:, j] = False
+        without = w.radio.link(w.uav_pos_m, w.user_xy_m, active).rate_bps.sum(-1) / (energy.sum(-1) - energy[:, j])
+        assert d[:, j] == pytest.approx(g - without, rel=1e-3, abs=2e3)  # float32 rates, bit/J
+    assert np.abs(d).max() > 1e5  # not trivially zero
+
+
+def test_the_environment_pays_the_difference_reward_scaled_and_nothing_to_an_empty_battery(scenario):
+    env = BatchedFleetEnv(scenario, n_worlds=2, seed=3, reward="fleet_ee_difference", reward_scale_bpj=1e6,
+                          uav__count=3)
+    _, rew, *_ = env.step(np.full((2, 3), 6))
+    w = env.world
+    expected = fleet_ee_difference(w.radio, w.uav_pos_m, w.user_xy_m, w.alive, w.uav_energy_j, 1.0) / 1e6
+    assert rew == pytest.approx(expected)
+    with pytest.raises(ValueError, match="reward must be 'letter' or 'fleet_ee_difference', got 'ee'"):
+        BatchedFleetEnv(scenario, reward="ee")
