@@ -18,18 +18,16 @@ from policies.checkpoint import save_policy
 from policies.mdp import AgentSpec
 
 
-def write_checkpoint(path: Path, scenario, n_agents: int, seed: int = 0, scale: float = 1.0) -> Path:
+def write_checkpoint(path: Path, scenario, n_agents: int, seed: int = 0, scale: float = 1.0,
+                     neighbour_slots: int = 0) -> Path:
     """A real policy file of ``n_agents`` networks with seeded weights (what uav-train writes, untrained)."""
-    import torch
-
     from policies.config import TrainConfig
     from policies.learner import StackedDDQN
 
-    learner = StackedDDQN(n_agents, 5, 7, TrainConfig(seed=seed))
+    spec = AgentSpec.from_scenario(scenario, neighbour_slots=neighbour_slots)
+    learner = StackedDDQN(n_agents, spec.obs_dim, 7, TrainConfig(seed=seed))
     layers = [(w * scale, b * scale) for w, b in learner.online.numpy_layers()]
-    meta = {"agent_spec": AgentSpec.from_scenario(scenario).to_dict(), "scenario": scenario.to_dict(),
-            "seed": seed, "note": "test checkpoint"}
-    del torch
+    meta = {"agent_spec": spec.to_dict(), "scenario": scenario.to_dict(), "seed": seed, "note": "test checkpoint"}
     return save_policy(path, layers, meta)
 
 

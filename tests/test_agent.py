@@ -381,3 +381,31 @@ def test_sigint_with_on_exit_land_leaves_the_vehicle_landing_and_exits_0(tmp_pat
         assert "vehicle left in LAND" in agent.stderr()
     finally:
         _stop_all([agent], sim)
+
+
+def test_a_spec_2_policy_observes_its_neighbours_from_the_bus(tmp_path):
+    """Neighbour slots: what the others broadcast (nearest first), through the training code's encoding."""
+    from policies.mdp import encode_neighbour_observation
+
+    scenario = load_scenario(None, {"agent.broadcast_range_m": 1500.0})  # everyone hears everyone
+    policy = write_checkpoint(tmp_path / "v2.safetensors", scenario, 3, neighbour_slots=2)
+    spec = AgentSpec.from_scenario(scenario, neighbour_slots=2)
+    sim = Sim("--speedup", SPEEDUP, n=3)
+    agents = _fleet(tmp_path, sim, policy, "--bus", random_bus())
+    try:
+        wait_until(lambda: all(len(a.decisions()) >= 10 for a in agents), 90, "decisions", procs=agents)
+    finally:
+        _stop_all(agents, sim)
+    with_neighbours = 0
+    for a in agents:
+        for r in a.decisions():
+            assert len(r["obs"]) == spec.obs_dim
+            seen = r.get("observed_neighbours", [])
+            again = encode_neighbour_observation(
+                spec, np.array(r["pos_m"]), np.float64(r["served"]), np.float64(r["energy_j"]),
+                np.array([n["pos_m"] for n in seen], dtype=float).reshape(-1, 3),
+                np.array([n["served"] for n in seen], dtype=float))
+            assert again == pytest.approx(r["obs"], abs=1e-4)  # the obs is exactly what the bus delivered
+            assert all(n["sysid"] != r["sysid"] for n in seen)
+            with_neighbours += bool(seen)
+    assert with_neighbours > 0  # the slots were filled, not only empty

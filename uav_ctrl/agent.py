@@ -39,7 +39,15 @@ from typing import IO, Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from policies.mdp import ACTION_NAMES, N_ACTIONS, action_targets, encode_observation, neighbourhood_connectivity, reward
+from policies.mdp import (
+    ACTION_NAMES,
+    N_ACTIONS,
+    action_targets,
+    encode_neighbour_observation,
+    encode_observation,
+    neighbourhood_connectivity,
+    reward,
+)
 
 from .bus import NeighbourMessage, open_bus
 from .policy import AgentPolicy, CheckpointError, PolicyFile, load_agent_policy
@@ -68,6 +76,7 @@ class _Step:
     latency_ms: float
     contiguous: bool
     mode: str
+    observed: list  # the neighbours the observation holds (spec 2), as heard at the decision
 
 
 class AgentExit(Exception):
@@ -453,7 +462,15 @@ class Agent:
             self.counters["energy_estimated"] += 1
         served = int(t.served or 0)
         pos = np.array(t.pos_m, dtype=float)
-        obs = encode_observation(p.spec, pos, np.float64(served), np.float64(energy_j))
+        observed: list = []
+        if getattr(p.spec, "neighbour_slots", 0):  # spec 2: what the neighbours last broadcast, nearest first
+            heard = observed = self.bus.table.neighbours(pos, p.spec.broadcast_range_m)
+            obs = encode_neighbour_observation(
+                p.spec, pos, np.float64(served), np.float64(energy_j),
+                np.array([n.pos_m for n in heard], dtype=float).reshape(-1, 3),
+                np.array([n.served for n in heard], dtype=float))
+        else:
+            obs = encode_observation(p.spec, pos, np.float64(served), np.float64(energy_j))
         q = p.q_values(obs)
         if np.isfinite(obs).all() and np.isfinite(q).all():
             action = int(q.argmax())
@@ -469,7 +486,7 @@ class Agent:
         # every agent of the fleet decides at once, and N agents' bus messages (N^2 receptions) would compete
         # with the decisions still to come. Each agent takes its own physics tick (by system id) to spread them.
         self._pending = _Step(t_s, pos, served, energy_j, obs, q, action, target, (sent_ns - rx_ns) / 1e6,
-                              contiguous, t.mode)
+                              contiguous, t.mode, observed)
 
     def _finish_step(self) -> None:
         step, self._pending = self._pending, None
@@ -508,8 +525,8 @@ class Agent:
                 "q": _round(step.q, 6), "action": step.action, "action_name": ACTION_NAMES[step.action],
                 "target_m": _round(step.target_m), "reward": None if r is None else round(r, 6),
                 "neighbourhood_served": neighbourhood,
-                "neighbours": [{"sysid": n.sysid, "t_s": n.t_s, "pos_m": _round(np.array(n.pos_m)),
-                                "served": n.served} for n in heard],
+                "neighbours": [_neighbour(n) for n in heard],
+                **({"observed_neighbours": [_neighbour(n) for n in step.observed]} if step.observed else {}),
                 "latency_ms": round(step.latency_ms, 4)}) + "\n")
 
     # -- reporting -------------------------------------------------------------------------------------------
@@ -547,6 +564,10 @@ class Agent:
         tmp = path.with_suffix(path.suffix + ".tmp")
         tmp.write_text(json.dumps(self.summary(), indent=2) + "\n")
         tmp.replace(path)
+
+
+def _neighbour(n: Any) -> dict[str, Any]:
+    return {"sysid": n.sysid, "t_s": n.t_s, "pos_m": [float(x) for x in n.pos_m], "served": n.served}
 
 
 def _round(values: Any, digits: int = 3) -> list[float]:
