@@ -100,17 +100,18 @@ async def _serve(fleet: SimFleet, duration: float | None) -> None:
     try:
         await fleet.run(duration)
     finally:
-        counters = fleet.counters()
+        c = fleet.counters()
         await fleet.close()
         episode = f"{fleet.steps} steps" if fleet.started else "episode not started: the fleet never deployed"
+        old = c["refused_old_timestamp"] + c["refused_old_new_stream"]
+        unsigned = c["refused_signature"] - old - c["refused_replayed"] - c["refused_bad_signature"]
         log.info("stopped at t=%.1f s (%s); targets on time %d, late %d; datagrams %d, accepted %d, malformed %d, "
-                 "unknown %d, other system %d, refused signature %d (replayed %d, old %d, bad %d), handler errors "
-                 "%d, socket errors %d, peers refused %d, expired %d", fleet.vehicle_s, episode,
-                 fleet.targets_on_time, fleet.targets_late, counters["datagrams"], counters["accepted"],
-                 counters["malformed"], counters["unknown"], counters["other_system"], counters["refused_signature"],
-                 counters["refused_replayed"], counters["refused_old_timestamp"] + counters["refused_old_new_stream"],
-                 counters["refused_bad_signature"], counters["handler_errors"], counters["socket_errors"],
-                 counters["peers_refused"], counters["peers_expired"])
+                 "unknown %d, other system %d, refused signature %d (unsigned %d, replayed %d, old %d, bad %d), "
+                 "handler errors %d, socket errors %d, peers refused %d, expired %d; sent %d", fleet.vehicle_s,
+                 episode, fleet.targets_on_time, fleet.targets_late, c["datagrams"], c["accepted"], c["malformed"],
+                 c["unknown"], c["other_system"], c["refused_signature"], unsigned, c["refused_replayed"], old,
+                 c["refused_bad_signature"], c["handler_errors"], c["socket_errors"], c["peers_refused"],
+                 c["peers_expired"], c["sent"])
 
 
 def main(argv: list[str] | None = None) -> int:

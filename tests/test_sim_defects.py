@@ -1,16 +1,20 @@
 """Defects of issue 10 in the built-in vehicles, each over real loopback UDP or the real ``uav-sim`` command line."""
 
+import logging
 import math
 import os
+import re
 import socket
 import subprocess
 import sys
 import time
 
 import pytest
-from mavsim import REPO, Sim, command, send_target, set_streams, take_off, wait_at_altitude, wait_for
+from mavsim import REPO, Sim, command, free_base_port, send_target, set_streams, take_off, wait_at_altitude, wait_for
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sim_bridge.mavlink.logs import RateLimitedLog
 
 M = mavutil.mavlink
 KEY = bytes(range(32))
@@ -391,3 +395,55 @@ def test_parameters_this_vehicle_cannot_apply_are_refused_with_the_value_unchang
         conn.close()
     finally:
         sim.close()
+
+
+# -- 13: bad input is counted, and logged a line at a time ------------------------------------------------------
+def summary_counts(err: str) -> dict[str, int]:
+    """The exit summary's counters, ``{"datagrams": 358, "refused signature": 358, "unsigned": 200, ...}``."""
+    line = next(x for x in err.splitlines() if "stopped at" in x)
+    return {m.group(1): int(m.group(2)) for m in re.finditer(r"([a-z][a-z ]*?) (\d+)\b", line.split("; ", 1)[1])}
+
+
+def test_a_flood_of_refused_signed_packets_logs_one_line_and_the_summary_counts_each_kind(key_file):
+    sim = Sim("--signing-key", str(key_file), n=1)
+    client = RawClient(sim.ports[1], 250)
+    try:
+        for _ in range(200):  # unsigned
+            client.send(client.pack(client.mav.command_long_encode(1, 1, 31999, 0, 0, 0, 0, 0, 0, 0, 0)))
+            time.sleep(0.0005)
+        client.sign(bytes(32))  # the wrong key
+        for _ in range(150):
+            client.send(client.pack(client.mav.command_long_encode(1, 1, 31999, 0, 0, 0, 0, 0, 0, 0, 0)))
+            time.sleep(0.0005)
+        time.sleep(0.3)
+    finally:
+        client.close()
+        err = sim.close()
+    lines = [x for x in err.splitlines() if "refused a packet" in x]
+    assert len(lines) == 1 and "vehicle 1" in lines[0]  # seen at once, not once per packet
+    counts = summary_counts(err)
+    assert counts["refused signature"] == counts["datagrams"] > 250
+    assert counts["unsigned"] + counts["bad"] == counts["refused signature"] and counts["bad"] > 0
+
+
+def test_socket_errors_are_logged_once_per_interval_and_counted_in_the_summary():
+    port = free_base_port(1)
+    done = run_cli("--uavs", "1", "--base-port", str(port), "--out", "udp:127.255.255.255:14550", "--duration", "2",
+                   "--speedup", "2")  # a broadcast address without SO_BROADCAST: every send is refused
+    assert done.returncode == 0, done.stderr
+    lines = [x for x in done.stderr.splitlines() if "socket error:" in x]
+    assert len(lines) == 1 and "Permission denied" in lines[0]
+    assert summary_counts(done.stderr)["socket errors"] > 10
+
+
+def test_the_rate_limited_log_says_how_many_lines_it_held_back(caplog):
+    now = [0.0]
+    limited = RateLimitedLog(logging.getLogger("test.ratelimit"), 10.0, clock=lambda: now[0])
+    with caplog.at_level(logging.INFO, logger="test.ratelimit"):
+        for t in range(25):  # one event a second for 25 s
+            now[0] = float(t)
+            limited("kind", logging.INFO, "event at %d", t)
+        limited("other", logging.INFO, "another kind")  # each kind has its own interval
+    assert [r.getMessage() for r in caplog.records] == [
+        "event at 0", "event at 10 (9 more since the last such line)", "event at 20 (9 more since the last such line)",
+        "another kind"]

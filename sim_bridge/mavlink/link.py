@@ -24,6 +24,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .copter import SimCopter
+from .logs import RateLimitedLog
 from .signing import RecentSignatures, SigningParser, StreamGuard, mavlink_timestamp_now
 
 __all__ = ["VehicleLink", "mavlink_timestamp_now", "CONTROL_MESSAGES"]
@@ -69,43 +70,61 @@ class VehicleLink(asyncio.DatagramProtocol):
             self.parser = mavlink.MAVLink(None, srcSystem=copter.sysid, srcComponent=1)
         self.parser.robust_parsing = True
         self.on_control: Callable[[SimCopter], None] | None = None  # lockstep clock hook
+        self.log = RateLimitedLog(log, copter.scenario.vehicle.log_interval_s)
 
     # -- asyncio protocol ------------------------------------------------------------------------------------
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = transport  # type: ignore[assignment]
 
-    def error_received(self, exc: Exception) -> None:  # e.g. ICMP port unreachable from a client that left
+    def error_received(self, exc: Exception) -> None:  # e.g. a send the system refuses, or ICMP unreachable
         self.counters["socket_errors"] += 1
+        self.log("socket", logging.WARNING, "vehicle %d: socket error: %s (%d so far)", self.copter.sysid, exc,
+                 self.counters["socket_errors"])
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
         self.counters["datagrams"] += 1
         try:
             self._receive(data, addr)
-        except Exception:  # a daemon never dies of its input: count, log now and then (1st, 2nd, 4th, ...), go on
+        except Exception:  # a daemon never dies of its input: count, log now and then, go on
             self.counters["handler_errors"] += 1
-            n = self.counters["handler_errors"]
-            if n & (n - 1) == 0:
-                log.exception("vehicle %d: error handling a datagram from %s (%d so far)", self.copter.sysid, addr, n)
+            self.log("handler", logging.ERROR, "vehicle %d: error handling a datagram from %s (%d so far)",
+                     self.copter.sysid, addr, self.counters["handler_errors"], exc_info=True)
 
-    def _parse(self, data: bytes) -> list[Any]:
+    def _malformed(self, addr: tuple[str, int]) -> None:
+        self.counters["malformed"] += 1
+        self.log("malformed", logging.INFO, "vehicle %d: dropped a malformed datagram from %s (%d so far)",
+                 self.copter.sysid, addr, self.counters["malformed"])
+
+    def _refused(self, addr: tuple[str, int]) -> None:
+        self.counters["refused_signature"] += 1
+        r = self.guard.refusals if self.guard is not None else Counter()
+        self.log("signature", logging.WARNING, "vehicle %d: refused a packet from %s on the signed link (%d so far: "
+                 "unsigned %d, bad signature %d, old %d, replayed %d)", self.copter.sysid, addr,
+                 self.counters["refused_signature"], self.counters["refused_signature"] - r.total(),
+                 r["bad_signature"], r["old_timestamp"] + r["old_new_stream"], r["replayed"])
+
+    def _parse(self, data: bytes, addr: tuple[str, int]) -> list[Any]:
         """The frames of one datagram, from a clean parser; a trailing partial frame counts as malformed."""
         p = self.parser
         p.buf, p.buf_index, p.expected_length, p.have_prefix_error = bytearray(), 0, mavlink.HEADER_LEN_V1 + 2, False
         try:
             messages = p.parse_buffer(data) or []
         except Exception:  # pymavlink raises on some corrupt input even in robust mode
-            self.counters["malformed"] += 1
+            self._malformed(addr)
             return []
         if p.buf_len() > 0:
-            self.counters["malformed"] += 1  # truncated: the rest of that frame will never come
+            self._malformed(addr)  # truncated: the rest of that frame will never come
         return messages
 
     def _receive(self, data: bytes, addr: tuple[str, int]) -> None:
-        for msg in self._parse(data):
+        for msg in self._parse(data, addr):
             kind = msg.get_type()
             if kind == "BAD_DATA":
                 reason = str(getattr(msg, "reason", ""))
-                self.counters["refused_signature" if "signature" in reason.lower() else "malformed"] += 1
+                if "signature" in reason.lower():
+                    self._refused(addr)
+                else:
+                    self._malformed(addr)
                 continue
             if kind.startswith("UNKNOWN"):
                 self.counters["unknown"] += 1

@@ -99,6 +99,7 @@ vehicle:                        # the built-in MAVLink vehicles (uav-sim), behav
   max_peers: 32                 # clients a vehicle streams to at once (newcomers get answers only); ours
   signature_memory_frames: 65536  # signed frames the fleet remembers to refuse a replay on another vehicle; ours
   velocity_timeout_s: 3.0       # s, vehicle time a velocity target is flown without a new one; ours (ArduPilot GUIDED)
+  log_interval_s: 10.0          # s of wall time between two log lines of one kind of bad input (all are counted); ours
   heading_min_speed_mps: 0.1    # m/s, ground speed above which the vehicle turns to face its travel; ours (ArduPilot WP_YAW_BEHAVIOR 2)
   battery_cells: 6              # cells in series reported in BATTERY_STATUS (a 6S pack, as battery.nominal_voltage_v); SPEC.md
   full_throttle_power_w: 400.0  # W, propulsion power shown as 100 % throttle in VFR_HUD; ours (about 2.3 x hover)

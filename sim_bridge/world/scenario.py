@@ -154,6 +154,7 @@ class Vehicle:
     max_peers: int = _num(1, 100_000)
     signature_memory_frames: int = _num(1, 10_000_000)
     velocity_timeout_s: float = _num(0, lo_open=True)
+    log_interval_s: float = _num(0)
     heading_min_speed_mps: float = _num(0)
     battery_cells: int = _num(1, 100)
     full_throttle_power_w: float = _num(0, lo_open=True)
