@@ -1,6 +1,9 @@
 """Environment throughput: PettingZoo ParallelEnv steps/s and batched world steps/s (issue: foundation).
 
     python benchmarks/bench_env.py            # writes benchmarks/results/env.json
+    git show REV:sim_bridge/world/radio.py > /tmp/radio_rev.py
+    python benchmarks/bench_env.py --radio-baseline /tmp/radio_rev.py   # only the radio against REV's, interleaved
+                                                                         # (writes benchmarks/results/env_radio_ab.json)
 
 Targets on the 2-core reference machine: 10,000 ParallelEnv steps/s (N = 6, 400 users) and 100,000 world-steps/s
 batched over 2,000 worlds (N = 6). Prints figures and ratios; asserts nothing about time.
@@ -9,6 +12,8 @@ batched over 2,000 worlds (N = 6). Prints figures and ratios; asserts nothing ab
 from __future__ import annotations
 
 import argparse
+import importlib.util
+import statistics
 import sys
 from pathlib import Path
 
@@ -63,11 +68,42 @@ def batched_env_steps_per_s(n_worlds: int, steps: int) -> float:
     return best_rate(run)
 
 
+def radio_ab(baseline: Path, rounds: int, steps: int) -> dict[str, float]:
+    """World steps/s (N = 6, 2000 worlds) with this radio and a baseline radio.py, in alternating rounds."""
+    from sim_bridge.world import radio
+
+    spec = importlib.util.spec_from_file_location("sim_bridge.world._radio_baseline", baseline)
+    old = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = old  # (dataclasses look their module up)
+    spec.loader.exec_module(old)
+    chunks = {"current": radio.RadioModel._power_chunk, "baseline": old.RadioModel._power_chunk}
+    rates: dict[str, list[float]] = {"current": [], "baseline": []}
+    try:
+        for r in range(rounds):
+            for name in ("baseline", "current") if r % 2 == 0 else ("current", "baseline"):
+                radio.RadioModel._power_chunk = chunks[name]
+                rates[name].append(batched_world_steps_per_s(6, 2000, steps))
+    finally:
+        radio.RadioModel._power_chunk = chunks["current"]
+    ratios = [c / b for c, b in zip(rates["current"], rates["baseline"], strict=True)]
+    return {"radio_ab_current_world_steps_per_s": max(rates["current"]),
+            "radio_ab_baseline_world_steps_per_s": max(rates["baseline"]),
+            "radio_ab_median_paired_ratio": statistics.median(ratios)}
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="fewer steps (a smoke run, figures less stable)")
+    p.add_argument("--radio-baseline", type=Path, help="an older sim_bridge/world/radio.py to compare against")
     args = p.parse_args()
     k = 5 if args.quick else 1
+    if args.radio_baseline is not None:
+        ab = radio_ab(args.radio_baseline, 10 // k, 20)
+        cur, base = ab["radio_ab_current_world_steps_per_s"], ab["radio_ab_baseline_world_steps_per_s"]
+        print(f"radio vs {args.radio_baseline}, N=6, 2000 worlds, interleaved: median paired ratio "
+              f"{ab['radio_ab_median_paired_ratio']:.3f} (best {cur:,.0f} vs {base:,.0f} world-steps/s)")
+        print(f"wrote {write('env_radio_ab', {**ab, 'baseline': str(args.radio_baseline)})}")
+        return
     figures: dict[str, float] = {}
     figures["parallel_env_steps_per_s_n6"] = parallel_env_steps_per_s(5000 // k)
     print(f"ParallelEnv, N=6, 400 users: {figures['parallel_env_steps_per_s_n6']:,.0f} env steps/s (target 10,000)")

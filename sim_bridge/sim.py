@@ -105,13 +105,13 @@ async def _serve(fleet: SimFleet, duration: float | None) -> None:
         episode = f"{fleet.steps} steps" if fleet.started else "episode not started: the fleet never deployed"
         old = c["refused_old_timestamp"] + c["refused_old_new_stream"]
         unsigned = c["refused_signature"] - old - c["refused_replayed"] - c["refused_bad_signature"]
-        log.info("stopped at t=%.1f s (%s); targets on time %d, late %d; datagrams %d, accepted %d, malformed %d, "
-                 "unknown %d, other system %d, refused signature %d (unsigned %d, replayed %d, old %d, bad %d), "
-                 "handler errors %d, socket errors %d, peers refused %d, expired %d; sent %d", fleet.vehicle_s,
-                 episode, fleet.targets_on_time, fleet.targets_late, c["datagrams"], c["accepted"], c["malformed"],
-                 c["unknown"], c["other_system"], c["refused_signature"], unsigned, c["refused_replayed"], old,
-                 c["refused_bad_signature"], c["handler_errors"], c["socket_errors"], c["peers_refused"],
-                 c["peers_expired"], c["sent"])
+        log.info("stopped at t=%.1f s (%s); targets on time %d, late %d; sent %d; datagrams %d, accepted %d, "
+                 "malformed %d, unknown %d, other system %d, refused signature %d (unsigned %d, replayed %d, "
+                 "old %d, bad %d), handler errors %d, socket errors %d, peers refused %d, expired %d",
+                 fleet.vehicle_s, episode, fleet.targets_on_time, fleet.targets_late, c["sent"], c["datagrams"],
+                 c["accepted"], c["malformed"], c["unknown"], c["other_system"], c["refused_signature"], unsigned,
+                 c["refused_replayed"], old, c["refused_bad_signature"], c["handler_errors"], c["socket_errors"],
+                 c["peers_refused"], c["peers_expired"])
 
 
 def main(argv: list[str] | None = None) -> int:

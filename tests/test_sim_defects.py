@@ -300,7 +300,7 @@ def test_a_body_offset_target_turns_with_the_heading_that_attitude_reports():
         stopped_at(conn, 500, 510, 30)  # 10 m forward is east
         conn.mav.set_position_target_local_ned_send(0, 1, 1, body, 3576, 0, 10, -5, 0, 0, 0, 0, 0, 0, 0, 0)
         stopped_at(conn, 490, 510, 35)  # 10 m right of east is south; 5 m up
-        assert wait_for(conn, "ATTITUDE").yaw == pytest.approx(math.pi, abs=1e-3)
+        assert abs(math.remainder(wait_for(conn, "ATTITUDE").yaw - math.pi, 2 * math.pi)) < 1e-3  # south: +-pi
         conn.close()
     finally:
         sim.close()
