@@ -34,6 +34,10 @@ def _choice(*choices: str) -> Any:
     return field(metadata={"choices": choices})
 
 
+def _text(pattern: str, example: str) -> Any:
+    return field(metadata={"pattern": pattern, "example": example})
+
+
 @dataclass(frozen=True)
 class Area:
     size_x_m: float = _num(0, lo_open=True)
@@ -162,7 +166,7 @@ class Vehicle:
     gps_hdop: float = _num(0, 655.34)
     gps_vdop: float = _num(0, 655.34)
     gps_satellites: int = _num(0, 254)
-    firmware_version: str = _choice("4.5.0", "4.4.4", "4.3.8", "4.6.0")
+    firmware_version: str = _text(r"\d{1,2}\.\d{1,2}\.\d{1,2}", "4.5.0")
     heartbeat_interval_s: float = _num(0, lo_open=True)
     position_interval_s: float = _num(0, lo_open=True)
     attitude_interval_s: float = _num(0, lo_open=True)
@@ -295,6 +299,10 @@ def _check(section: str, f: dataclasses.Field, value: Any) -> Any:
     if ftype is bool:
         if not isinstance(value, bool):
             raise ScenarioError(f"{name} must be true or false, got {value!r}")
+        return value
+    if ftype is str and "pattern" in f.metadata:
+        if not (isinstance(value, str) and re.fullmatch(f.metadata["pattern"], value)):
+            raise ScenarioError(f"{name} must look like {f.metadata['example']!r}, got {value!r}")
         return value
     if ftype is str:
         choices = f.metadata["choices"]
