@@ -26,7 +26,7 @@ from policies.checkpoint import NumpyPolicy  # noqa: E402
 from policies.env import BatchedFleetEnv  # noqa: E402
 from policies.maddpg import MaddpgPolicy  # noqa: E402
 from policies.mdp import AgentSpec  # noqa: E402
-from policies.sweep import policy_step  # noqa: E402
+from policies.sweep import limit_blas_threads, policy_step  # noqa: E402
 from sim_bridge.world import load_scenario  # noqa: E402
 
 MEASURED_SIZES = (2, 6, 12)
@@ -70,6 +70,7 @@ def main() -> None:
     p.add_argument("--trials", type=int, default=2000)
     p.add_argument("--episode-steps", type=int, default=1500)
     args = p.parse_args()
+    print(f"one OpenBLAS thread: {limit_blas_threads(1)} (as policies.sweep runs)")
     measured = {}
     for name in dict.fromkeys(FULL_POLICIES.values()):
         for n in MEASURED_SIZES:

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import ctypes
 import hashlib
 import json
 import logging
@@ -49,7 +50,7 @@ from .maddpg.policy import load_maddpg, policy_kind, step_moves
 from .mdp import AgentSpec
 from .seeding import derive_seed
 
-__all__ = ["METRICS", "Unavailable", "main", "make_policy", "run_cell", "summarise"]
+__all__ = ["METRICS", "Unavailable", "limit_blas_threads", "main", "make_policy", "run_cell", "summarise"]
 
 log = logging.getLogger(__name__)
 
@@ -165,6 +166,27 @@ def summarise(cells: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return rows
 
 
+def limit_blas_threads(n: int = 1) -> bool:
+    """Cap the OpenBLAS threads numpy loaded (the stacked networks' small matmuls): on a shared 2-core machine its
+    spinning threads made MAD-DDQN's evaluation 5x slower (benchmarks/bench_sweep.py). True if a library took it."""
+    try:
+        maps = Path("/proc/self/maps").read_text().splitlines()
+    except OSError:
+        return False
+    paths = sorted({line.split()[-1] for line in maps if "openblas" in line.lower() and line.split()[-1][0] == "/"})
+    for path in paths:
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for symbol in ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads",
+                       "openblas_set_num_threads64_", "openblas_set_num_threads"):
+            if hasattr(lib, symbol):
+                getattr(lib, symbol)(ctypes.c_int(n))
+                return True
+    return False
+
+
 def _git_commit() -> dict[str, Any]:
     root = Path(__file__).resolve().parent.parent
     try:
@@ -225,6 +247,7 @@ def _cell_path(out: Path, name: str, n: int) -> Path:
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     args = _parser().parse_args(argv)
+    limit_blas_threads(1)
     try:
         default = "" if args.checkpoint else "mad-ddqn,random,hover,grid,kmeans,maddpg"
         policies = [p.strip() for p in (args.policy or default).split(",") if p.strip()]
