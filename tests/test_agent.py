@@ -264,15 +264,18 @@ def test_the_agent_is_a_guest_it_stops_commanding_outside_guided_and_resumes_in_
         gcs = sim.connect(1)
         assert command(gcs, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 5).result == 0  # LOITER
         wait_until(lambda: any(e["event"] == "guest" for e in agent.records("event")), 10, "guest", procs=[agent])
-        n = len(agent.decisions())
-        time.sleep(1.0)  # 20 s of vehicle time in LOITER: no decision, no target
-        assert len(agent.decisions()) == n
+        time.sleep(1.0)  # 20 s of vehicle time in LOITER
         assert command(gcs, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4).result == 0  # GUIDED
-        wait_until(lambda: len(agent.decisions()) >= n + 5, 30, "decisions after GUIDED", procs=[agent])
-        assert any(e["event"] == "resume" for e in agent.records("event"))
+        wait_until(lambda: any(e["event"] == "resume" for e in agent.records("event")), 10, "resume", procs=[agent])
+        resumed = next(e["t_s"] for e in agent.records("event") if e["event"] == "resume")
+        wait_until(lambda: sum(d["t_s"] > resumed for d in agent.decisions()) >= 5, 30, "decisions after GUIDED",
+                   procs=[agent])
         gcs.close()
     finally:
         _stop_all([agent], sim)
+    left = next(e["t_s"] for e in agent.records("event") if e["event"] == "guest")
+    assert resumed - left >= 10  # vehicle seconds in LOITER ...
+    assert not [d["t_s"] for d in agent.decisions() if left < d["t_s"] < resumed]  # ... without one decision
 
 
 def test_bad_command_lines_are_refused_with_a_clear_message(tmp_path, checkpoint):
@@ -326,16 +329,26 @@ def test_the_agents_numpy_network_gives_the_torch_networks_actions(tmp_path):
     json.loads(path.with_suffix(".json").read_text())
 
 
-def test_a_lockstep_fleet_flies_the_environments_episode_step_by_step(tmp_path):
+@pytest.mark.parametrize("which", ["shipped-2", "neighbour-slots-3"])
+def test_a_lockstep_fleet_flies_the_environments_episode_step_by_step(tmp_path, which):
     """Same seed and policy: through MAVLink and the bus, the agents see the in-process environment's observations
-    (within 1e-3) and take its actions, step by step, for 200 steps."""
+    (within 1e-3) and take its actions, step by step, for 200 steps. With neighbour slots (spec 2) that includes
+    what the bus carried of the other UAVs in the same step."""
     from policies.checkpoint import load_policy, shipped_policy_path
     from policies.env import BatchedFleetEnv
 
-    n, steps, seed = 2, 200, 11
-    policy_path = shipped_policy_path(n)
+    steps, seed = 200, 11
+    if which == "shipped-2":
+        n, overrides = 2, {}
+        policy_path = shipped_policy_path(n)
+    else:
+        n, overrides = 3, {"agent.broadcast_range_m": 1500.0}
+        policy_path = write_checkpoint(tmp_path / "v2.safetensors", load_scenario(None, overrides), n, seed=5,
+                                       neighbour_slots=2)
+    fleet = load_policy(policy_path, n_agents=n)
     sim = Sim("--lockstep", "--speedup", "40", "--seed", str(seed), "--set", "vehicle.lockstep_timeout_s=20", n=n)
-    agents = [AgentProc(tmp_path, sim.ports[s], policy_path, "--bus", random_bus(), sysid=s) for s in (1, 2)]
+    # lockstep waits for every target: the agents may wait as long for their neighbours' messages
+    agents = _fleet(tmp_path, sim, policy_path, "--bus", random_bus(), "--neighbour-wait", "1", n=n)
     try:
         wait_until(lambda: all(len(a.decisions()) >= steps for a in agents), 240, f"{steps} decisions", procs=agents)
     finally:
@@ -343,8 +356,8 @@ def test_a_lockstep_fleet_flies_the_environments_episode_step_by_step(tmp_path):
     logs = [a.decisions()[:steps] for a in agents]
     assert all(_contiguous(d, steps) for d in logs)
     assert len({row["action"] for d in logs for row in d}) >= 3  # a flight, not a fleet hovering in place
-    env = BatchedFleetEnv(load_scenario(None, {"uav.count": n}), n_worlds=1, seed=seed)
-    fleet = load_policy(policy_path, n_agents=n)
+    env = BatchedFleetEnv(load_scenario(None, {"uav.count": n, **overrides}), n_worlds=1, seed=seed,
+                          neighbour_slots=fleet.spec.neighbour_slots)
     obs = env.reset(seed)[0]
     for k in range(steps):
         flown = np.array([logs[j][k]["obs"] for j in range(n)])
@@ -390,13 +403,14 @@ def test_a_spec_2_policy_observes_its_neighbours_from_the_bus(tmp_path):
     scenario = load_scenario(None, {"agent.broadcast_range_m": 1500.0})  # everyone hears everyone
     policy = write_checkpoint(tmp_path / "v2.safetensors", scenario, 3, neighbour_slots=2)
     spec = AgentSpec.from_scenario(scenario, neighbour_slots=2)
-    sim = Sim("--speedup", SPEEDUP, n=3)
+    # 20 ms physics ticks (speed-up 5): time enough for the neighbours' messages on a busy machine
+    sim = Sim("--speedup", "5", "--set", "kinematics.takeoff_climb_rate_mps=25", n=3)
     agents = _fleet(tmp_path, sim, policy, "--bus", random_bus())
     try:
         wait_until(lambda: all(len(a.decisions()) >= 10 for a in agents), 90, "decisions", procs=agents)
     finally:
         _stop_all(agents, sim)
-    with_neighbours = 0
+    with_neighbours = same_step = 0
     for a in agents:
         for r in a.decisions():
             assert len(r["obs"]) == spec.obs_dim
@@ -408,4 +422,7 @@ def test_a_spec_2_policy_observes_its_neighbours_from_the_bus(tmp_path):
             assert again == pytest.approx(r["obs"], abs=1e-4)  # the obs is exactly what the bus delivered
             assert all(n["sysid"] != r["sysid"] for n in seen)
             with_neighbours += bool(seen)
+            same_step += bool(seen) and all(abs(n["t_s"] - r["t_s"]) < 1e-6 for n in seen)
     assert with_neighbours > 0  # the slots were filled, not only empty
+    # As in the training environment, the neighbours' state is this step's: each agent waited for their messages.
+    assert same_step >= 0.8 * with_neighbours

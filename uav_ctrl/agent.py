@@ -77,6 +77,7 @@ class _Step:
     contiguous: bool
     mode: str
     observed: list  # the neighbours the observation holds (spec 2), as heard at the decision
+    published: bool  # its neighbour message went out before the decision (spec 2)
 
 
 class AgentExit(Exception):
@@ -103,6 +104,7 @@ class AgentOptions:
     heartbeat_timeout_s: float = 5.0
     connect_tries: int = 0  # 0: forever
     silence_s: float = 3.0
+    neighbour_wait_s: float = 0.020  # wall s a spec-2 decision waits at most for the neighbours' step messages
     takeoff_tolerance_m: float = 0.1
 
 
@@ -133,6 +135,7 @@ class Agent:
         self.seq = 0
         self._prev: tuple[int, float, float] | None = None  # (served, neighbourhood, energy) of the last step
         self._pending: _Step | None = None  # the decision whose bus message, reward and log are still to come
+        self._waiting: tuple | None = None  # spec 2: (t_s, rx_ns, sysids still to tell, deadline timer)
         self._clock: tuple[float, float] | None = None  # (wall, vehicle) of the last step, for the clock rate
         self.clock_rate = 1.0  # vehicle seconds per wall second, measured
 
@@ -157,6 +160,7 @@ class Agent:
                                 stale_s=self.opts.bus_stale_s, username=self.opts.bus_username,
                                 password=self.opts.bus_password) as bus:
                 self.bus = bus
+                bus.table.on_accept = self._on_neighbour
                 loops = [asyncio.create_task(self._supervise(), name="supervise"),
                          asyncio.create_task(self._housekeeping(), name="housekeeping")]
                 stop = asyncio.create_task(self.stopping.wait(), name="stop")
@@ -260,6 +264,9 @@ class Agent:
             self.needs_startup = True
 
     def _stop_commanding(self) -> None:
+        if self._waiting is not None:
+            self._waiting[3].cancel()
+            self._waiting = None
         self._finish_step()
         self.commanding = False
         self._prev = None
@@ -362,6 +369,13 @@ class Agent:
         self.commanding, self.guest = True, False
         self._prev, self.last_step_t_s = None, -math.inf
         self._send_target(hold_m, t.time_boot_s)
+        self._announce()
+
+    def _announce(self) -> None:
+        """Tell the neighbours where we hold, before the steps begin (their tables know us at the first step)."""
+        t = self.vehicle.t
+        if self.bus is not None and t.pos_m is not None and math.isfinite(t.time_boot_s):
+            self._publish(t.time_boot_s, t.pos_m, int(t.served or 0))
 
     async def _sleep(self, seconds: float) -> None:
         try:
@@ -415,10 +429,51 @@ class Agent:
 
     # -- decisions (on the receive path) ---------------------------------------------------------------------
     def _on_served(self, t_s: float, rx_ns: int) -> None:
-        if self.opts.decide_on == "served":
+        if self.opts.decide_on != "served":
+            return
+        p = self.policy
+        if p is None or not getattr(p.spec, "neighbour_slots", 0) or not self.commanding:
             self._decide(t_s, rx_ns)
+            return
+        # Spec 2 observes the neighbours' state of this very step (as the training environment does): tell ours
+        # at once, and decide when every neighbour heard lately has told its own, or at a short deadline.
+        self._finish_step()
+        pos, served = self.vehicle.t.pos_m, int(self.vehicle.t.served or 0)
+        if pos is None:
+            return
+        self._publish(t_s, pos, served)
+        waiting = {n.sysid for n in self.bus.table.all_fresh() if abs(n.t_s - t_s) > 1e-6}
+        if not waiting:
+            self._decide(t_s, rx_ns)
+            return
+        # At most until the vehicle's next physics tick (a later target would miss it) or neighbour_wait_s.
+        timer = asyncio.get_running_loop().call_later(self.opts.neighbour_wait_s, self._decide_waiting, True)
+        self._waiting = (t_s, rx_ns, waiting, timer)
+
+    def _on_neighbour(self, n: Any) -> None:
+        w = self._waiting
+        if w is not None and abs(n.t_s - w[0]) <= 1e-6:
+            w[2].discard(n.sysid)
+            if not w[2]:
+                self._decide_waiting(False)
+
+    def _decide_waiting(self, timed_out: bool) -> None:
+        w, self._waiting = self._waiting, None
+        if w is None:
+            return
+        w[3].cancel()
+        if timed_out:
+            self.counters["neighbour_waits_timed_out"] += 1
+        self._decide(w[0], w[1], published=True)
+
+    def _publish(self, t_s: float, pos_m: Any, served: int) -> None:
+        self.bus.publish_nowait(NeighbourMessage(self.vehicle.t.sysid, self.seq, self.boot, t_s,
+                                                 tuple(float(x) for x in pos_m), served))
+        self.seq += 1
 
     def _on_position(self, t_s: float, rx_ns: int) -> None:
+        if self._waiting is not None and t_s > self._waiting[0] + 1e-6:
+            self._decide_waiting(True)  # the vehicle's clock moved on: decide with what we heard
         if self._pending is not None and t_s >= self._pending.t_s + self._publish_delay_s - 1e-6:
             self._finish_step()
         if not self.commanding or self.policy is None:
@@ -432,12 +487,13 @@ class Agent:
         if self.last_target_m is not None and t_s - self.last_target_t_s >= 1.5 * dt and self.vehicle.t.in_guided:
             self.counters["keepalive_targets"] += 1
             self._send_target(self.last_target_m, t_s)
+            self._announce()
 
     def _send_target(self, target_m: np.ndarray, t_s: float) -> int:
         self.last_target_m, self.last_target_t_s = target_m, t_s
         return self.vehicle.send_position_target(target_m, t_s)
 
-    def _decide(self, t_s: float, rx_ns: int) -> None:
+    def _decide(self, t_s: float, rx_ns: int, published: bool = False) -> None:
         self._finish_step()  # no position report came since the last decision
         v, p = self.vehicle, self.policy
         t = v.t
@@ -486,7 +542,7 @@ class Agent:
         # every agent of the fleet decides at once, and N agents' bus messages (N^2 receptions) would compete
         # with the decisions still to come. Each agent takes its own physics tick (by system id) to spread them.
         self._pending = _Step(t_s, pos, served, energy_j, obs, q, action, target, (sent_ns - rx_ns) / 1e6,
-                              contiguous, t.mode, observed)
+                              contiguous, t.mode, observed, published)
 
     def _finish_step(self) -> None:
         step, self._pending = self._pending, None
@@ -504,9 +560,8 @@ class Agent:
         if step.latency_ms / 1000 * self.clock_rate > 1.0 / p.physics_rate_hz:
             self.counters["late"] += 1
         pos, served = step.pos_m, step.served
-        self.bus.publish_nowait(NeighbourMessage(t.sysid, self.seq, self.boot, step.t_s,
-                                                 tuple(float(x) for x in pos), served))
-        self.seq += 1
+        if not step.published:
+            self._publish(step.t_s, pos, served)
         heard = self.bus.table.neighbours(pos, p.spec.broadcast_range_m)
         positions = np.array([pos] + [n.pos_m for n in heard], dtype=float)
         counts = np.array([served] + [n.served for n in heard], dtype=float)

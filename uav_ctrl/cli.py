@@ -53,6 +53,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--bus-password-file", type=Path, help="MQTT password, read from this file (or in the URL)")
     p.add_argument("--neighbour-timeout", type=_positive, default=2.0,
                    help="seconds (wall clock) after which a silent neighbour is dropped [2]")
+    p.add_argument("--neighbour-wait", type=_positive, default=0.020, metavar="SECONDS",
+                   help="a policy that observes its neighbours (spec 2) waits at most this long (wall clock) for "
+                        "their messages of the step, and never past the vehicle's next physics tick [0.02]")
     p.add_argument("--signing-key", type=Path, help="MAVLink 2 signing key file (32 bytes raw, or 64 hex digits)")
     p.add_argument("--origin", type=_origin, metavar="LAT,LON",
                    help="latitude,longitude of the area's corner, for a vehicle whose local frame is not the area's")
@@ -86,7 +89,8 @@ def options_from_args(args: argparse.Namespace) -> AgentOptions:
         bus_username=args.bus_user, bus_password=password,
         signing_key=read_signing_key(args.signing_key) if args.signing_key else None, origin_deg=args.origin,
         on_exit=args.on_exit, decide_on=args.decide_on, log_path=args.log, summary_path=args.summary,
-        heartbeat_timeout_s=args.heartbeat_timeout, connect_tries=args.connect_tries)
+        heartbeat_timeout_s=args.heartbeat_timeout, connect_tries=args.connect_tries,
+        neighbour_wait_s=args.neighbour_wait)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -141,6 +141,8 @@ class SimCopter:
         if mode != self.mode:
             self.mode = mode
             self.say(f"{CopterMode.NAMES[mode]}{' (' + reason + ')' if reason else ''}")
+            if mode == CopterMode.GUIDED:  # a new GUIDED period: the failsafe guards whoever sends its first target
+                self.last_controller_s = -math.inf
         self.vertical_limit_mps = None
         if mode in (CopterMode.GUIDED, CopterMode.LOITER, CopterMode.BRAKE):
             self.target_m = self.pos_m.copy() if self.airborne else None

@@ -72,6 +72,8 @@ class NeighbourTable:
         self._latest: dict[int, tuple[str, int]] = {}  # sysid -> (boot, seq) last accepted
         self._superseded: dict[int, dict[str, None]] = {}  # sysid -> boots replaced by a newer one, oldest first
         self._log = LogLimiter(logger, clock=clock)
+        # Called with every neighbour entry accepted (the agent waits on it for its neighbours' step messages).
+        self.on_accept: Callable[[Neighbour], None] | None = None
 
     def offer(self, data: bytes, source: str | None = None) -> Neighbour | None:
         """Decode and check one datagram/payload; the neighbour entry it updated, or None if it was dropped."""
@@ -111,6 +113,8 @@ class NeighbourTable:
                           served=msg.served, received_s=now_s)
         self._entries[msg.sysid] = entry
         self.counters["accepted"] += 1
+        if self.on_accept is not None:
+            self.on_accept(entry)
         return entry
 
     def _drop(self, reason: str, fmt: str, *args) -> None:
