@@ -275,10 +275,15 @@ def main(argv: list[str] | None = None) -> int:
             path = _cell_path(args.out, name, n) if args.out else None
             if path is not None and path.is_file():
                 cell = json.loads(path.read_text())
-                if all(cell.get("key", {}).get(k) == v for k, v in key.items()):
+                same_key = all(cell.get("key", {}).get(k) == v for k, v in key.items())
+                try:
+                    same_policy = cell.get("source") == policy_source(name, n)
+                except (CheckpointError, OSError):
+                    same_policy = False
+                if same_key and same_policy:
                     cells.append(cell)
                     continue
-                log.info("note: %s was made with other settings; running it again", path)
+                log.info("note: %s was made with other settings or another policy file; running it again", path)
             try:
                 make_policy(name, n, scenario, 0, args.grid_altitude)
             except Unavailable as exc:

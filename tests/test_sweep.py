@@ -91,3 +91,19 @@ def test_figures_render_from_a_tiny_grid(grid, tmp_path):
         data = (tmp_path / name).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
     assert figures_main([str(tmp_path / "none")]) == 2
+
+
+def test_a_cell_is_run_again_when_its_policy_file_changed(tmp_path, caplog):
+    import shutil
+
+    from policies.checkpoint import shipped_policy_path
+
+    caplog.set_level("INFO")
+    policy = tmp_path / "p.safetensors"
+    shutil.copy(shipped_policy_path(2), policy)
+    args = ["--policy", str(policy), "--uavs", "2", *TINY, "--out", str(tmp_path / "g")]
+    assert sweep_main(args) == 0
+    assert sweep_main(args) == 0 and "0 cells to run" in caplog.text
+    caplog.clear()
+    shutil.copy(shipped_policy_path(2, "mad_ddqn_letter"), policy)  # other metadata: another file
+    assert sweep_main(args) == 0 and "1 cells to run" in caplog.text and "another policy file" in caplog.text
