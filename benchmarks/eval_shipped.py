@@ -86,6 +86,34 @@ def main() -> None:
                       f"{row['x_grid_tuned']:.2f} [{row['x_grid_tuned_ci95'][0]:.2f}, "
                       f"{row['x_grid_tuned_ci95'][1]:.2f}]  outage {100 * row['outage']:.1f} %", flush=True)
     print(f"wrote {write('shipped', figures)}")
+    print(readme_table(figures))
+
+
+def readme_table(figures: dict) -> str:
+    """The README's table of shipped policies and references, from the figures of :func:`main`."""
+    lines = ["| fleet | policy | EE Mbit/J (95 % CI) | x random | x grid 350 m | x grid, best altitude | outage |",
+             "|---|---|---|---|---|---|---|"]
+    names = {"mad_ddqn": "MAD-DDQN, `difference` recipe", "mad_ddqn_letter": "MAD-DDQN, `letter` recipe",
+             "random": "random", "climb": "climb", "grid_350m": "grid 350 m", "grid_tuned": "grid, best altitude"}
+
+    def ratio(row, ref):
+        lo, hi = row[f"x_{ref}_ci95"]
+        return f"{row[f'x_{ref}']:.2f} [{lo:.2f}, {hi:.2f}]"
+
+    for key, entry in figures.items():
+        if not key.startswith("n"):
+            continue
+        for name, label in names.items():
+            row = entry.get(name)
+            if row is None:
+                continue
+            if name == "grid_tuned":
+                label = f"grid {entry['grid_tuned_altitude_m']:.0f} m (best)"
+            lo, hi = row["ee_bpj_ci95"]
+            lines.append(f"| {key[1:]} UAVs | {label} | {row['ee_bpj'] / 1e6:.2f} ({lo / 1e6:.2f}-{hi / 1e6:.2f}) | "
+                         f"{ratio(row, 'random')} | {ratio(row, 'grid_350m')} | {ratio(row, 'grid_tuned')} | "
+                         f"{100 * row['outage']:.1f} % |")
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

@@ -7,7 +7,8 @@
   simulator: centralised training, decentralised execution); each agent also observes its 3 nearest neighbours
   within broadcast range (offset and users served: the fields of their bus messages, spec version 2); discount
   0.99 (a UAV needs tens of steps to reach a better place, beyond the horizon of 0.95); exploration ends at 0.1
-  (at 0.01 the greedy policy degraded once the memory held greedy data only); 16 worlds per step, so that the
+  (at 0.01 the greedy policy degraded once the memory held greedy data only); learning rate 5e-4 (it reaches the
+  grid's EE in 3 instead of 5 episodes at 1e-4, same peak); 16 worlds per step, so that the
   paper's budget of transitions per agent costs 16 times fewer learning steps, with a mini-batch of 256 and a
   replay memory of 100,000 transitions per agent (10,000 would hold six batched steps of history). The actions
   and the network's hidden layers are the letter's.
@@ -31,6 +32,7 @@ RECIPES: dict[str, dict[str, Any]] = {
         "neighbour_slots": 3,
         "gamma": 0.99,
         "epsilon_end": 0.1,
+        "learning_rate": 5e-4,
         "n_worlds": 16,
         "batch_size": 256,
         "replay_capacity": 100_000,

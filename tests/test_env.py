@@ -25,6 +25,12 @@ def test_passes_pettingzoo_parallel_api_test():
     parallel_api_test(parallel_env(episode__max_steps=200), num_cycles=250)
 
 
+def test_passes_pettingzoo_parallel_api_test_with_neighbour_slots_and_the_difference_reward():
+    env = parallel_env(episode__max_steps=60, neighbour_slots=3, reward="fleet_ee_difference")
+    assert env.observation_space("uav_0").shape == (20,)
+    parallel_api_test(env, num_cycles=60)
+
+
 def test_passes_pettingzoo_parallel_seed_test():
     parallel_seed_test(lambda: parallel_env(episode__max_steps=100))
 
