@@ -7,16 +7,12 @@ Life of the agent (one asyncio task supervises, decisions run on the receive pat
 2. Start-up: ask for the streams it needs (SET_MESSAGE_INTERVAL: position and SYS_STATUS at the physics rate),
    GUIDED, arm, NAV_TAKEOFF to the checkpoint scenario's start altitude, wait until it is reached, then hold there
    (a position target) until the first world step. A vehicle already flying in GUIDED is taken over where it is.
-3. Decide, once per ``dt`` of vehicle time: the NAMED_VALUE_INT ``SERVED`` datagram closes a world step; on it
-   the agent builds the observation with :mod:`policies.mdp` from telemetry (position, users served, the step's
-   energy from SYS_STATUS voltage x current), runs its network and sends exactly one SET_POSITION_TARGET_LOCAL_NED;
-   a few physics ticks later (its own tick, by system id, so that a fleet's bus messages do not all land at the
-   step boundary) it publishes its neighbour message and computes and logs the step's reward with the training
-   code's functions.
-   Without a radio payload (``decide_on="time"``) the step is closed by the first position report of a new step.
+3. Decide, once per ``dt`` of vehicle time, on the datagram that closes the world step (:mod:`uav_ctrl.steps`):
+   observation with :mod:`policies.mdp`, the network, exactly one position target, the neighbour message, the
+   step's reward and its log line.
 4. Guest: out of GUIDED (pilot, ground station, failsafe) it stops commanding and says so; back in GUIDED it
    resumes. Telemetry silent for ``silence_s``: stop commanding, reconnect. A reboot (``time_boot_ms`` jumps back)
-   gets the start-up again. Non-finite observations or Q-values mean hover. SIGHUP or a changed checkpoint file
+   gets the start-up again. SIGHUP or a changed checkpoint file
    swaps the policy between two decisions after validating it; a bad file is refused and the old one flies on.
    SIGTERM/SIGINT leave the vehicle in BRAKE (or LAND) and end the run.
 """
@@ -28,7 +24,6 @@ import gc
 import json
 import logging
 import math
-import os
 import signal
 import time
 from collections import Counter
@@ -39,45 +34,15 @@ from typing import IO, Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from policies.mdp import (
-    ACTION_NAMES,
-    N_ACTIONS,
-    action_targets,
-    encode_neighbour_observation,
-    encode_observation,
-    neighbourhood_connectivity,
-    reward,
-)
-
-from .bus import NeighbourMessage, open_bus
+from .bus import open_bus
 from .policy import AgentPolicy, CheckpointError, PolicyFile, load_agent_policy
+from .steps import StepLoop
 from .vehicle import CommandRefused, CommandTimeout, Vehicle, result_name
 
 __all__ = ["Agent", "AgentOptions", "AgentExit"]
 
 log = logging.getLogger("uav-agent")
 
-HOVER = ACTION_NAMES.index("hover")
-_LATENCY_KEEP = 200_000
-
-
-@dataclass
-class _Step:
-    """A decision made: what its bookkeeping after the target went out needs."""
-
-    t_s: float
-    pos_m: np.ndarray
-    served: int
-    energy_j: float
-    obs: np.ndarray
-    q: np.ndarray
-    action: int
-    target_m: np.ndarray
-    latency_ms: float
-    contiguous: bool
-    mode: str
-    observed: list  # the neighbours the observation holds (spec 2), as heard at the decision
-    published: bool  # its neighbour message went out before the decision (spec 2)
 
 
 class AgentExit(Exception):
@@ -113,31 +78,32 @@ class Agent:
         self.opts = opts
         self.vehicle = Vehicle(opts.connect, signing_key=opts.signing_key, origin_deg=opts.origin_deg,
                                sysid=opts.sysid)
-        self.vehicle.on_served = self._on_served
-        self.vehicle.on_position = self._on_position
-        self.vehicle.on_reboot = self._on_reboot
-        self.policy: AgentPolicy | None = None
-        self.policy_file = PolicyFile(opts.policy_path)
-        self.bus: Any = None
-        self.boot = os.urandom(8).hex()
         self.counters: Counter[str] = Counter()
-        self.latencies_ms: list[float] = []
+        self.steps = StepLoop(self.vehicle, self.counters, decide_on=opts.decide_on,
+                              neighbour_wait_s=opts.neighbour_wait_s, write_log=self._write,
+                              on_left_guided=self._enter_guest)
+        self.vehicle.on_served = self.steps.on_served
+        self.vehicle.on_position = self.steps.on_position
+        self.vehicle.on_reboot = self._on_reboot
+        self.policy_file = PolicyFile(opts.policy_path)
         self.stopping = asyncio.Event()
         self._reload = False
         self._log: IO[str] | None = None
-        # decision state
-        self.commanding = False  # sending targets (after start-up, in GUIDED, telemetry alive)
         self.guest = False
         self.needs_startup = True
-        self.last_step_t_s = -math.inf
-        self.last_target_m: np.ndarray | None = None
-        self.last_target_t_s = -math.inf
-        self.seq = 0
-        self._prev: tuple[int, float, float] | None = None  # (served, neighbourhood, energy) of the last step
-        self._pending: _Step | None = None  # the decision whose bus message, reward and log are still to come
-        self._waiting: tuple | None = None  # spec 2: (t_s, rx_ns, sysids still to tell, deadline timer)
-        self._clock: tuple[float, float] | None = None  # (wall, vehicle) of the last step, for the clock rate
-        self.clock_rate = 1.0  # vehicle seconds per wall second, measured
+
+    # The policy and the bus live with the decisions; the agent loads, swaps and opens them.
+    @property
+    def policy(self) -> AgentPolicy | None:
+        return self.steps.policy
+
+    @policy.setter
+    def policy(self, value: AgentPolicy | None) -> None:
+        self.steps.policy = value
+
+    @property
+    def bus(self) -> Any:
+        return self.steps.bus
 
     # -- the run ---------------------------------------------------------------------------------------------
     async def run(self) -> int:
@@ -159,8 +125,8 @@ class Agent:
             async with open_bus(self.opts.bus_url, own_sysid=t.sysid, key=self.opts.bus_key,
                                 stale_s=self.opts.bus_stale_s, username=self.opts.bus_username,
                                 password=self.opts.bus_password) as bus:
-                self.bus = bus
-                bus.table.on_accept = self._on_neighbour
+                self.steps.bus = bus
+                bus.table.on_accept = self.steps.on_neighbour
                 loops = [asyncio.create_task(self._supervise(), name="supervise"),
                          asyncio.create_task(self._housekeeping(), name="housekeeping")]
                 stop = asyncio.create_task(self.stopping.wait(), name="stop")
@@ -232,9 +198,9 @@ class Agent:
         """One look at the vehicle; False when the agent must end (the vehicle is gone for good)."""
         v = self.vehicle
         if time.monotonic() - v.t.last_rx_wall_s > self.opts.silence_s:
-            if self.commanding or not self.needs_startup:
+            if self.steps.commanding or not self.needs_startup:
                 log.warning("telemetry silent for %.1f s: stop commanding, reconnect", self.opts.silence_s)
-            self._stop_commanding()
+            self.steps.stop()
             self.counters["reconnects"] += 1
             v.close()
             await v.open()
@@ -246,9 +212,9 @@ class Agent:
         elif self.guest and v.t.in_guided and not v.t.on_ground:
             self.guest = False
             self._event("resume", f"vehicle back in GUIDED at t={v.t.time_boot_s:.1f} s: commanding again")
-            self._begin_commanding(np.array(v.t.pos_m))
+            self._take_control(np.array(v.t.pos_m))
         else:
-            if not self.guest and self.commanding and not v.t.in_guided:
+            if not self.guest and self.steps.commanding and not v.t.in_guided:
                 self._enter_guest()
             await asyncio.sleep(0.1)  # a fixed pace: waking on every message would cost more than the decisions
         return True
@@ -263,23 +229,14 @@ class Agent:
         else:
             self.needs_startup = True
 
-    def _stop_commanding(self) -> None:
-        if self._waiting is not None:
-            self._waiting[3].cancel()
-            self._waiting = None
-        self._finish_step()
-        self.commanding = False
-        self._prev = None
-        self.last_step_t_s = -math.inf
-
     def _enter_guest(self) -> None:
-        self._stop_commanding()
+        self.steps.stop()
         self.guest = True
         self.counters["guest_periods"] += 1
         self._event("guest", f"vehicle left GUIDED for {self.vehicle.t.mode}: not commanding until it is back")
 
     def _on_reboot(self, old_t_s: float, new_t_s: float) -> None:
-        self._stop_commanding()
+        self.steps.stop()
         self.guest = False
         self.needs_startup = True
         self.counters["reboots"] += 1
@@ -298,7 +255,7 @@ class Agent:
                 self.needs_startup = False
                 if t.in_guided:
                     self._event("startup", f"vehicle already flying in GUIDED: taking over at {_fmt(t.pos_m)}")
-                    self._begin_commanding(np.array(t.pos_m))
+                    self._take_control(np.array(t.pos_m))
                 else:
                     self.guest = True
                     self._event("guest", f"vehicle flying in {t.mode}: waiting for GUIDED")
@@ -319,7 +276,7 @@ class Agent:
             pos[2] = alt
             self.needs_startup = False
             self._event("airborne", f"at {_fmt(t.pos_m)}: holding until the first world step")
-            self._begin_commanding(pos)
+            self._take_control(pos)
         except CommandRefused as exc:
             self.counters["refused_commands"] += 1
             log.warning("start-up: %s (MAV_RESULT %d %s); retrying in 2 s", exc, exc.result, result_name(exc.result))
@@ -358,24 +315,9 @@ class Agent:
             await self.vehicle.wait_change(0.5)
         return False
 
-    @property
-    def _publish_delay_s(self) -> float:
-        p, sysid = self.policy, self.vehicle.t.sysid or 1
-        ticks = max(1, round(p.dt_s * p.physics_rate_hz))
-        return (1 + sysid % max(1, ticks - 2)) / p.physics_rate_hz if ticks > 2 else 0.0
-
-    def _begin_commanding(self, hold_m: np.ndarray) -> None:
-        t = self.vehicle.t
-        self.commanding, self.guest = True, False
-        self._prev, self.last_step_t_s = None, -math.inf
-        self._send_target(hold_m, t.time_boot_s)
-        self._announce()
-
-    def _announce(self) -> None:
-        """Tell the neighbours where we hold, before the steps begin (their tables know us at the first step)."""
-        t = self.vehicle.t
-        if self.bus is not None and t.pos_m is not None and math.isfinite(t.time_boot_s):
-            self._publish(t.time_boot_s, t.pos_m, int(t.served or 0))
+    def _take_control(self, hold_m: np.ndarray) -> None:
+        self.guest = False
+        self.steps.begin(hold_m)
 
     async def _sleep(self, seconds: float) -> None:
         try:
@@ -416,7 +358,7 @@ class Agent:
         return True
 
     async def _leave_vehicle(self) -> None:
-        self._stop_commanding()
+        self.steps.stop()
         t = self.vehicle.t
         if not t.armed or t.on_ground:
             return
@@ -428,172 +370,20 @@ class Agent:
             log.error("stopping: could not switch the vehicle to %s: %s", mode, exc)
 
     # -- decisions (on the receive path) ---------------------------------------------------------------------
-    def _on_served(self, t_s: float, rx_ns: int) -> None:
-        if self.opts.decide_on != "served":
-            return
-        p = self.policy
-        if p is None or not getattr(p.spec, "neighbour_slots", 0) or not self.commanding:
-            self._decide(t_s, rx_ns)
-            return
-        # Spec 2 observes the neighbours' state of this very step (as the training environment does): tell ours
-        # at once, and decide when every neighbour heard lately has told its own, or at a short deadline.
-        self._finish_step()
-        pos, served = self.vehicle.t.pos_m, int(self.vehicle.t.served or 0)
-        if pos is None:
-            return
-        self._publish(t_s, pos, served)
-        waiting = {n.sysid for n in self.bus.table.all_fresh() if abs(n.t_s - t_s) > 1e-6}
-        if not waiting:
-            self._decide(t_s, rx_ns)
-            return
-        # At most until the vehicle's next physics tick (a later target would miss it) or neighbour_wait_s.
-        timer = asyncio.get_running_loop().call_later(self.opts.neighbour_wait_s, self._decide_waiting, True)
-        self._waiting = (t_s, rx_ns, waiting, timer)
-
-    def _on_neighbour(self, n: Any) -> None:
-        w = self._waiting
-        if w is not None and abs(n.t_s - w[0]) <= 1e-6:
-            w[2].discard(n.sysid)
-            if not w[2]:
-                self._decide_waiting(False)
-
-    def _decide_waiting(self, timed_out: bool) -> None:
-        w, self._waiting = self._waiting, None
-        if w is None:
-            return
-        w[3].cancel()
-        if timed_out:
-            self.counters["neighbour_waits_timed_out"] += 1
-        self._decide(w[0], w[1], published=True)
-
-    def _publish(self, t_s: float, pos_m: Any, served: int) -> None:
-        self.bus.publish_nowait(NeighbourMessage(self.vehicle.t.sysid, self.seq, self.boot, t_s,
-                                                 tuple(float(x) for x in pos_m), served))
-        self.seq += 1
-
-    def _on_position(self, t_s: float, rx_ns: int) -> None:
-        if self._waiting is not None and t_s > self._waiting[0] + 1e-6:
-            self._decide_waiting(True)  # the vehicle's clock moved on: decide with what we heard
-        if self._pending is not None and t_s >= self._pending.t_s + self._publish_delay_s - 1e-6:
-            self._finish_step()
-        if not self.commanding or self.policy is None:
-            return
-        dt = self.policy.dt_s
-        if self.opts.decide_on == "time":
-            if t_s >= self.last_step_t_s + dt - 1e-6:
-                self._decide(t_s, rx_ns)
-            return
-        # Before the first world step (or when steps stop coming), keep the vehicle controlled with the last target.
-        if self.last_target_m is not None and t_s - self.last_target_t_s >= 1.5 * dt and self.vehicle.t.in_guided:
-            self.counters["keepalive_targets"] += 1
-            self._send_target(self.last_target_m, t_s)
-            self._announce()
-
-    def _send_target(self, target_m: np.ndarray, t_s: float) -> int:
-        self.last_target_m, self.last_target_t_s = target_m, t_s
-        return self.vehicle.send_position_target(target_m, t_s)
-
-    def _decide(self, t_s: float, rx_ns: int, published: bool = False) -> None:
-        self._finish_step()  # no position report came since the last decision
-        v, p = self.vehicle, self.policy
-        t = v.t
-        if not self.commanding or p is None or t.pos_m is None:
-            return
-        if not t.in_guided:
-            self._enter_guest()
-            return
-        if t_s <= self.last_step_t_s + 1e-6:
-            self.counters["duplicate_steps"] += 1
-            return
-        dt = p.dt_s
-        contiguous = math.isfinite(self.last_step_t_s)
-        if contiguous:
-            gap = round((t_s - self.last_step_t_s) / dt)
-            if gap > 1:
-                self.counters["missed"] += gap - 1
-                contiguous = False
-        energy_j = v.energy.energy_between(self.last_step_t_s if contiguous else t_s - dt, t_s)
-        if energy_j is None:
-            energy_j = t.power_w * dt
-            self.counters["energy_estimated"] += 1
-        served = int(t.served or 0)
-        pos = np.array(t.pos_m, dtype=float)
-        observed: list = []
-        if getattr(p.spec, "neighbour_slots", 0):  # spec 2: what the neighbours last broadcast, nearest first
-            heard = observed = self.bus.table.neighbours(pos, p.spec.broadcast_range_m)
-            obs = encode_neighbour_observation(
-                p.spec, pos, np.float64(served), np.float64(energy_j),
-                np.array([n.pos_m for n in heard], dtype=float).reshape(-1, 3),
-                np.array([n.served for n in heard], dtype=float))
-        else:
-            obs = encode_observation(p.spec, pos, np.float64(served), np.float64(energy_j))
-        q = p.q_values(obs)
-        if np.isfinite(obs).all() and np.isfinite(q).all():
-            action = int(q.argmax())
-        else:
-            action = HOVER
-            self.counters["hover_fallbacks"] += 1
-        target = action_targets(p.spec, pos, np.int64(action)) if np.isfinite(pos).all() else self.last_target_m
-        if target is None:
-            return
-        sent_ns = self._send_target(target, t_s)
-        self.last_step_t_s = t_s
-        # The rest (bus message, reward, log) waits for a later position report of this step: at a step boundary
-        # every agent of the fleet decides at once, and N agents' bus messages (N^2 receptions) would compete
-        # with the decisions still to come. Each agent takes its own physics tick (by system id) to spread them.
-        self._pending = _Step(t_s, pos, served, energy_j, obs, q, action, target, (sent_ns - rx_ns) / 1e6,
-                              contiguous, t.mode, observed, published)
-
-    def _finish_step(self) -> None:
-        step, self._pending = self._pending, None
-        if step is None:
-            return
-        p, t = self.policy, self.vehicle.t
-        self.counters["decisions"] += 1
-        if len(self.latencies_ms) < _LATENCY_KEEP:
-            self.latencies_ms.append(step.latency_ms)
-        wall = time.monotonic()
-        if self._clock is not None and wall > self._clock[0]:
-            rate = (step.t_s - self._clock[1]) / (wall - self._clock[0])
-            self.clock_rate = 0.8 * self.clock_rate + 0.2 * rate if self.counters["decisions"] > 2 else rate
-        self._clock = (wall, step.t_s)
-        if step.latency_ms / 1000 * self.clock_rate > 1.0 / p.physics_rate_hz:
-            self.counters["late"] += 1
-        pos, served = step.pos_m, step.served
-        if not step.published:
-            self._publish(step.t_s, pos, served)
-        heard = self.bus.table.neighbours(pos, p.spec.broadcast_range_m)
-        positions = np.array([pos] + [n.pos_m for n in heard], dtype=float)
-        counts = np.array([served] + [n.served for n in heard], dtype=float)
-        neighbourhood = float(neighbourhood_connectivity(positions, counts, p.spec.broadcast_range_m)[0])
-        r = None
-        if step.contiguous and self._prev is not None:
-            s_prev, nb_prev, e_prev = self._prev
-            r = float(reward(np.float64(served), np.float64(s_prev), np.float64(neighbourhood), np.float64(nb_prev),
-                             np.float64(step.energy_j), np.float64(e_prev)))
-        self._prev = (served, neighbourhood, step.energy_j)
-        if self._log is not None:
-            self._log.write(json.dumps({
-                "type": "decision", "t_s": round(step.t_s, 3), "step": self.counters["decisions"] - 1,
-                "sysid": t.sysid, "mode": step.mode, "pos_m": _round(pos), "served": served,
-                "energy_j": round(step.energy_j, 3), "power_w": round(t.power_w, 2), "obs": _round(step.obs, 6),
-                "q": _round(step.q, 6), "action": step.action, "action_name": ACTION_NAMES[step.action],
-                "target_m": _round(step.target_m), "reward": None if r is None else round(r, 6),
-                "neighbourhood_served": neighbourhood,
-                "neighbours": [_neighbour(n) for n in heard],
-                **({"observed_neighbours": [_neighbour(n) for n in step.observed]} if step.observed else {}),
-                "latency_ms": round(step.latency_ms, 4)}) + "\n")
-
     # -- reporting -------------------------------------------------------------------------------------------
     def _event(self, event: str, text: str, level: int = logging.INFO) -> None:
         log.log(level, "%s", text)
+        t_s = self.vehicle.t.time_boot_s
+        self._write({"type": "event", "t_s": round(t_s, 3) if math.isfinite(t_s) else None, "event": event,
+                     "text": text})
+
+    def _write(self, record: dict[str, Any]) -> None:
+        """One line of the decision log (flushed once a second by the housekeeping)."""
         if self._log is not None:
-            t_s = self.vehicle.t.time_boot_s
-            self._log.write(json.dumps({"type": "event", "t_s": round(t_s, 3) if math.isfinite(t_s) else None,
-                                        "event": event, "text": text}) + "\n")
+            self._log.write(json.dumps(record) + "\n")
 
     def summary(self) -> dict[str, Any]:
-        lat = np.array(self.latencies_ms) if self.latencies_ms else None
+        lat = np.array(self.steps.latencies_ms) if self.steps.latencies_ms else None
         c = self.counters
         return {
             "sysid": self.vehicle.t.sysid, "agent_index": getattr(self, "agent_index", None),
@@ -602,7 +392,7 @@ class Agent:
             "hover_fallbacks": c["hover_fallbacks"], "reconnects": c["reconnects"], "startups": c["startups"],
             "reboots": c["reboots"], "guest_periods": c["guest_periods"], "swaps": c["swaps"],
             "swaps_refused": c["swaps_refused"], "keepalive_targets": c["keepalive_targets"],
-            "energy_estimated": c["energy_estimated"], "clock_rate": round(self.clock_rate, 3),
+            "energy_estimated": c["energy_estimated"], "clock_rate": round(self.steps.clock_rate, 3),
             "latency_ms": None if lat is None else {
                 "p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)), "max": float(lat.max()),
                 "n": int(lat.size)},
@@ -621,16 +411,6 @@ class Agent:
         tmp.replace(path)
 
 
-def _neighbour(n: Any) -> dict[str, Any]:
-    return {"sysid": n.sysid, "t_s": n.t_s, "pos_m": [float(x) for x in n.pos_m], "served": n.served}
-
-
-def _round(values: Any, digits: int = 3) -> list[float]:
-    return [round(float(x), digits) for x in np.asarray(values).ravel()]
-
-
 def _fmt(pos: Any) -> str:
     return "?" if pos is None else "(" + ", ".join(f"{x:.1f}" for x in pos) + ") m"
 
-
-assert N_ACTIONS == len(ACTION_NAMES)

@@ -1,0 +1,283 @@
+"""One decision per world step, on the receive path: the step clock, the observation, the network, the target.
+
+The NAMED_VALUE_INT ``SERVED`` datagram closes a world step (once per ``dt`` of vehicle time); on it the agent
+builds the observation with :mod:`policies.mdp` from telemetry (position, users served, the step's energy from
+SYS_STATUS voltage x current), runs its network and sends exactly one SET_POSITION_TARGET_LOCAL_NED. A few
+physics ticks later (its own tick, by system id, so that a fleet's bus messages do not all land at the step
+boundary) it publishes its neighbour message and computes and logs the step's reward with the training code's
+functions. A spec-2 policy observes its neighbours' state of the same step, as the training environment does: its
+own message goes out at ``SERVED`` and the decision waits for every neighbour heard lately (at most
+``neighbour_wait_s``, and never past the vehicle's next physics tick). Without a radio payload
+(``decide_on="time"``) the first position report of a new step closes it. Non-finite observations or Q-values mean
+hover. Between steps the last target is repeated (every 1.5 steps) so the vehicle stays controlled.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import os
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from policies.mdp import (
+    ACTION_NAMES,
+    action_targets,
+    encode_neighbour_observation,
+    encode_observation,
+    neighbourhood_connectivity,
+    reward,
+)
+
+from .bus import NeighbourMessage
+from .policy import AgentPolicy
+from .vehicle import Vehicle
+
+__all__ = ["StepLoop"]
+
+HOVER = ACTION_NAMES.index("hover")
+_LATENCY_KEEP = 200_000
+
+
+@dataclass
+class _Step:
+    """A decision made: what its bookkeeping after the target went out needs."""
+
+    t_s: float
+    pos_m: np.ndarray
+    served: int
+    energy_j: float
+    obs: np.ndarray
+    q: np.ndarray
+    action: int
+    target_m: np.ndarray
+    latency_ms: float
+    contiguous: bool
+    mode: str
+    observed: list  # the neighbours the observation holds (spec 2), as heard at the decision
+    published: bool  # its neighbour message went out before the decision (spec 2)
+
+
+class StepLoop:
+    """The decisions of one agent; the agent sets ``policy`` and ``bus`` and turns it on with :meth:`begin`."""
+
+    def __init__(self, vehicle: Vehicle, counters: Counter, *, decide_on: str = "served",
+                 neighbour_wait_s: float = 0.020, write_log: Callable[[dict[str, Any]], None] | None = None,
+                 on_left_guided: Callable[[], None] = lambda: None):
+        self.vehicle = vehicle
+        self.counters = counters
+        self.decide_on = decide_on
+        self.neighbour_wait_s = neighbour_wait_s
+        self.write_log = write_log
+        self.on_left_guided = on_left_guided
+        self.policy: AgentPolicy | None = None
+        self.bus: Any = None
+        self.boot = os.urandom(8).hex()  # our boot nonce on the bus: a restarted agent is not a replay
+        self.seq = 0
+        self.commanding = False  # sending targets (after start-up, in GUIDED, telemetry alive)
+        self.last_step_t_s = -math.inf
+        self.last_target_m: np.ndarray | None = None
+        self.last_target_t_s = -math.inf
+        self.latencies_ms: list[float] = []
+        self.clock_rate = 1.0  # vehicle seconds per wall second, measured
+        self._prev: tuple[int, float, float] | None = None  # (served, neighbourhood, energy) of the last step
+        self._pending: _Step | None = None  # the decision whose bus message, reward and log are still to come
+        self._waiting: tuple | None = None  # spec 2: (t_s, rx_ns, sysids still to tell, deadline timer)
+        self._clock: tuple[float, float] | None = None  # (wall, vehicle) of the last step, for the clock rate
+
+    def begin(self, hold_m: np.ndarray) -> None:
+        t = self.vehicle.t
+        self.commanding = True
+        self._prev, self.last_step_t_s = None, -math.inf
+        self._send_target(hold_m, t.time_boot_s)
+        self._announce()
+
+    def _announce(self) -> None:
+        """Tell the neighbours where we hold, before the steps begin (their tables know us at the first step)."""
+        t = self.vehicle.t
+        if self.bus is not None and t.pos_m is not None and math.isfinite(t.time_boot_s):
+            self._publish(t.time_boot_s, t.pos_m, int(t.served or 0))
+
+    def stop(self) -> None:
+        if self._waiting is not None:
+            self._waiting[3].cancel()
+            self._waiting = None
+        self._finish_step()
+        self.commanding = False
+        self._prev = None
+        self.last_step_t_s = -math.inf
+
+    @property
+    def _publish_delay_s(self) -> float:
+        p, sysid = self.policy, self.vehicle.t.sysid or 1
+        ticks = max(1, round(p.dt_s * p.physics_rate_hz))
+        return (1 + sysid % max(1, ticks - 2)) / p.physics_rate_hz if ticks > 2 else 0.0
+
+    def on_served(self, t_s: float, rx_ns: int) -> None:
+        if self.decide_on != "served":
+            return
+        p = self.policy
+        if p is None or not getattr(p.spec, "neighbour_slots", 0) or not self.commanding:
+            self._decide(t_s, rx_ns)
+            return
+        # Spec 2 observes the neighbours' state of this very step (as the training environment does): tell ours
+        # at once, and decide when every neighbour heard lately has told its own, or at a short deadline.
+        self._finish_step()
+        pos, served = self.vehicle.t.pos_m, int(self.vehicle.t.served or 0)
+        if pos is None:
+            return
+        self._publish(t_s, pos, served)
+        waiting = {n.sysid for n in self.bus.table.all_fresh() if abs(n.t_s - t_s) > 1e-6}
+        if not waiting:
+            self._decide(t_s, rx_ns)
+            return
+        # At most until the vehicle's next physics tick (a later target would miss it) or neighbour_wait_s.
+        timer = asyncio.get_running_loop().call_later(self.neighbour_wait_s, self._decide_waiting, True)
+        self._waiting = (t_s, rx_ns, waiting, timer)
+
+    def on_neighbour(self, n: Any) -> None:
+        w = self._waiting
+        if w is not None and abs(n.t_s - w[0]) <= 1e-6:
+            w[2].discard(n.sysid)
+            if not w[2]:
+                self._decide_waiting(False)
+
+    def _decide_waiting(self, timed_out: bool) -> None:
+        w, self._waiting = self._waiting, None
+        if w is None:
+            return
+        w[3].cancel()
+        if timed_out:
+            self.counters["neighbour_waits_timed_out"] += 1
+        self._decide(w[0], w[1], published=True)
+
+    def _publish(self, t_s: float, pos_m: Any, served: int) -> None:
+        self.bus.publish_nowait(NeighbourMessage(self.vehicle.t.sysid, self.seq, self.boot, t_s,
+                                                 tuple(float(x) for x in pos_m), served))
+        self.seq += 1
+
+    def on_position(self, t_s: float, rx_ns: int) -> None:
+        if self._waiting is not None and t_s > self._waiting[0] + 1e-6:
+            self._decide_waiting(True)  # the vehicle's clock moved on: decide with what we heard
+        if self._pending is not None and t_s >= self._pending.t_s + self._publish_delay_s - 1e-6:
+            self._finish_step()
+        if not self.commanding or self.policy is None:
+            return
+        dt = self.policy.dt_s
+        if self.decide_on == "time":
+            if t_s >= self.last_step_t_s + dt - 1e-6:
+                self._decide(t_s, rx_ns)
+            return
+        # Before the first world step (or when steps stop coming), keep the vehicle controlled with the last target.
+        if self.last_target_m is not None and t_s - self.last_target_t_s >= 1.5 * dt and self.vehicle.t.in_guided:
+            self.counters["keepalive_targets"] += 1
+            self._send_target(self.last_target_m, t_s)
+            self._announce()
+
+    def _send_target(self, target_m: np.ndarray, t_s: float) -> int:
+        self.last_target_m, self.last_target_t_s = target_m, t_s
+        return self.vehicle.send_position_target(target_m, t_s)
+
+    def _decide(self, t_s: float, rx_ns: int, published: bool = False) -> None:
+        self._finish_step()  # no position report came since the last decision
+        v, p = self.vehicle, self.policy
+        t = v.t
+        if not self.commanding or p is None or t.pos_m is None:
+            return
+        if not t.in_guided:
+            self.on_left_guided()
+            return
+        if t_s <= self.last_step_t_s + 1e-6:
+            self.counters["duplicate_steps"] += 1
+            return
+        dt = p.dt_s
+        contiguous = math.isfinite(self.last_step_t_s)
+        if contiguous:
+            gap = round((t_s - self.last_step_t_s) / dt)
+            if gap > 1:
+                self.counters["missed"] += gap - 1
+                contiguous = False
+        energy_j = v.energy.energy_between(self.last_step_t_s if contiguous else t_s - dt, t_s)
+        if energy_j is None:
+            energy_j = t.power_w * dt
+            self.counters["energy_estimated"] += 1
+        served = int(t.served or 0)
+        pos = np.array(t.pos_m, dtype=float)
+        observed: list = []
+        if getattr(p.spec, "neighbour_slots", 0):  # spec 2: what the neighbours last broadcast, nearest first
+            heard = observed = self.bus.table.neighbours(pos, p.spec.broadcast_range_m)
+            obs = encode_neighbour_observation(
+                p.spec, pos, np.float64(served), np.float64(energy_j),
+                np.array([n.pos_m for n in heard], dtype=float).reshape(-1, 3),
+                np.array([n.served for n in heard], dtype=float))
+        else:
+            obs = encode_observation(p.spec, pos, np.float64(served), np.float64(energy_j))
+        q = p.q_values(obs)
+        if np.isfinite(obs).all() and np.isfinite(q).all():
+            action = int(q.argmax())
+        else:
+            action = HOVER
+            self.counters["hover_fallbacks"] += 1
+        target = action_targets(p.spec, pos, np.int64(action)) if np.isfinite(pos).all() else self.last_target_m
+        if target is None:
+            return
+        sent_ns = self._send_target(target, t_s)
+        self.last_step_t_s = t_s
+        # The rest (bus message, reward, log) waits for a later position report of this step: at a step boundary
+        # every agent of the fleet decides at once, and N agents' bus messages (N^2 receptions) would compete
+        # with the decisions still to come. Each agent takes its own physics tick (by system id) to spread them.
+        self._pending = _Step(t_s, pos, served, energy_j, obs, q, action, target, (sent_ns - rx_ns) / 1e6,
+                              contiguous, t.mode, observed, published)
+
+    def _finish_step(self) -> None:
+        step, self._pending = self._pending, None
+        if step is None:
+            return
+        p, t = self.policy, self.vehicle.t
+        self.counters["decisions"] += 1
+        if len(self.latencies_ms) < _LATENCY_KEEP:
+            self.latencies_ms.append(step.latency_ms)
+        wall = time.monotonic()
+        if self._clock is not None and wall > self._clock[0]:
+            rate = (step.t_s - self._clock[1]) / (wall - self._clock[0])
+            self.clock_rate = 0.8 * self.clock_rate + 0.2 * rate if self.counters["decisions"] > 2 else rate
+        self._clock = (wall, step.t_s)
+        if step.latency_ms / 1000 * self.clock_rate > 1.0 / p.physics_rate_hz:
+            self.counters["late"] += 1
+        pos, served = step.pos_m, step.served
+        if not step.published:
+            self._publish(step.t_s, pos, served)
+        heard = self.bus.table.neighbours(pos, p.spec.broadcast_range_m)
+        positions = np.array([pos] + [n.pos_m for n in heard], dtype=float)
+        counts = np.array([served] + [n.served for n in heard], dtype=float)
+        neighbourhood = float(neighbourhood_connectivity(positions, counts, p.spec.broadcast_range_m)[0])
+        r = None
+        if step.contiguous and self._prev is not None:
+            s_prev, nb_prev, e_prev = self._prev
+            r = float(reward(np.float64(served), np.float64(s_prev), np.float64(neighbourhood), np.float64(nb_prev),
+                             np.float64(step.energy_j), np.float64(e_prev)))
+        self._prev = (served, neighbourhood, step.energy_j)
+        if self.write_log is not None:
+            self.write_log({
+                "type": "decision", "t_s": round(step.t_s, 3), "step": self.counters["decisions"] - 1,
+                "sysid": t.sysid, "mode": step.mode, "pos_m": _round(pos), "served": served,
+                "energy_j": round(step.energy_j, 3), "power_w": round(t.power_w, 2), "obs": _round(step.obs, 6),
+                "q": _round(step.q, 6), "action": step.action, "action_name": ACTION_NAMES[step.action],
+                "target_m": _round(step.target_m), "reward": None if r is None else round(r, 6),
+                "neighbourhood_served": neighbourhood,
+                "neighbours": [_neighbour(n) for n in heard],
+                **({"observed_neighbours": [_neighbour(n) for n in step.observed]} if step.observed else {}),
+                "latency_ms": round(step.latency_ms, 4)})
+
+
+def _neighbour(n: Any) -> dict[str, Any]:
+    return {"sysid": n.sysid, "t_s": n.t_s, "pos_m": [float(x) for x in n.pos_m], "served": n.served}
+
+
+def _round(values: Any, digits: int = 3) -> list[float]:
+    return [round(float(x), digits) for x in np.asarray(values).ravel()]
