@@ -1,9 +1,9 @@
 """The agent's policy: one network of a stacked MAD-DDQN checkpoint, run with numpy, swapped safely in flight.
 
 A checkpoint holds N agents' networks; a drone flies network ``agent_index``. Loading goes through
-:func:`policies.checkpoint.load_policy` (format, spec version, shapes) and then checks what a flying agent needs on
-top: the index is inside the fleet, every weight is finite, and the stored scenario gives the start altitude, the
-step length and the physics rate. Numpy only: no torch, no simulator.
+:func:`policies.checkpoint.load_policy` (format, spec version, shapes, finite weights) and then checks what a flying
+agent needs on top: the index is inside the fleet, and the stored scenario gives the start altitude, the step
+length and the physics rate. Numpy only: no torch, no simulator.
 """
 
 from __future__ import annotations
@@ -84,9 +84,6 @@ def load_agent_policy(path: str | Path, agent_index: int) -> AgentPolicy:
     if not 0 <= agent_index < fleet.n_agents:
         raise CheckpointError(f"{path}: agent index {agent_index} is outside this {fleet.n_agents}-agent policy "
                               f"(allowed 0..{fleet.n_agents - 1})")
-    for i, (w, b) in enumerate(fleet.layers):
-        if not (np.isfinite(w).all() and np.isfinite(b).all()):
-            raise CheckpointError(f"{path}: layer {i} holds non-finite weights (NaN or infinity)")
     meta = fleet.metadata
     try:
         s = meta["scenario"]
