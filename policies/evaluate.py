@@ -24,7 +24,12 @@ from typing import Any
 
 import numpy as np
 
-from sim_bridge.world import Scenario, ScenarioError, load_scenario, parse_override
+from sim_bridge.world import (
+    Scenario,
+    ScenarioError,
+    add_scenario_arguments,
+    scenario_from_args,
+)
 
 from .baselines import BASELINES, make_baseline
 from .checkpoint import CheckpointError, load_policy, shipped_policy_path
@@ -112,10 +117,7 @@ def _parser() -> argparse.ArgumentParser:
         prog="uav-eval",
         description="Evaluate a fleet policy over Monte-Carlo episodes and print its energy efficiency.",
     )
-    p.add_argument("--scenario", type=Path, help="scenario YAML (defaults: sim_bridge/scenarios/default.yaml)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                   help="override one scenario value, e.g. --set radio.tx_power_dbm=23 (repeatable)")
-    p.add_argument("--uavs", type=int, help="fleet size (same as --set uav.count=N)")
+    add_scenario_arguments(p)
     p.add_argument("--policy", default="random", choices=sorted(BASELINES) + list(SHIPPED_RECIPES),
                    help="a baseline, or mad-ddqn (the shipped policy of the project's recipe for the fleet size) or "
                         "mad-ddqn-letter (the letter's recipe); see --checkpoint")
@@ -130,10 +132,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _scenario_from_args(args: argparse.Namespace) -> Scenario:
-    overrides: dict[str, Any] = dict(parse_override(text) for text in args.overrides)
-    if args.uavs is not None:
-        overrides["uav.count"] = args.uavs
-    return load_scenario(args.scenario, overrides)
+    return scenario_from_args(args)
 
 
 def _policy_from_args(args: argparse.Namespace, scenario: Scenario) -> Any:

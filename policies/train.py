@@ -36,7 +36,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from sim_bridge.world import Scenario, ScenarioError, load_scenario, parse_override
+from sim_bridge.world import (
+    Scenario,
+    ScenarioError,
+    add_scenario_arguments,
+    load_scenario,
+    parse_override,
+    scenario_from_args,
+)
 
 from . import __version__
 from .checkpoint import NumpyPolicy, save_policy
@@ -334,10 +341,7 @@ def tune_malloc() -> None:
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uav-train", description="Train MAD-DDQN agents for a UAV fleet.")
-    p.add_argument("--scenario", type=Path, help="scenario YAML (defaults: sim_bridge/scenarios/default.yaml)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                   help="override a scenario value (repeatable)")
-    p.add_argument("--uavs", type=int, help="fleet size (same as --set uav.count=N)")
+    add_scenario_arguments(p)
     p.add_argument("--recipe", default="letter", choices=sorted(RECIPES),
                    help="training recipe (policies.recipes): letter, the letter's as published [default], or "
                         "difference, the project's (difference reward of the fleet's EE, 16 worlds per step)")
@@ -360,12 +364,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     args = _parser().parse_args(argv)
     try:
-        overrides = dict(parse_override(t) for t in args.overrides)
-        if args.uavs is not None:
-            overrides["uav.count"] = args.uavs
-        if args.steps is not None:
-            overrides["episode.max_steps"] = args.steps
-        scenario = load_scenario(args.scenario, overrides)
+        scenario = scenario_from_args(args, {"episode.max_steps": args.steps})
         fields = dict(parse_override(t) for t in args.config_overrides)
         for name, value in (("episodes", args.episodes), ("seed", args.seed),
                             ("target_update_every", args.target_update_every)):

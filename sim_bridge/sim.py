@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 from sim_bridge.mavlink import FleetError, SimFleet
-from sim_bridge.world import ScenarioError, load_scenario, parse_override
+from sim_bridge.world import ScenarioError, add_scenario_arguments, scenario_from_args
 
 __all__ = ["main"]
 
@@ -49,10 +49,7 @@ def _sysids(text: str) -> list[int]:
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uav-sim", description="Simulated ArduPilot-like quadrotors over MAVLink/UDP, "
                                 "flying in the MAD-DDQN world.")
-    p.add_argument("--uavs", type=int, help="number of vehicles (same as --set uav.count=N)")
-    p.add_argument("--scenario", type=Path, help="scenario YAML (defaults: sim_bridge/scenarios/default.yaml)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                   help="override a scenario value (repeatable)")
+    add_scenario_arguments(p, "number of vehicles")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on [127.0.0.1]")
     p.add_argument("--base-port", type=int, default=14560, help="UDP port of the first vehicle [14560]")
     p.add_argument("--port-stride", type=int, default=10, help="port step between vehicles, as SITL [10]")
@@ -118,10 +115,7 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(name)s: %(message)s")
     try:
-        overrides = dict(parse_override(t) for t in args.overrides)
-        if args.uavs is not None:
-            overrides["uav.count"] = args.uavs
-        scenario = load_scenario(args.scenario, overrides)
+        scenario = scenario_from_args(args)
         n = scenario.uav.count
         sysids = args.sysids or list(range(args.sysid_base, args.sysid_base + n))
         key = read_signing_key(args.signing_key) if args.signing_key else None

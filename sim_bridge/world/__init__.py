@@ -5,6 +5,7 @@ from .kinematics import Kinematics
 from .metrics import EpisodeMetrics, StepMetrics, jain_index
 from .radio import LinkState, RadioModel
 from .scenario import Scenario, ScenarioError, load_scenario, parse_override
+from .scenario_args import add_scenario_arguments, scenario_from_args
 from .world import World
 
 __all__ = [
@@ -17,7 +18,9 @@ __all__ = [
     "ScenarioError",
     "StepMetrics",
     "World",
+    "add_scenario_arguments",
     "jain_index",
     "load_scenario",
     "parse_override",
+    "scenario_from_args",
 ]
