@@ -2,16 +2,20 @@
 and against the world's own radio; a short run of the project's recipe beats its untrained network."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from policies.checkpoint import load_policy
+from policies.baselines import make_baseline
+from policies.checkpoint import NumpyPolicy, load_policy
 from policies.env import BatchedFleetEnv
+from policies.evaluate import evaluate
+from policies.learner import StackedDDQN
 from policies.recipes import RECIPES, recipe_config
 from policies.rewards import fleet_ee_difference
 from policies.train import main
-from sim_bridge.world import World
+from sim_bridge.world import World, load_scenario
 
 HOVER_J = 168.48  # J, a hover step of the default propulsion model (SPEC.md: P(0) = 168.48 W)
 SMALL = ["--uavs", "2", "--set", "users.static_count=60", "--set", "users.mobile_count=20", "--config",
@@ -105,3 +109,47 @@ def test_the_environment_pays_the_difference_reward_scaled_and_nothing_to_an_emp
     assert rew == pytest.approx(expected)
     with pytest.raises(ValueError, match="reward must be 'letter' or 'fleet_ee_difference', got 'ee'"):
         BatchedFleetEnv(scenario, reward="ee")
+
+
+def test_a_short_run_of_the_difference_recipe_beats_its_untrained_network_on_the_validation_worlds(tmp_path):
+    # 2 UAVs, 4 episodes of 300 steps in 8 worlds: 1,200 learning steps of batch 64 (a few seconds on one core)
+    out = tmp_path / "run"
+    assert main(["--uavs", "2", "--recipe", "difference", "--episodes", "4", "--steps", "300", "--seed", "1",
+                 "--config", "n_worlds=8", "--config", "batch_size=64", "--config", "replay_capacity=20000",
+                 "--config", "validation_worlds=4", "--no-progress", "--out", str(out)]) == 0
+    policy = load_policy(out / "policy.safetensors")
+    scenario = load_scenario(policy.metadata["scenario"])
+    config = recipe_config("difference", seed=1)
+    untrained = NumpyPolicy(StackedDDQN(2, policy.spec.obs_dim, 7, config).online.numpy_layers(), policy.metadata)
+    before = evaluate(untrained, scenario, episodes=4, seed=config.validation_seed)["ee_bpj"]
+    sel = policy.metadata["selection"]
+    assert sel["validation_ee_bpj"] > 1.1 * before, (before, sel["snapshots"])
+    # the shipped file is the chosen snapshot: evaluated again on the same worlds it gives the recorded EE
+    again = evaluate(policy, scenario, episodes=4, seed=config.validation_seed)["ee_bpj"]
+    assert again == pytest.approx(sel["validation_ee_bpj"], rel=1e-9)
+
+
+SHIPPED = sorted((Path(__file__).resolve().parents[1] / "policies" / "checkpoints").glob("mad_ddqn*.safetensors"))
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=[p.stem for p in SHIPPED])
+def test_every_shipped_policy_loads_names_its_recipe_and_beats_random_on_a_fixed_seed(path):
+    n = int(path.stem.rsplit("_n", 1)[-1])
+    policy = load_policy(path, n_agents=n)
+    meta = policy.metadata
+    assert meta["recipe"] in RECIPES and "selection" in meta and "budget" in meta and "seed" in meta
+    if path.stem.startswith("mad_ddqn_letter_"):
+        assert meta["recipe"] == "letter"
+    scenario = load_scenario(None, {"uav.count": n})
+    ours = evaluate(policy, scenario, episodes=8, steps=600, seed=4242)
+    rnd = evaluate(make_baseline("random", seed=4242), scenario, episodes=8, steps=600, seed=4242)
+    assert ours["ee_bpj"] > rnd["ee_bpj"]
+
+
+def test_uav_eval_finds_both_recipes_shipped_policies(capsys):
+    from policies.evaluate import main as uav_eval
+
+    assert uav_eval(["--policy", "mad-ddqn-letter", "--uavs", "2", "--episodes", "1", "--steps", "3"]) == 0
+    assert uav_eval(["--policy", "mad-ddqn", "--uavs", "6", "--episodes", "1", "--steps", "3"]) == 0
+    assert uav_eval(["--policy", "mad-ddqn-letter", "--uavs", "12", "--episodes", "1", "--steps", "3"]) == 2
+    assert "no shipped mad_ddqn_letter policy for 12 UAVs; shipped fleet sizes: [2, 4, 6]" in capsys.readouterr().err
