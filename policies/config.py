@@ -28,6 +28,34 @@ def _doc(text: str, **kw: Any) -> Any:
     return field(metadata={"doc": text}, **kw)
 
 
+def _typed(name: str, kind: Any, value: Any) -> Any:
+    """``value`` as the field's type (``int``, ``float``, ``str`` or ``tuple[int, ...]``), or a ValueError naming it."""
+    kind = str(kind)
+    try:
+        if kind == "int":
+            if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
+                raise ValueError
+            return int(value)
+        if kind == "float":
+            if isinstance(value, bool):
+                raise ValueError
+            result = float(value)
+            if result != result or result in (float("inf"), float("-inf")):
+                raise ValueError
+            return result
+        if kind == "str":
+            if not isinstance(value, str):
+                raise ValueError
+            return value
+        if kind.startswith("tuple"):
+            items = value.split(",") if isinstance(value, str) else list(value)
+            return tuple(_typed(name, "int", v) for v in items)
+    except (TypeError, ValueError):
+        wanted = {"int": "an integer", "float": "a finite number", "str": "a word"}.get(kind, "integers, e.g. 128,64")
+        raise ValueError(f"training configuration {name}={value!r}: {name} takes {wanted}") from None
+    return value
+
+
 REWARDS = ("letter", "fleet_ee_difference")
 
 
@@ -75,29 +103,37 @@ class TrainConfig:
                                 "training episode draws from (ours)", default=90_210)
 
     def __post_init__(self) -> None:
+        """The one validation path, whatever built the config (defaults, a recipe, ``--config``, a saved state):
+        each value is converted to its field's type, then checked against what is allowed, naming both."""
+        for f in dataclasses.fields(self):
+            object.__setattr__(self, f.name, _typed(f.name, f.type, getattr(self, f.name)))
+        r = self.replay_capacity
         checks = {
-            "hidden_sizes": all(h >= 1 for h in self.hidden_sizes) and len(self.hidden_sizes) >= 1,
-            "learning_rate": self.learning_rate >= 0,
-            "gamma": 0 <= self.gamma <= 1,
-            "replay_capacity": self.replay_capacity >= 1,
-            "batch_size": 1 <= self.batch_size <= self.replay_capacity,
-            "learn_every": self.learn_every >= 1,
-            "target_update_every": self.target_update_every >= 1,
-            "epsilon_start": 0 <= self.epsilon_end <= self.epsilon_start <= 1,
-            "epsilon_decay_fraction": 0 <= self.epsilon_decay_fraction <= 1,
-            "episodes": self.episodes >= 1,
-            "seed": self.seed >= 0,
-            "reward": self.reward in REWARDS,
-            "reward_scale_bpj": self.reward_scale_bpj > 0,
-            "n_worlds": self.n_worlds >= 1,
-            "neighbour_slots": self.neighbour_slots >= 0,
-            "validate_every": self.validate_every >= 1,
-            "validation_worlds": self.validation_worlds >= 1,
-            "validation_seed": self.validation_seed >= 0,
+            "hidden_sizes": (len(self.hidden_sizes) >= 1 and all(h >= 1 for h in self.hidden_sizes),
+                             "one or more widths of at least 1, e.g. 128,64"),
+            "learning_rate": (self.learning_rate >= 0, "a number >= 0"),
+            "gamma": (0 <= self.gamma <= 1, "a number in [0, 1]"),
+            "replay_capacity": (r >= 1, "an integer >= 1"),
+            "batch_size": (1 <= self.batch_size <= r, f"an integer in 1..replay_capacity ({r})"),
+            "learn_every": (self.learn_every >= 1, "an integer >= 1"),
+            "target_update_every": (self.target_update_every >= 1, "an integer >= 1"),
+            "epsilon_start": (0 <= self.epsilon_end <= self.epsilon_start <= 1,
+                              "0 <= epsilon_end <= epsilon_start <= 1"),
+            "epsilon_decay_fraction": (0 <= self.epsilon_decay_fraction <= 1, "a number in [0, 1]"),
+            "episodes": (self.episodes >= 1, "an integer >= 1"),
+            "seed": (self.seed >= 0, "an integer >= 0"),
+            "reward": (self.reward in REWARDS, " or ".join(REWARDS)),
+            "reward_scale_bpj": (self.reward_scale_bpj > 0, "a number > 0"),
+            "n_worlds": (self.n_worlds >= 1, "an integer >= 1"),
+            "neighbour_slots": (self.neighbour_slots >= 0, "an integer >= 0"),
+            "validate_every": (self.validate_every >= 1, "an integer >= 1"),
+            "validation_worlds": (self.validation_worlds >= 1, "an integer >= 1"),
+            "validation_seed": (self.validation_seed >= 0, "an integer >= 0"),
         }
-        bad = [name for name, ok in checks.items() if not ok]
+        bad = [f"{name}={getattr(self, name)!r} (allowed: {allowed})" for name, (ok, allowed) in checks.items()
+               if not ok]
         if bad:
-            raise ValueError(f"invalid training configuration: {', '.join(f'{b}={getattr(self, b)!r}' for b in bad)}")
+            raise ValueError(f"invalid training configuration: {'; '.join(bad)}")
 
     def epsilon_decay_steps(self, planned_steps: int) -> int:
         """Steps over which epsilon falls in a run that plans ``planned_steps`` environment steps at its start."""
@@ -121,10 +157,7 @@ class TrainConfig:
         unknown = set(data) - known
         if unknown:
             raise ValueError(f"unknown training configuration keys {sorted(unknown)}; known: {sorted(known)}")
-        values = dict(data)
-        if "hidden_sizes" in values:
-            values["hidden_sizes"] = tuple(values["hidden_sizes"])
-        return cls(**values)
+        return cls(**dict(data))  # __post_init__ types and checks every value
 
     @classmethod
     def help_of(cls, name: str) -> str:

@@ -126,3 +126,18 @@ def test_the_random_streams_of_one_seed_are_distinct_reproducible_and_uncorrelat
         derive_seed(7, "wrld")
     with pytest.raises(ValueError, match="seed"):
         TrainConfig(seed=-1)
+
+
+@pytest.mark.parametrize(("field", "value", "expected"), [
+    ("gamma", "x", "gamma takes a finite number"),
+    ("gamma", "2", "gamma=2.0 (allowed: a number in [0, 1])"),
+    ("batch_size", "1.5", "batch_size takes an integer"),
+    ("hidden_sizes", "128,x", "hidden_sizes takes integers"),
+    ("learning_rate", "nan", "learning_rate takes a finite number"),
+    ("batch_size", "20000", "allowed: an integer in 1..replay_capacity (10000)"),
+])
+def test_a_bad_training_configuration_value_is_refused_naming_the_field_and_what_is_allowed(
+        tmp_path, capsys, field, value, expected):
+    assert main(["--config", f"{field}={value}", "--out", str(tmp_path / "run")]) == 2
+    assert expected in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()

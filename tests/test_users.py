@@ -83,3 +83,13 @@ def test_box_muller_gives_independent_standard_normals():
         assert z.mean() == pytest.approx(0.0, abs=0.01) and z.std() == pytest.approx(1.0, abs=0.01)
         assert np.mean(np.abs(z) < 1.96) == pytest.approx(0.95, abs=0.005)
     assert np.corrcoef(a, b)[0, 1] == pytest.approx(0.0, abs=0.01)
+
+
+def test_a_world_of_static_users_only_steps():
+    """The authors' set-up: no mobile users at all (a crash once: reflection reduced an empty array)."""
+    from sim_bridge.world import World
+
+    world = World(load_scenario(None, {"users.mobile_count": 0, "uav.count": 2}), n_worlds=3, seed=0)
+    before = world.user_pos_m.copy()
+    world.step(world.uav_pos_m)
+    assert np.array_equal(world.user_pos_m, before) and world.steps == 1

@@ -110,7 +110,7 @@ class GaussMarkovUsers:
         for axis in (0, 1):
             coord = self.xy_m[axis]
             size = self._size[axis]
-            if coord.min() >= 0 and coord.max() <= size:  # usual case: two reductions instead of the folding
+            if coord.size == 0 or (coord.min() >= 0 and coord.max() <= size):  # usual: two reductions, no folding
                 crossed.append(np.zeros(coord.shape, dtype=bool))
                 continue
             # Mirror at 0 (c -> -c) and at the far edge (c -> 2 size - c); users that stayed inside keep their
