@@ -108,8 +108,10 @@ def policy_spec(policy: Any, scenario: Scenario) -> AgentSpec:
 
 
 def _spec_differences(own: AgentSpec, scenario_spec: AgentSpec) -> list[str]:
+    # The observation's layout (version, neighbour slots) is the policy's own, not a property of the world.
     return [f"{name} {getattr(own, name):g} (scenario: {getattr(scenario_spec, name):g})"
-            for name in own.to_dict() if getattr(own, name) != getattr(scenario_spec, name)]
+            for name in own.to_dict()
+            if name not in ("version", "neighbour_slots") and getattr(own, name) != getattr(scenario_spec, name)]
 
 
 def _parser() -> argparse.ArgumentParser:
