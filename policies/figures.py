@@ -41,7 +41,7 @@ def fig3(results: dict[str, Any], path: Path) -> Path:
     plt = _pyplot()
     rows = results["rows"]
     policies = list(dict.fromkeys(r["policy"] for r in rows))
-    fig, axes = plt.subplots(1, 3, figsize=(13, 4), constrained_layout=True)
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.4), layout="constrained")
     panels = (("ee_bpj", True, 1.0, "EE / MAD-DDQN's mean EE"), ("outage", False, 100.0, "outage (%)"),
               ("energy_j", False, 1e-3, "total energy per episode (kJ)"))
     for ax, (metric, ratio, scale, label) in zip(axes, panels, strict=True):
@@ -61,7 +61,8 @@ def fig3(results: dict[str, Any], path: Path) -> Path:
         ax.grid(alpha=0.3)
     meta = results.get("meta", {})
     axes[0].axhline(1.0, color="grey", lw=0.8)
-    axes[0].legend(fontsize=8)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=min(8, len(labels)), fontsize=8)
     fig.suptitle(f"Fig. 3 (ours): {meta.get('episodes')} episodes x {meta.get('steps')} steps per cell, seed "
                  f"{meta.get('seed')}; 95 % intervals (EE ratio: paired, same worlds)", fontsize=10)
     fig.savefig(path, dpi=120)
@@ -82,9 +83,11 @@ def training_curves(folder: Path) -> list[dict[str, Any]]:
             continue
         meta = json.loads(meta_path.read_text())
         snapshots = (meta.get("selection") or {}).get("snapshots")
+        # A batched run's episode steps n_worlds worlds at once: count the episodes of experience.
+        per_episode = int((meta.get("train_config") or {}).get("n_worlds", 1))
         if snapshots:
             curves.append({"family": family, "uavs": n, "kind": "frozen, validation worlds",
-                           "episode": [s[0] for s in snapshots], "ee_bpj": [s[1] for s in snapshots]})
+                           "episode": [s[0] * per_episode for s in snapshots], "ee_bpj": [s[1] for s in snapshots]})
             continue
         metrics = folder / f"{prefix}_n{n}_metrics.csv"
         if metrics.is_file():
@@ -92,7 +95,7 @@ def training_curves(folder: Path) -> list[dict[str, Any]]:
                 rows = list(csv.DictReader(fh))
             column = "episode" if rows and "episode" in rows[0] else "episodes"
             curves.append({"family": family, "uavs": n, "kind": "logged during training",
-                           "episode": [int(float(r[column])) for r in rows],
+                           "episode": [int(float(r[column])) * per_episode for r in rows],
                            "ee_bpj": [float(r["ee_bpj"]) for r in rows]})
     return curves
 
@@ -108,8 +111,12 @@ def _smooth(values: list[float], window: int) -> list[float]:
 def fig4(curves: list[dict[str, Any]], path: Path) -> Path:
     plt = _pyplot()
     sizes = sorted({c["uavs"] for c in curves}) or [0]
-    fig, axes = plt.subplots(1, len(sizes), figsize=(4.2 * len(sizes), 3.6), constrained_layout=True, squeeze=False)
-    for ax, n in zip(axes[0], sizes, strict=True):
+    cols = min(3, len(sizes))
+    rows = -(-len(sizes) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.4 * cols, 3.6 * rows), constrained_layout=True, squeeze=False)
+    for ax in axes.flat[len(sizes):]:
+        ax.set_visible(False)
+    for ax, n in zip(axes.flat, sizes, strict=False):
         for c in (c for c in curves if c["uavs"] == n):
             window = 10 if c["kind"] == "logged during training" and len(c["episode"]) > 50 else 1
             y = [v / 1e3 for v in _smooth(c["ee_bpj"], window)]
@@ -117,11 +124,12 @@ def fig4(curves: list[dict[str, Any]], path: Path) -> Path:
             extra = f", mean of {window}" if window > 1 else ""
             ax.plot(c["episode"], y, style, label=f"{c['family']} ({c['kind']}{extra})")
         ax.set_title(f"{n} UAVs")
-        ax.set_xlabel("training episode")
+        ax.set_xlabel("training episodes")
         ax.set_ylabel("episode EE (kbit/J)")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-    fig.suptitle("Fig. 4 (ours): EE against training episode", fontsize=10)
+        ax.legend(fontsize=6, loc="lower right")
+    fig.suptitle("Fig. 4 (ours): EE against training episode (a batched episode of B worlds counts as B)",
+                 fontsize=10)
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
