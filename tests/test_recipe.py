@@ -116,7 +116,7 @@ def test_a_short_run_of_the_difference_recipe_beats_its_untrained_network_on_the
     out = tmp_path / "run"
     assert main(["--uavs", "2", "--recipe", "difference", "--episodes", "4", "--steps", "300", "--seed", "1",
                  "--config", "n_worlds=8", "--config", "batch_size=64", "--config", "replay_capacity=20000",
-                 "--config", "validation_worlds=4", "--no-progress", "--out", str(out)]) == 0
+                 "--config", "validation_worlds=4", "--threads", "1", "--no-progress", "--out", str(out)]) == 0
     policy = load_policy(out / "policy.safetensors")
     scenario = load_scenario(policy.metadata["scenario"])
     config = recipe_config("difference", seed=1)
