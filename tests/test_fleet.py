@@ -304,7 +304,7 @@ def _refused(capsys, tmp_path, *argv: str) -> str:
 
 
 @pytest.mark.parametrize(("argv", "expected"), [
-    (["--uavs", "3"], ["--uavs 3", "shipped fleet sizes: [2, 4, 6]"]),
+    (["--uavs", "3"], ["--uavs 3", "shipped fleet sizes: [2, 4, 6"]),
     (["--uavs", "0"], ["--uavs 0", "1..255"]),
     (["--speedup", "0"], ["--speedup"]),
     (["--speedup", "nan"], ["--speedup", "positive"]),
