@@ -126,7 +126,7 @@ def test_a_short_training_run_through_uav_train_writes_a_policy_that_loads_and_a
     exe = Path(sys.executable).parent / "uav-train"
     cmd = [str(exe) if exe.exists() else sys.executable, *([] if exe.exists() else ["-m", "policies.train"]),
            "--uavs", "3", "--episodes", "2", "--steps", "150", "--config", "batch_size=64", "--out", str(out),
-           "--no-progress"]
+           "--no-progress", "--threads", "1"]
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
     assert done.returncode == 0, done.stderr
