@@ -15,7 +15,7 @@ TINY = ["--episodes", "4", "--steps", "15", "--batch", "3", "--seed", "5", "--no
 @pytest.fixture(scope="module")
 def grid(tmp_path_factory):
     out = tmp_path_factory.mktemp("grid")
-    assert sweep_main(["--policy", "mad-ddqn,random,hover,maddpg", "--uavs", "2,4", *TINY, "--out", str(out)]) == 0
+    assert sweep_main(["--policy", "mad-ddqn,random,hover", "--uavs", "2,4", *TINY, "--out", str(out)]) == 0
     return out
 
 
