@@ -3,8 +3,10 @@
     python benchmarks/bench_agent.py                      # writes benchmarks/results/agent.json
     python benchmarks/bench_agent.py --sizes 10,30,50 --episode-steps 60
 
-Every figure comes from real processes on loopback: one ``uav-sim`` and one ``uav-agent`` per UAV, flying the
-shipped 6-UAV checkpoint (UAV j flies network (j - 1) mod 6).
+Every figure comes from real processes on loopback: one ``uav-sim`` and one ``uav-agent`` per UAV, flying a 6-UAV
+checkpoint (UAV j flies network (j - 1) mod 6): the letter recipe's for the agent's own latency (it observes
+only itself), the shipped one (it observes its neighbours, so each decision also waits for their messages of the
+step) for the second latency figure and the real-time fleet.
 
 - ``decision_latency_p50_ms`` / ``_p99_ms``: measured inside each agent, from the arrival of the datagram that
   closes a world step (NAMED_VALUE_INT SERVED) to the return of ``sendto`` of its position target: observation,
@@ -35,7 +37,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import write  # noqa: E402
 
-from policies.checkpoint import shipped_policy_path  # noqa: E402
+from policies.checkpoint import load_policy, shipped_policy_path  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": str(REPO)}
@@ -51,7 +53,7 @@ def _peak_rss_mb(pid: int) -> float | None:
     return None
 
 
-def fly(n: int, speedup: float, episode_steps: int, folder: Path, climb_mps: float) -> dict:
+def fly(n: int, speedup: float, episode_steps: int, folder: Path, climb_mps: float, policy: Path) -> dict:
     """One fleet of ``n``: start everything, wait for ``episode_steps`` world steps of the episode, stop."""
     base = random.randrange(20000, 60000 - 10 * n)
     record = folder / "record.jsonl"
@@ -62,12 +64,12 @@ def fly(n: int, speedup: float, episode_steps: int, folder: Path, climb_mps: flo
     for _ in range(n):
         if not sim.stdout.readline():
             raise RuntimeError(f"uav-sim did not start: {(folder / 'sim.stderr').read_text()}")
-    policy = shipped_policy_path(6)
+    n_networks = load_policy(policy).n_agents
     bus = f"udp://239.255.{random.randrange(1, 250)}.{random.randrange(1, 250)}:{random.randrange(20000, 60000)}"
     agents = []
     for s in range(1, n + 1):
         cmd = [sys.executable, "-m", "uav_ctrl", "--connect", f"udpout:127.0.0.1:{base + 10 * (s - 1)}",
-               "--policy", str(policy), "--agent-index", str((s - 1) % 6), "--bus", bus,
+               "--policy", str(policy), "--agent-index", str((s - 1) % n_networks), "--bus", bus,
                "--log", str(folder / f"agent-{s}.jsonl"), "--summary", str(folder / f"agent-{s}.json")]
         agents.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=open(folder / f"agent-{s}.err", "w"),
                                        cwd=REPO, env=ENV))
@@ -126,40 +128,48 @@ def main() -> None:
                    help="take-off climb rate of the simulated vehicles (only shortens the wait) [30]")
     args = p.parse_args()
     runs = []
+    shipped, letter = shipped_policy_path(6), shipped_policy_path(6, "mad_ddqn_letter")
     with tempfile.TemporaryDirectory(prefix="bench-agent-") as tmp:
-        folder = Path(tmp) / "latency"
-        folder.mkdir()
-        latency = fly(6, 10.0, 300, folder, args.climb_mps)
-        print(f"6 UAVs at speed-up 10: p50 {latency['latency_p50_ms']:.3f} ms, p99 {latency['latency_p99_ms']:.3f} "
-              f"ms, max {latency['latency_max_ms']:.2f} ms; agent peak RSS {latency['agent_rss_mb_max']:.1f} MB",
-              flush=True)
+        latency = {}
+        for name, policy in (("letter", letter), ("shipped", shipped)):
+            folder = Path(tmp) / f"latency-{name}"
+            folder.mkdir()
+            latency[name] = run = fly(6, 10.0, 300, folder, args.climb_mps, policy)
+            print(f"6 UAVs at speed-up 10, {policy.name}: p50 {run['latency_p50_ms']:.3f} ms, p99 "
+                  f"{run['latency_p99_ms']:.3f} ms, max {run['latency_max_ms']:.2f} ms; agent peak RSS "
+                  f"{run['agent_rss_mb_max']:.1f} MB", flush=True)
         folder = Path(tmp) / "single"
         folder.mkdir()
-        single = fly(1, 1.0, args.episode_steps, folder, args.climb_mps)
+        single = fly(1, 1.0, args.episode_steps, folder, args.climb_mps, letter)
         print(f"1 UAV in real time: p50 {single['latency_p50_ms']:.3f} ms, p99 {single['latency_p99_ms']:.3f} ms",
               flush=True)
         best = 0
         for n in (int(x) for x in args.sizes.split(",")):
             folder = Path(tmp) / f"rt{n}"
             folder.mkdir()
-            run = fly(n, 1.0, args.episode_steps, folder, args.climb_mps)
+            run = fly(n, 1.0, args.episode_steps, folder, args.climb_mps, shipped)
             runs.append(run)
             print(f"{n} UAVs in real time: {100 * run['late_fraction']:.2f} % late ({run['late_targets']} late, "
                   f"{run['missed']} missed of {run['target_slots']}), p99 {run['latency_p99_ms']:.3f} ms, "
                   f"RSS {run['agent_rss_mb_max']:.1f} MB", flush=True)
             if run["late_fraction"] < 0.01 and all(r["late_fraction"] < 0.01 for r in runs):
                 best = n  # the largest size such that it and every smaller size tried stayed under 1 % late
+    own = latency["letter"]  # the agent's own path: a policy that does not wait for its neighbours (spec 1)
     path = write("agent", {
-        "decision_latency_p50_ms": round(latency["latency_p50_ms"], 4),
-        "decision_latency_p99_ms": round(latency["latency_p99_ms"], 4),
+        "decision_latency_p50_ms": round(own["latency_p50_ms"], 4),
+        "decision_latency_p99_ms": round(own["latency_p99_ms"], 4),
+        "decision_latency_policy": letter.name,
         "decision_latency_target_p99_ms": 1.0, "letter_decision_ms": 5.6,
-        "p99_over_target": round(latency["latency_p99_ms"] / 1.0, 3),
-        "letter_over_p99": round(5.6 / latency["latency_p99_ms"], 2),
+        "p99_over_target": round(own["latency_p99_ms"] / 1.0, 3),
+        "letter_over_p99": round(5.6 / own["latency_p99_ms"], 2),
+        "neighbour_policy_latency_p50_ms": round(latency["shipped"]["latency_p50_ms"], 4),
+        "neighbour_policy_latency_p99_ms": round(latency["shipped"]["latency_p99_ms"], 4),
+        "neighbour_policy": shipped.name,
         "single_agent_realtime_latency_p50_ms": round(single["latency_p50_ms"], 4),
         "single_agent_realtime_latency_p99_ms": round(single["latency_p99_ms"], 4),
-        "agent_rss_mb": round(latency["agent_rss_mb_max"], 1), "agent_rss_target_mb": 80,
-        "uavs_realtime": best, "uavs_realtime_target": 50, "latency_run": latency, "single_agent_run": single,
-        "realtime_runs": runs,
+        "agent_rss_mb": round(max(r["agent_rss_mb_max"] for r in latency.values()), 1), "agent_rss_target_mb": 80,
+        "uavs_realtime": best, "uavs_realtime_target": 50, "uavs_realtime_policy": shipped.name,
+        "latency_runs": latency, "single_agent_run": single, "realtime_runs": runs,
     })
     print(f"uavs_realtime {best} (target 50); wrote {path}")
 
