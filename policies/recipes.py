@@ -13,6 +13,8 @@
   replay memory of 100,000 transitions per agent (10,000 would hold six batched steps of history). The actions
   and the network's hidden layers are the letter's.
 
+- ``neighbours``: the ``difference`` recipe's set-up with the letter's reward (eq. 10-11): measured best.
+
 A recipe gives defaults; ``--config FIELD=VALUE`` still overrides any of them, and the checkpoint records both the
 recipe's name and every value used.
 """
@@ -42,6 +44,12 @@ RECIPES: dict[str, dict[str, Any]] = {
         "validate_every": 1,
     },
 }
+
+
+# Measured after the difference recipe (policies/study/results.md, section 5): the letter's reward in the same
+# set-up (neighbours in view, discount 0.99, lr 5e-4, 16 worlds per step) learns as well or better: 2.25x random
+# at 6 UAVs over 2 seeds, 2.70x at 4. The neighbour information, not the reward, is what made the agents learn.
+RECIPES["neighbours"] = {**RECIPES["difference"], "reward": "letter"}
 
 
 def recipe_config(name: str, **overrides: Any) -> TrainConfig:

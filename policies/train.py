@@ -343,9 +343,10 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uav-train", description="Train MAD-DDQN agents for a UAV fleet.")
     add_scenario_arguments(p)
     p.add_argument("--recipe", default="letter", choices=sorted(RECIPES),
-                   help="training recipe (policies.recipes): letter, the letter's as published [default], or "
-                        "difference, the project's (difference reward of the fleet's EE, 16 worlds per step)")
-    p.add_argument("--episodes", type=int, help=TrainConfig.help_of("episodes") + " [recipe's: 250 or 16]")
+                   help="training recipe (policies.recipes): letter, the letter's as published [default]; "
+                        "difference (difference reward of the fleet's EE, neighbours in view, 16 worlds per step); "
+                        "neighbours (difference's set-up with the letter's reward)")
+    p.add_argument("--episodes", type=int, help=TrainConfig.help_of("episodes") + " [the recipe's: 250 or 16]")
     p.add_argument("--steps", type=int, help="steps per episode: the environment's truncation (same as --set "
                    "episode.max_steps=N) [1500]")
     p.add_argument("--seed", type=int, help=TrainConfig.help_of("seed") + " [0]")
