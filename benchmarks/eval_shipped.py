@@ -93,7 +93,7 @@ def readme_table(figures: dict) -> str:
     """The README's table of shipped policies and references, from the figures of :func:`main`."""
     lines = ["| fleet | policy | EE Mbit/J (95 % CI) | x random | x grid 350 m | x grid, best altitude | outage |",
              "|---|---|---|---|---|---|---|"]
-    names = {"mad_ddqn": "MAD-DDQN, `difference` recipe", "mad_ddqn_letter": "MAD-DDQN, `letter` recipe",
+    names = {"mad_ddqn": "MAD-DDQN", "mad_ddqn_letter": "MAD-DDQN, letter",
              "random": "random", "climb": "climb", "grid_350m": "grid 350 m", "grid_tuned": "grid, best altitude"}
 
     def ratio(row, ref):
@@ -109,6 +109,8 @@ def readme_table(figures: dict) -> str:
                 continue
             if name == "grid_tuned":
                 label = f"grid {entry['grid_tuned_altitude_m']:.0f} m (best)"
+            if name.startswith("mad_ddqn"):
+                label = f"MAD-DDQN, `{row.get('recipe', 'letter')}` recipe"
             lo, hi = row["ee_bpj_ci95"]
             lines.append(f"| {key[1:]} UAVs | {label} | {row['ee_bpj'] / 1e6:.2f} ({lo / 1e6:.2f}-{hi / 1e6:.2f}) | "
                          f"{ratio(row, 'random')} | {ratio(row, 'grid_350m')} | {ratio(row, 'grid_tuned')} | "
