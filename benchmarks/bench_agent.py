@@ -123,6 +123,8 @@ def fly(n: int, speedup: float, episode_steps: int, folder: Path, climb_mps: flo
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--sizes", default="10,20,30,40,50,60", help="fleet sizes to try in real time")
+    p.add_argument("--letter-sizes", default="50",
+                   help="fleet sizes to try in real time with the letter recipe's policy (no neighbour wait) [50]")
     p.add_argument("--episode-steps", type=int, default=60, help="world steps per real-time run [60]")
     p.add_argument("--climb-mps", type=float, default=30.0,
                    help="take-off climb rate of the simulated vehicles (only shortens the wait) [30]")
@@ -143,17 +145,21 @@ def main() -> None:
         single = fly(1, 1.0, args.episode_steps, folder, args.climb_mps, letter)
         print(f"1 UAV in real time: p50 {single['latency_p50_ms']:.3f} ms, p99 {single['latency_p99_ms']:.3f} ms",
               flush=True)
-        best = 0
-        for n in (int(x) for x in args.sizes.split(",")):
-            folder = Path(tmp) / f"rt{n}"
-            folder.mkdir()
-            run = fly(n, 1.0, args.episode_steps, folder, args.climb_mps, shipped)
-            runs.append(run)
-            print(f"{n} UAVs in real time: {100 * run['late_fraction']:.2f} % late ({run['late_targets']} late, "
-                  f"{run['missed']} missed of {run['target_slots']}), p99 {run['latency_p99_ms']:.3f} ms, "
-                  f"RSS {run['agent_rss_mb_max']:.1f} MB", flush=True)
-            if run["late_fraction"] < 0.01 and all(r["late_fraction"] < 0.01 for r in runs):
-                best = n  # the largest size such that it and every smaller size tried stayed under 1 % late
+        best = {}
+        for name, policy, sizes in (("shipped", shipped, args.sizes), ("letter", letter, args.letter_sizes)):
+            best[name], tried = 0, []
+            for n in (int(x) for x in sizes.split(",") if x):
+                folder = Path(tmp) / f"rt-{name}-{n}"
+                folder.mkdir()
+                run = fly(n, 1.0, args.episode_steps, folder, args.climb_mps, policy)
+                run["policy"] = policy.name
+                runs.append(run)
+                tried.append(run)
+                print(f"{n} UAVs in real time, {policy.name}: {100 * run['late_fraction']:.2f} % late "
+                      f"({run['late_targets']} late, {run['missed']} missed of {run['target_slots']}), p99 "
+                      f"{run['latency_p99_ms']:.3f} ms, RSS {run['agent_rss_mb_max']:.1f} MB", flush=True)
+                if all(r["late_fraction"] < 0.01 for r in tried):
+                    best[name] = n  # the largest size such that it and every smaller one tried stayed under 1 %
     own = latency["letter"]  # the agent's own path: a policy that does not wait for its neighbours (spec 1)
     path = write("agent", {
         "decision_latency_p50_ms": round(own["latency_p50_ms"], 4),
@@ -168,10 +174,12 @@ def main() -> None:
         "single_agent_realtime_latency_p50_ms": round(single["latency_p50_ms"], 4),
         "single_agent_realtime_latency_p99_ms": round(single["latency_p99_ms"], 4),
         "agent_rss_mb": round(max(r["agent_rss_mb_max"] for r in latency.values()), 1), "agent_rss_target_mb": 80,
-        "uavs_realtime": best, "uavs_realtime_target": 50, "uavs_realtime_policy": shipped.name,
+        "uavs_realtime": best["shipped"], "uavs_realtime_target": 50, "uavs_realtime_policy": shipped.name,
+        "uavs_realtime_letter_policy": best["letter"],
         "latency_runs": latency, "single_agent_run": single, "realtime_runs": runs,
     })
-    print(f"uavs_realtime {best} (target 50); wrote {path}")
+    print(f"uavs_realtime {best['shipped']} with {shipped.name}, {best['letter']} with {letter.name} (target 50); "
+          f"wrote {path}")
 
 
 if __name__ == "__main__":
