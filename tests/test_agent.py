@@ -346,7 +346,9 @@ def test_a_lockstep_fleet_flies_the_environments_episode_step_by_step(tmp_path, 
         policy_path = write_checkpoint(tmp_path / "v2.safetensors", load_scenario(None, overrides), n, seed=5,
                                        neighbour_slots=2)
     fleet = load_policy(policy_path, n_agents=n)
-    sim = Sim("--lockstep", "--speedup", "40", "--seed", str(seed), "--set", "vehicle.lockstep_timeout_s=20", n=n)
+    # (the controller failsafe is not what this test is about: at 40x, 3 s of vehicle time is 75 ms of a busy CPU)
+    sim = Sim("--lockstep", "--speedup", "40", "--seed", str(seed), "--set", "vehicle.lockstep_timeout_s=20",
+              "--set", "vehicle.controller_timeout_s=60", n=n)
     # lockstep waits for every target: the agents may wait as long for their neighbours' messages
     agents = _fleet(tmp_path, sim, policy_path, "--bus", random_bus(), "--neighbour-wait", "1", n=n)
     try:
