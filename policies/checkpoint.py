@@ -25,7 +25,8 @@ from safetensors.numpy import load_file, save_file
 
 from .mdp import N_ACTIONS, SPEC_VERSION, SPEC_VERSIONS, AgentSpec
 
-__all__ = ["CheckpointError", "NumpyPolicy", "load_policy", "save_policy", "shipped_policy_path", "FORMAT"]
+__all__ = ["CheckpointError", "NumpyPolicy", "load_policy", "read_metadata", "read_stacked", "save_policy",
+           "shipped_policy_path", "stacked_layers", "write_stacked", "FORMAT"]
 
 FORMAT = "mad-ddqn-policy"
 FORMAT_VERSION = 1
@@ -80,6 +81,12 @@ def save_policy(path: str | Path, layers: list[tuple[np.ndarray, np.ndarray]], m
     meta = {"format": FORMAT, "format_version": FORMAT_VERSION, "spec_version": spec_version,
             "n_agents": int(layers[0][0].shape[0]),
             "layer_sizes": [int(layers[0][0].shape[1])] + [int(w.shape[2]) for w, _ in layers], **metadata}
+    return write_stacked(path, layers, meta)
+
+
+def write_stacked(path: Path, layers: list[tuple[np.ndarray, np.ndarray]], meta: dict[str, Any]) -> Path:
+    """Stacked ``layers`` as float32 safetensors with ``meta`` in the header, written atomically, and a ``.json``
+    copy of ``meta`` beside it: the file layout of every policy kind of this project."""
     tensors = {}
     for i, (w, b) in enumerate(layers):
         tensors[f"layer{i}.weight"] = np.ascontiguousarray(w, dtype=np.float32)
@@ -92,36 +99,35 @@ def save_policy(path: str | Path, layers: list[tuple[np.ndarray, np.ndarray]], m
     return path
 
 
-def load_policy(path: str | Path, n_agents: int | None = None) -> NumpyPolicy:
-    """Load a policy file; ``n_agents``, if given, must match the fleet it was trained for."""
-    path = Path(path)
+def read_metadata(path: Path) -> dict[str, Any]:
+    """The metadata of a policy file of any kind, from its header alone; refuses what is not one, saying why."""
     if not path.is_file():
         raise CheckpointError(f"no policy file at {path}")
     try:
-        tensors = load_file(str(path))
         with open(path, "rb") as fh:  # the header: 8-byte length, then JSON with __metadata__
             header = json.loads(fh.read(int.from_bytes(fh.read(8), "little")))
-    except (SafetensorError, OSError, ValueError) as exc:
+    except (OSError, ValueError) as exc:
         raise CheckpointError(f"{path} is not a safetensors policy file: {exc}") from exc
-    raw = header.get("__metadata__", {}).get(_META_KEY)
+    raw = header.get("__metadata__", {}).get(_META_KEY) if isinstance(header, dict) else None
     if raw is None:
         raise CheckpointError(f"{path} has no MAD-DDQN metadata (not written by this project's save_policy)")
-    meta = json.loads(raw)
-    if meta.get("format") != FORMAT or meta.get("format_version") != FORMAT_VERSION:
-        raise CheckpointError(f"{path}: format {meta.get('format')!r} version {meta.get('format_version')!r}; "
-                              f"this code reads {FORMAT!r} version {FORMAT_VERSION}")
-    if meta.get("spec_version") not in SPEC_VERSIONS:
-        raise CheckpointError(f"{path}: observation/action spec version {meta.get('spec_version')}, but this code "
-                              f"reads versions {', '.join(map(str, SPEC_VERSIONS))}; retrain or use a matching release")
+    return json.loads(raw)
+
+
+def read_stacked(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """The tensors and the metadata of a policy file of any kind."""
+    meta = read_metadata(path)
     try:
-        spec = AgentSpec.from_dict(meta["agent_spec"])
-    except (KeyError, ValueError, TypeError) as exc:
-        raise CheckpointError(f"{path}: bad agent spec in metadata: {exc}") from exc
-    sizes = meta["layer_sizes"]
-    if sizes[0] != spec.obs_dim or sizes[-1] != N_ACTIONS:
-        raise CheckpointError(
-            f"{path}: network maps {sizes[0]} -> {sizes[-1]}, the spec needs {spec.obs_dim} -> {N_ACTIONS}")
-    n = meta["n_agents"]
+        return load_file(str(path)), meta
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise CheckpointError(f"{path} is not a safetensors policy file: {exc}") from exc
+
+
+def stacked_layers(path: Path, tensors: dict[str, np.ndarray], meta: dict[str, Any],
+                   n_agents: int | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The ``(weight [N, in, out], bias [N, out])`` pairs that ``meta["layer_sizes"]`` announces, every weight
+    finite, nothing else in the file; ``n_agents``, if given, must be the fleet's N."""
+    sizes, n = meta["layer_sizes"], meta["n_agents"]
     layers = []
     for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
         w, b = tensors.get(f"layer{i}.weight"), tensors.get(f"layer{i}.bias")
@@ -139,6 +145,28 @@ def load_policy(path: str | Path, n_agents: int | None = None) -> NumpyPolicy:
         raise CheckpointError(f"{path}: unexpected tensors {sorted(tensors)}")
     if n_agents is not None and n_agents != n:
         raise CheckpointError(f"{path} is a policy for {n} UAVs, not {n_agents}")
+    return layers
+
+
+def load_policy(path: str | Path, n_agents: int | None = None) -> NumpyPolicy:
+    """Load a policy file; ``n_agents``, if given, must match the fleet it was trained for."""
+    path = Path(path)
+    tensors, meta = read_stacked(path)
+    if meta.get("format") != FORMAT or meta.get("format_version") != FORMAT_VERSION:
+        raise CheckpointError(f"{path}: format {meta.get('format')!r} version {meta.get('format_version')!r}; "
+                              f"this code reads {FORMAT!r} version {FORMAT_VERSION}")
+    if meta.get("spec_version") not in SPEC_VERSIONS:
+        raise CheckpointError(f"{path}: observation/action spec version {meta.get('spec_version')}, but this code "
+                              f"reads versions {', '.join(map(str, SPEC_VERSIONS))}; retrain or use a matching release")
+    try:
+        spec = AgentSpec.from_dict(meta["agent_spec"])
+    except (KeyError, ValueError, TypeError) as exc:
+        raise CheckpointError(f"{path}: bad agent spec in metadata: {exc}") from exc
+    sizes = meta["layer_sizes"]
+    if sizes[0] != spec.obs_dim or sizes[-1] != N_ACTIONS:
+        raise CheckpointError(
+            f"{path}: network maps {sizes[0]} -> {sizes[-1]}, the spec needs {spec.obs_dim} -> {N_ACTIONS}")
+    layers = stacked_layers(path, tensors, meta, n_agents)
     try:
         return NumpyPolicy(layers, meta)
     except (KeyError, ValueError, TypeError) as exc:

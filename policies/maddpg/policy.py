@@ -13,22 +13,18 @@ speed from the start altitude).
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from safetensors import SafetensorError
-from safetensors.numpy import load_file, save_file
 
-from ..checkpoint import CheckpointError
+from ..checkpoint import CheckpointError, read_metadata, read_stacked, stacked_layers, write_stacked
 from ..mdp import AgentSpec, fleet_observation
 
 __all__ = ["KIND", "MaddpgPolicy", "actor_forward", "load_maddpg", "policy_kind", "save_maddpg", "step_moves"]
 
 KIND = "maddpg-actor"
 FORMAT_VERSION = 1
-_META_KEY = "mad_ddqn"
 
 
 def actor_forward(layers: list[tuple[np.ndarray, np.ndarray]], obs: np.ndarray, max_move_m: float) -> np.ndarray:
@@ -97,59 +93,25 @@ def save_maddpg(path: str | Path, layers: list[tuple[np.ndarray, np.ndarray]], m
     path.parent.mkdir(parents=True, exist_ok=True)
     meta = {"format": KIND, "kind": KIND, "format_version": FORMAT_VERSION, "n_agents": int(layers[0][0].shape[0]),
             "layer_sizes": [int(layers[0][0].shape[1])] + [int(w.shape[2]) for w, _ in layers], **metadata}
-    tensors = {}
-    for i, (w, b) in enumerate(layers):
-        tensors[f"layer{i}.weight"] = np.ascontiguousarray(w, dtype=np.float32)
-        tensors[f"layer{i}.bias"] = np.ascontiguousarray(b, dtype=np.float32)
-    text = json.dumps(meta, indent=2, default=lambda v: v.item() if isinstance(v, np.generic) else str(v))
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    save_file(tensors, str(tmp), metadata={_META_KEY: text})
-    tmp.replace(path)
-    path.with_suffix(".json").write_text(text + "\n")
-    return path
-
-
-def _read_metadata(path: Path) -> dict[str, Any]:
-    if not path.is_file():
-        raise CheckpointError(f"no policy file at {path}")
-    try:
-        with open(path, "rb") as fh:  # safetensors header: 8-byte little-endian length, then JSON
-            header = json.loads(fh.read(int.from_bytes(fh.read(8), "little")))
-        return json.loads(header["__metadata__"][_META_KEY])
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise CheckpointError(f"{path} is not a policy file of this project: {exc}") from exc
+    return write_stacked(path, layers, meta)
 
 
 def policy_kind(path: str | Path) -> str:
     """``maddpg-actor`` or ``mad-ddqn-policy``: what a policy file holds, from its header alone."""
-    meta = _read_metadata(Path(path))
+    meta = read_metadata(Path(path))
     return str(meta.get("kind", meta.get("format")))
 
 
 def load_maddpg(path: str | Path, n_agents: int | None = None) -> MaddpgPolicy:
     """Load a ``maddpg-actor`` file; ``n_agents``, if given, must match. Refuses other kinds and bad tensors."""
     path = Path(path)
-    meta = _read_metadata(path)
+    tensors, meta = read_stacked(path)
     if meta.get("kind") != KIND or meta.get("format_version") != FORMAT_VERSION:
         raise CheckpointError(f"{path}: kind {meta.get('kind', meta.get('format'))!r} version "
                               f"{meta.get('format_version')!r}; this loader reads {KIND!r} version {FORMAT_VERSION}")
-    try:
-        tensors = load_file(str(path))
-    except (SafetensorError, OSError) as exc:
-        raise CheckpointError(f"{path}: unreadable tensors: {exc}") from exc
-    sizes, n = meta["layer_sizes"], meta["n_agents"]
-    layers = []
-    for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
-        w, b = tensors.get(f"layer{i}.weight"), tensors.get(f"layer{i}.bias")
-        if w is None or b is None or w.shape != (n, fan_in, fan_out) or b.shape != (n, fan_out):
-            raise CheckpointError(f"{path}: layer {i} should be weight {(n, fan_in, fan_out)} and bias {(n, fan_out)}")
-        if not (np.isfinite(w).all() and np.isfinite(b).all()):
-            raise CheckpointError(f"{path}: layer {i} holds non-finite values; every weight must be finite")
-        layers.append((w, b))
-    if sizes[-1] != 2:
-        raise CheckpointError(f"{path}: an actor ends in 2 outputs (dx, dy), this one in {sizes[-1]}")
-    if n_agents is not None and n_agents != n:
-        raise CheckpointError(f"{path} is a policy for {n} UAVs, not {n_agents}")
+    if meta["layer_sizes"][-1] != 2:
+        raise CheckpointError(f"{path}: an actor ends in 2 outputs (dx, dy), this one in {meta['layer_sizes'][-1]}")
+    layers = stacked_layers(path, tensors, meta, n_agents)
     try:
         return MaddpgPolicy(layers, meta)
     except (KeyError, ValueError, TypeError) as exc:
