@@ -96,12 +96,18 @@ class BatchedFleetEnv:
         ``truncated [B, N]`` for every UAV once ``max_steps`` steps have run. ``info["metrics"]`` holds the
         step's :class:`~sim_bridge.world.StepMetrics`; the episode's running totals are in :attr:`episode`.
         """
-        w = self.world
         actions = np.asarray(actions)
         if actions.shape != (self.n_worlds, self.n_agents):
             raise ValueError(f"actions must have shape {(self.n_worlds, self.n_agents)}, got {actions.shape}")
+        return self.step_to(action_targets(self.spec, self.world.uav_pos_m, actions))
+
+    def step_to(self, target_pos_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                                          dict[str, Any]]:
+        """:meth:`step` with position targets ``[B, N, 3]`` instead of the seven moves (continuous policies such
+        as MADDPG's); the world clamps them to the bounds."""
+        w = self.world
         was_alive = w.alive
-        metrics: StepMetrics = w.step(action_targets(self.spec, w.uav_pos_m, actions))
+        metrics: StepMetrics = w.step(target_pos_m)
         served, energy = w.link.served_count, w.uav_energy_j
         neighbourhood = self._neighbourhood(served)
         if self.reward_kind == "letter":

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from ..checkpoint import CheckpointError, read_metadata, read_stacked, stacked_layers, write_stacked
-from ..mdp import AgentSpec, fleet_observation
+from ..mdp import AgentSpec
 
 __all__ = ["KIND", "MaddpgPolicy", "actor_forward", "load_maddpg", "policy_kind", "save_maddpg", "step_moves"]
 
@@ -74,17 +74,13 @@ class MaddpgPolicy:
 def step_moves(env: Any, moves_m: np.ndarray, altitude_m: float) -> np.ndarray:
     """Step a :class:`~policies.env.BatchedFleetEnv` with continuous moves ``[B, N, 2]`` at ``altitude_m``.
 
-    The world flies, the episode metrics accumulate as in ``env.step``; returns the new observations (the env's
-    eq. 10-11 reward is not computed: a continuous policy is not trained on it). A UAV's target is clamped to the
-    bounds by the world.
+    Through :meth:`~policies.env.BatchedFleetEnv.step_to`, so the world, the episode metrics and the observations
+    advance exactly as for a discrete policy; returns the new observations. A target is clamped to the bounds.
     """
-    w = env.world
-    target = w.uav_pos_m.copy()
+    target = env.world.uav_pos_m.copy()
     target[..., :2] += moves_m
     target[..., 2] = altitude_m
-    metrics = w.step(target)
-    env.episode.add(metrics, w.link.rate_bps, w.dt_s)
-    return fleet_observation(env.spec, w.uav_pos_m, w.link.served_count, w.uav_energy_j, w.alive)
+    return env.step_to(target)[0]
 
 
 def save_maddpg(path: str | Path, layers: list[tuple[np.ndarray, np.ndarray]], metadata: dict[str, Any]) -> Path:
