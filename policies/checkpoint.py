@@ -105,7 +105,10 @@ def read_metadata(path: Path) -> dict[str, Any]:
         raise CheckpointError(f"no policy file at {path}")
     try:
         with open(path, "rb") as fh:  # the header: 8-byte length, then JSON with __metadata__
-            header = json.loads(fh.read(int.from_bytes(fh.read(8), "little")))
+            length = int.from_bytes(fh.read(8), "little")
+            if not 0 < length <= path.stat().st_size - 8:  # garbage would ask for exabytes
+                raise ValueError(f"header length {length} does not fit the file")
+            header = json.loads(fh.read(length))
     except (OSError, ValueError) as exc:
         raise CheckpointError(f"{path} is not a safetensors policy file: {exc}") from exc
     raw = header.get("__metadata__", {}).get(_META_KEY) if isinstance(header, dict) else None

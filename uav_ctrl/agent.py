@@ -329,13 +329,17 @@ class Agent:
         """1 Hz: our heartbeat, the policy file check, log flush, the summary file."""
         tick = 0
         while not self.stopping.is_set():
-            self.vehicle.send_heartbeat()
-            if self._reload or self.policy_file.changed():
-                self._reload = False
-                self.swap_policy()
-            if self._log is not None:
-                self._log.flush()
-            self.write_summary()
+            try:
+                self.vehicle.send_heartbeat()
+                if self._reload or self.policy_file.changed():
+                    self._reload = False
+                    self.swap_policy()
+                if self._log is not None:
+                    self._log.flush()
+                self.write_summary()
+            except Exception:  # a bug here must not end the heartbeat, the swaps or the summary for good
+                self.counters["housekeeping_errors"] += 1
+                log.exception("housekeeping error; going on")
             tick += 1
             await self._sleep(1.0 if tick > 2 else 0.5)
 
