@@ -21,7 +21,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-__all__ = ["REWARDS", "TrainConfig"]
+__all__ = ["EPSILON_SCHEDULES", "REWARDS", "SETUP_NAMES", "TrainConfig"]
 
 
 def _doc(text: str, **kw: Any) -> Any:
@@ -57,12 +57,16 @@ def _typed(name: str, kind: Any, value: Any) -> Any:
 
 
 REWARDS = ("letter", "fleet_ee_difference")
+SETUP_NAMES = ("letter", "authors")  # the world part of each: sim_bridge.world.scenario.SETUPS
+EPSILON_SCHEDULES = ("linear", "per_episode")
 
 
 @dataclass(frozen=True)
 class TrainConfig:
     recipe: str = _doc("the named recipe these values came from (policies.recipes); recorded in the checkpoint",
                        default="letter")
+    setup: str = _doc("the set-up of SPEC.md these values and the scenario come from: letter or authors "
+                      "(policies.setups); recorded in the checkpoint", default="letter")
     reward: str = _doc("letter: eq. 10-11 of the letter; fleet_ee_difference: the difference reward of the fleet's "
                        "EE, D_j = G(z) - G(z without j) (policies.rewards)", default="letter")
     reward_scale_bpj: float = _doc("fleet_ee_difference is divided by this (bit/J) so that rewards are about 1 "
@@ -88,6 +92,10 @@ class TrainConfig:
     )
     epsilon_start: float = _doc("initial exploration rate (paper)", default=1.0)
     epsilon_end: float = _doc("final exploration rate (paper)", default=0.01)
+    epsilon_schedule: str = _doc(
+        "linear: epsilon falls linearly per step over epsilon_decay_fraction of the planned steps (paper); "
+        "per_episode: it falls once per episode by epsilon_start / (episodes + 1), down to epsilon_end (authors' "
+        "code)", default="linear")
     epsilon_decay_fraction: float = _doc(
         "share of the training steps planned at the first start over which epsilon falls linearly, then stays at "
         "epsilon_end; kept when a resume adds episodes (the paper says linearly, not over how long; ours)",
@@ -123,6 +131,8 @@ class TrainConfig:
             "episodes": (self.episodes >= 1, "an integer >= 1"),
             "seed": (self.seed >= 0, "an integer >= 0"),
             "reward": (self.reward in REWARDS, " or ".join(REWARDS)),
+            "setup": (self.setup in SETUP_NAMES, " or ".join(SETUP_NAMES)),
+            "epsilon_schedule": (self.epsilon_schedule in EPSILON_SCHEDULES, " or ".join(EPSILON_SCHEDULES)),
             "reward_scale_bpj": (self.reward_scale_bpj > 0, "a number > 0"),
             "n_worlds": (self.n_worlds >= 1, "an integer >= 1"),
             "neighbour_slots": (self.neighbour_slots >= 0, "an integer >= 0"),
@@ -135,14 +145,21 @@ class TrainConfig:
         if bad:
             raise ValueError(f"invalid training configuration: {'; '.join(bad)}")
 
-    def epsilon_decay_steps(self, planned_steps: int) -> int:
-        """Steps over which epsilon falls in a run that plans ``planned_steps`` environment steps at its start."""
+    def epsilon_decay_steps(self, planned_steps: int, episode_steps: int = 1) -> int:
+        """Steps over which epsilon falls in a run that plans ``planned_steps`` environment steps at its start
+        (per episode: the planned episodes plus one, in steps, the authors' ``1 / (episodes + 1)``)."""
+        if self.epsilon_schedule == "per_episode":
+            return planned_steps + episode_steps
         return round(self.epsilon_decay_fraction * planned_steps)
 
-    def epsilon(self, step: int, decay_steps: int) -> float:
-        """Exploration rate at environment step ``step`` (0-based): linear from start to end over ``decay_steps``."""
+    def epsilon(self, step: int, decay_steps: int, episode_steps: int = 1) -> float:
+        """Exploration rate at environment step ``step`` (0-based): linear from start to end over ``decay_steps``,
+        or (per episode) lowered at the start of each episode of ``episode_steps`` steps."""
         if decay_steps <= 0:
             return self.epsilon_end
+        if self.epsilon_schedule == "per_episode":
+            done = (step // episode_steps) * episode_steps  # steps of the episodes already finished
+            return max(self.epsilon_end, self.epsilon_start * (1.0 - done / decay_steps))
         frac = min(1.0, step / decay_steps)
         return self.epsilon_start + frac * (self.epsilon_end - self.epsilon_start)
 

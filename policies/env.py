@@ -22,7 +22,7 @@ from pettingzoo import ParallelEnv
 
 from sim_bridge.world import EpisodeMetrics, Scenario, StepMetrics, World, load_scenario
 
-from .mdp import N_ACTIONS, AgentSpec, action_targets, fleet_observation, neighbourhood_connectivity, reward
+from .mdp import N_ACTIONS, AgentSpec, action_targets, fleet_observation, neighbourhood_totals, reward
 from .rewards import fleet_ee_difference
 
 __all__ = ["BatchedFleetEnv", "FleetParallelEnv", "parallel_env", "make_scenario"]
@@ -71,13 +71,10 @@ class BatchedFleetEnv:
         w = self.world
         self._served_prev = w.link.served_count.copy()
         self._energy_prev = w.uav_energy_j.copy()
-        self._neighbourhood_prev = self._neighbourhood(w.link.served_count)
+        served = w.link.served_count
+        self._neighbourhood_prev = neighbourhood_totals(self.spec, w.uav_pos_m, served, served, served, w.alive)[0]
         self.episode = EpisodeMetrics(self.n_worlds, w.n_users)
-        self._obs = fleet_observation(self.spec, w.uav_pos_m, w.link.served_count, w.uav_energy_j, w.alive)
-
-    def _neighbourhood(self, served_count: np.ndarray) -> np.ndarray:
-        w = self.world
-        return neighbourhood_connectivity(w.uav_pos_m, served_count, self.spec.broadcast_range_m, w.alive)
+        self._obs = fleet_observation(self.spec, w.uav_pos_m, served, w.uav_energy_j, w.alive)
 
     @property
     def steps(self) -> int:
@@ -109,9 +106,11 @@ class BatchedFleetEnv:
         was_alive = w.alive
         metrics: StepMetrics = w.step(target_pos_m)
         served, energy = w.link.served_count, w.uav_energy_j
-        neighbourhood = self._neighbourhood(served)
+        neighbourhood, before = neighbourhood_totals(self.spec, w.uav_pos_m, served, self._served_prev,
+                                                     self._neighbourhood_prev, w.alive)
         if self.reward_kind == "letter":
-            rew = reward(served, self._served_prev, neighbourhood, self._neighbourhood_prev, energy, self._energy_prev)
+            rew = reward(served, self._served_prev, neighbourhood, before, energy, self._energy_prev,
+                         self.spec.coop_tie)
         else:
             active = w.alive if w.transmitting.all() else w.alive & w.transmitting
             rew = fleet_ee_difference(w.radio, w.uav_pos_m, w.user_xy_m, active, energy, w.dt_s)

@@ -37,10 +37,17 @@ from .env import BatchedFleetEnv
 from .mdp import AgentSpec
 from .seeding import derive_seed
 
-__all__ = ["SHIPPED_RECIPES", "evaluate", "main", "policy_spec"]
+__all__ = ["SHIPPED_RECIPES", "evaluate", "main", "policy_spec", "shipped_prefix"]
 
 # --policy names of the shipped checkpoints and their file prefix in policies/checkpoints/.
 SHIPPED_RECIPES = {"mad-ddqn": "mad_ddqn", "mad-ddqn-letter": "mad_ddqn_letter"}
+
+
+def shipped_prefix(name: str, setup: str = "letter") -> str:
+    """File prefix of shipped policy ``name`` in set-up ``setup``: the letter's recipe was trained in both set-ups
+    (``mad_ddqn_letter_authors_nN`` in the authors'); the project's recipe in the letter's only."""
+    prefix = SHIPPED_RECIPES[name]
+    return f"{prefix}_authors" if setup == "authors" and name == "mad-ddqn-letter" else prefix
 
 log = logging.getLogger(__name__)
 
@@ -142,7 +149,8 @@ def _policy_from_args(args: argparse.Namespace, scenario: Scenario) -> Any:
         options = {"altitude_m": args.grid_altitude} if args.policy == "grid" else {}
         return make_baseline(args.policy, seed=derive_seed(args.seed, "baseline"),
                              spec=AgentSpec.from_scenario(scenario), **options)
-    path = args.checkpoint or shipped_policy_path(scenario.uav.count, SHIPPED_RECIPES.get(args.policy, "mad_ddqn"))
+    path = args.checkpoint or shipped_policy_path(
+        scenario.uav.count, shipped_prefix(args.policy, args.setup) if args.policy in SHIPPED_RECIPES else "mad_ddqn")
     policy = load_policy(path, n_agents=scenario.uav.count)
     try:
         policy_spec(policy, scenario)
@@ -181,6 +189,7 @@ def main(argv: list[str] | None = None) -> int:
     started = time.perf_counter()
     result = evaluate(policy, scenario, episodes=args.episodes, steps=args.steps, seed=args.seed)
     result["policy"] = str(args.checkpoint) if args.checkpoint else args.policy
+    result["setup"] = args.setup
     result["wall_s"] = round(time.perf_counter() - started, 3)
     print(_format(result))
     if args.json:

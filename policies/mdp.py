@@ -14,10 +14,13 @@ arrays with any leading dimensions ``[..., N]`` (N UAVs).
 - Actions: ``+x, -x, +y, -y, +z, -z, hover``; horizontal moves of ``horizontal_step_m``, vertical of
   ``vertical_step_m``; a move that would leave the bounds stops at the bound.
 - Reward (eq. 10-11): ``coop + omega + sign(C_j - C_j_prev)`` with ``omega = (e_prev - e_now) / (e_now + e_prev)``
-  and ``coop = +1`` if the neighbourhood's total connectivity rose since the last step, else ``-1``. The
-  neighbourhood of j is j and every active UAV within ``broadcast_range_m`` (3-D distance) now; its total is
-  compared with the total j computed one step earlier (what j heard then), which is what a UAV that only keeps its
-  own history can do.
+  and ``coop = +1`` if the neighbourhood's total connectivity rose since the last step, ``-1`` if it fell and
+  ``coop_tie`` if it did not change (-1 in the letter's reading, 0 in the authors' code). The neighbourhood of j is
+  either (``neighbourhood_nearest`` 0) j and every active UAV within ``broadcast_range_m`` (3-D distance) now, its
+  total compared with the total j computed one step earlier (what j heard then, which is what a UAV that only
+  keeps its own history can do); or (``neighbourhood_nearest`` k > 0, the authors' code) the k nearest other
+  active UAVs now, their total compared with the same UAVs' connectivity one step earlier.
+  Spec version 3 added ``coop_tie`` and ``neighbourhood_nearest``; versions 1 and 2 read as -1 and 0.
 """
 
 from __future__ import annotations
@@ -43,14 +46,19 @@ __all__ = [
     "encode_neighbour_observation",
     "encode_observation",
     "fleet_observation",
+    "nearest_neighbours",
     "neighbourhood_connectivity",
+    "neighbourhood_totals",
     "reward",
 ]
 
 # Bumped whenever the observation encoding, the action table or the reward changes meaning; checkpoints record it.
 # Version 2: neighbour slots in the observation (neighbour_slots = 0 observes exactly as version 1).
-SPEC_VERSION = 2
-SPEC_VERSIONS = (1, 2)  # every version this code reads
+# Version 3: the reward's tie value and neighbourhood are fields (their defaults reward exactly as version 2).
+SPEC_VERSION = 3
+SPEC_VERSIONS = (1, 2, 3)  # every version this code reads
+# Fields a version before 3 lacks, and the value that reads it as it was meant.
+_LATER_FIELDS = {"neighbour_slots": 0, "coop_tie": -1.0, "neighbourhood_nearest": 0}
 OBS_DIM = 5  # the agent's own features; spec.obs_dim adds the neighbour slots
 NEIGHBOUR_FEATURES = 5  # per slot: dx, dy, dh, users served, present
 ACTION_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z", "hover")
@@ -77,12 +85,22 @@ class AgentSpec:
     vertical_step_m: float
     broadcast_range_m: float
     neighbour_slots: int = 0
+    coop_tie: float = -1.0
+    neighbourhood_nearest: int = 0
     version: int = SPEC_VERSION
 
     def __post_init__(self) -> None:
         if self.neighbour_slots < 0 or (self.version == 1 and self.neighbour_slots):
             raise ValueError(f"neighbour_slots must be a non-negative integer (0 in spec version 1), got "
                              f"{self.neighbour_slots} in version {self.version}")
+        if not -1.0 <= self.coop_tie <= 1.0:
+            raise ValueError(f"coop_tie must lie in [-1, 1] (letter -1, authors' code 0), got {self.coop_tie}")
+        if self.neighbourhood_nearest < 0:
+            raise ValueError(f"neighbourhood_nearest must be 0 (every UAV in broadcast range) or a count of "
+                             f"nearest UAVs, got {self.neighbourhood_nearest}")
+        if self.version < 3 and (self.coop_tie, self.neighbourhood_nearest) != (-1.0, 0):
+            raise ValueError(f"spec version {self.version} knows only the letter's reward (coop_tie -1, "
+                             f"neighbourhood_nearest 0); version 3 carries other values")
 
     @property
     def obs_dim(self) -> int:
@@ -99,7 +117,7 @@ class AgentSpec:
             n_users=scenario.users.static_count + scenario.users.mobile_count,
             energy_scale_j=a.energy_scale_j, horizontal_step_m=a.horizontal_step_m,
             vertical_step_m=a.vertical_step_m, broadcast_range_m=a.broadcast_range_m,
-            neighbour_slots=neighbour_slots,
+            neighbour_slots=neighbour_slots, coop_tie=a.coop_tie, neighbourhood_nearest=a.neighbourhood_nearest,
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -108,9 +126,9 @@ class AgentSpec:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> AgentSpec:
         """Rebuild from :meth:`to_dict` of any version in :data:`SPEC_VERSIONS`; refuses another version or
-        missing/unknown fields, naming them (version 1 has no ``neighbour_slots``: it reads as 0)."""
+        missing/unknown fields, naming them (fields a version lacks read as that version meant them)."""
         fields = {f.name for f in dataclasses.fields(cls)}
-        missing, unknown = fields - set(data) - {"version", "neighbour_slots"}, set(data) - fields
+        missing, unknown = fields - set(data) - {"version", *_LATER_FIELDS}, set(data) - fields
         if missing or unknown:
             raise ValueError(f"agent spec: missing {sorted(missing)}, unknown {sorted(unknown)}")
         version = data.get("version", SPEC_VERSION)
@@ -245,6 +263,34 @@ def neighbourhood_connectivity(
     return np.einsum("...ij,...j->...i", in_range.astype(float), counts)
 
 
+def nearest_neighbours(pos_m: np.ndarray, k: int, active: np.ndarray | None = None) -> np.ndarray:
+    """``[..., N, N]`` float mask: for each UAV its ``k`` nearest other active UAVs (3-D distance, any range;
+    all of them when fewer are active). Ties go to the lower index, as numpy's stable sort orders them."""
+    diff = pos_m[..., :, None, :] - pos_m[..., None, :, :]
+    dist2 = np.einsum("...ijk,...ijk->...ij", diff, diff)
+    n = dist2.shape[-1]
+    dist2[..., np.arange(n), np.arange(n)] = np.inf  # never one's own neighbour
+    if active is not None:
+        dist2 = np.where(np.asarray(active, dtype=bool)[..., None, :], dist2, np.inf)
+    order = np.argsort(dist2, axis=-1, kind="stable")[..., : min(k, n - 1)]
+    mask = np.zeros(dist2.shape)
+    np.put_along_axis(mask, order, 1.0, axis=-1)
+    return mask * np.isfinite(dist2)
+
+
+def neighbourhood_totals(
+    spec: AgentSpec, pos_m: np.ndarray, served_now: np.ndarray, served_prev: np.ndarray,
+    total_prev: np.ndarray, active: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The two totals eq. 11 compares, ``(now, before)`` per UAV, for the spec's neighbourhood (module docstring):
+    j's range neighbourhood now and the total j computed a step earlier (``total_prev``), or the k nearest others'
+    connectivity now and the same UAVs' a step earlier."""
+    if spec.neighbourhood_nearest == 0:
+        return neighbourhood_connectivity(pos_m, served_now, spec.broadcast_range_m, active), total_prev
+    mask = nearest_neighbours(pos_m, spec.neighbourhood_nearest, active)
+    return (np.einsum("...ij,...j->...i", mask, served_now), np.einsum("...ij,...j->...i", mask, served_prev))
+
+
 def reward(
     served_now: np.ndarray,
     served_prev: np.ndarray,
@@ -252,9 +298,12 @@ def reward(
     neighbourhood_prev: np.ndarray,
     energy_now_j: np.ndarray,
     energy_prev_j: np.ndarray,
+    coop_tie: float = -1.0,
 ) -> np.ndarray:
-    """Eq. 10-11: ``coop + omega + {+1 rose, 0 same, -1 fell}`` for each UAV."""
-    coop = np.where(neighbourhood_now > neighbourhood_prev, 1.0, -1.0)
+    """Eq. 10-11: ``coop + omega + {+1 rose, 0 same, -1 fell}`` for each UAV; ``coop`` is +1 if the neighbourhood
+    rose, -1 if it fell and ``coop_tie`` if it stayed (the letter's reading: -1; the authors' code: 0)."""
+    coop = np.where(neighbourhood_now > neighbourhood_prev, 1.0,
+                    np.where(neighbourhood_now < neighbourhood_prev, -1.0, coop_tie))
     total = energy_now_j + energy_prev_j
     omega = np.divide(energy_prev_j - energy_now_j, total, out=np.zeros(np.shape(total)), where=total > 0)
     return coop + omega + np.sign(served_now - served_prev)

@@ -24,6 +24,7 @@ from __future__ import annotations
 from typing import Any
 
 from .config import TrainConfig
+from .setups import setup_training
 
 __all__ = ["RECIPES", "recipe_config"]
 
@@ -52,8 +53,10 @@ RECIPES: dict[str, dict[str, Any]] = {
 RECIPES["neighbours"] = {**RECIPES["difference"], "reward": "letter"}
 
 
-def recipe_config(name: str, **overrides: Any) -> TrainConfig:
-    """The :class:`TrainConfig` of recipe ``name``, then ``overrides``."""
+def recipe_config(name: str, setup: str = "letter", **overrides: Any) -> TrainConfig:
+    """The :class:`TrainConfig` of recipe ``name`` in set-up ``setup`` (:mod:`policies.setups`), then
+    ``overrides``."""
     if name not in RECIPES:
         raise ValueError(f"unknown recipe {name!r}; choose from {', '.join(RECIPES)}")
-    return TrainConfig.from_dict({**TrainConfig().to_dict(), **RECIPES[name], "recipe": name, **overrides})
+    return TrainConfig.from_dict({**TrainConfig().to_dict(), **RECIPES[name], "recipe": name,
+                                  **setup_training(setup), **overrides})

@@ -40,11 +40,12 @@ from typing import Any
 import numpy as np
 
 from sim_bridge.world import Scenario, ScenarioError, load_scenario, parse_override
+from sim_bridge.world.scenario import SETUPS
 
 from .baselines import BASELINES, WORLD_BASELINES, make_baseline
 from .checkpoint import CheckpointError, load_policy, shipped_policy_path
 from .env import BatchedFleetEnv
-from .evaluate import SHIPPED_RECIPES, policy_spec
+from .evaluate import SHIPPED_RECIPES, policy_spec, shipped_prefix
 from .maddpg.policy import KIND as MADDPG_KIND
 from .maddpg.policy import load_maddpg, policy_kind, step_moves
 from .mdp import AgentSpec
@@ -74,8 +75,10 @@ def maddpg_path(n_uavs: int) -> Path:
     return Path(str(resources.files("policies").joinpath("checkpoints"))) / f"maddpg_n{n_uavs}.safetensors"
 
 
-def make_policy(name: str, n_uavs: int, scenario: Scenario, seed: int, grid_altitude_m: float = 350.0) -> Any:
-    """The policy ``name`` for ``n_uavs``, seeded with ``seed``; raises :class:`Unavailable` when there is none."""
+def make_policy(name: str, n_uavs: int, scenario: Scenario, seed: int, grid_altitude_m: float = 350.0,
+                setup: str = "letter") -> Any:
+    """The policy ``name`` for ``n_uavs`` (shipped ones: of set-up ``setup``), seeded with ``seed``; raises
+    :class:`Unavailable` when there is none."""
     try:
         if name in BASELINES:
             options = {"altitude_m": grid_altitude_m} if name == "grid" else {}
@@ -83,7 +86,7 @@ def make_policy(name: str, n_uavs: int, scenario: Scenario, seed: int, grid_alti
         if name in WORLD_BASELINES:
             return WORLD_BASELINES[name](seed)
         if name in SHIPPED_RECIPES:
-            return load_policy(shipped_policy_path(n_uavs, SHIPPED_RECIPES[name]), n_agents=n_uavs)
+            return load_policy(shipped_policy_path(n_uavs, shipped_prefix(name, setup)), n_agents=n_uavs)
         if name == "maddpg":
             path = maddpg_path(n_uavs)
             if not path.is_file():
@@ -100,11 +103,11 @@ def make_policy(name: str, n_uavs: int, scenario: Scenario, seed: int, grid_alti
     raise ValueError(f"unknown policy {name!r}; choose from {', '.join(known)} or a policy file path")
 
 
-def policy_source(name: str, n_uavs: int) -> dict[str, Any] | None:
+def policy_source(name: str, n_uavs: int, setup: str = "letter") -> dict[str, Any] | None:
     """The policy file behind ``name`` at ``n_uavs`` and its SHA-256 (None for a baseline)."""
     if name in BASELINES or name in WORLD_BASELINES:
         return None
-    path = (shipped_policy_path(n_uavs, SHIPPED_RECIPES[name]) if name in SHIPPED_RECIPES
+    path = (shipped_policy_path(n_uavs, shipped_prefix(name, setup)) if name in SHIPPED_RECIPES
             else maddpg_path(n_uavs) if name == "maddpg" else Path(name))
     return {"path": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
 
@@ -118,7 +121,7 @@ def policy_step(env: BatchedFleetEnv, policy: Any, obs: np.ndarray) -> np.ndarra
 
 
 def run_cell(name: str, scenario: Scenario, episodes: int, steps: int, seed: int, batch: int,
-             grid_altitude_m: float = 350.0, progress: Any = None) -> dict[str, Any]:
+             grid_altitude_m: float = 350.0, progress: Any = None, setup: str = "letter") -> dict[str, Any]:
     """Per-episode metrics of policy ``name`` on the grid's worlds (see the module docstring)."""
     n = scenario.uav.count
     scenario = scenario.with_overrides({"episode.max_steps": steps})
@@ -126,7 +129,7 @@ def run_cell(name: str, scenario: Scenario, episodes: int, steps: int, seed: int
     started = time.perf_counter()
     for c, lo in enumerate(range(0, episodes, batch)):
         size = min(batch, episodes - lo)
-        policy = make_policy(name, n, scenario, derive_seed(seed, "baseline", c), grid_altitude_m)
+        policy = make_policy(name, n, scenario, derive_seed(seed, "baseline", c), grid_altitude_m, setup)
         world_seed = derive_seed(seed, "world", c)
         env = BatchedFleetEnv(scenario, n_worlds=size, seed=world_seed)
         env.spec = policy_spec(policy, scenario)  # a checkpoint observes and moves with its own spec
@@ -138,7 +141,7 @@ def run_cell(name: str, scenario: Scenario, episodes: int, steps: int, seed: int
         for m in METRICS:
             per_episode[m].extend(np.asarray(getattr(env.episode, m), dtype=float).tolist())
     return {"policy": name, "uavs": n, "episodes": episodes, "steps": steps, "seed": seed, "batch": batch,
-            "source": policy_source(name, n), "wall_s": round(time.perf_counter() - started, 2),
+            "source": policy_source(name, n, setup), "wall_s": round(time.perf_counter() - started, 2),
             "per_episode": per_episode}
 
 
@@ -221,6 +224,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, help="folder of cells/, results.csv and results.json (none: print only)")
     p.add_argument("--quick", action="store_true", help=f"a small grid: {QUICK['episodes']} episodes of "
                                                         f"{QUICK['steps']} steps unless given")
+    p.add_argument("--setup", default="letter", choices=list(SETUPS),
+                   help="set-up of SPEC.md: letter [default] or authors (their fixed map, static users, fixed starts; "
+                        "mad-ddqn-letter is then the letter recipe trained in that set-up)")
     p.add_argument("--scenario", type=Path)
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE")
     p.add_argument("--grid-altitude", type=float, default=350.0, help="altitude of the grid baseline's cells, m")
@@ -257,16 +263,16 @@ def main(argv: list[str] | None = None) -> int:
         if episodes < 1 or args.batch < 1 or (args.steps is not None and args.steps < 1) or args.seed < 0:
             raise ValueError("--episodes, --steps and --batch must be at least 1 and --seed non-negative")
         overrides: dict[str, Any] = dict(parse_override(t) for t in args.overrides)
-        base = load_scenario(args.scenario, overrides)
+        base = load_scenario(args.scenario, overrides, setup=args.setup)
         sizes = _int_list(args.uavs, "--uavs") if args.uavs else [base.uav.count]
         steps = args.steps or (QUICK["steps"] if args.quick else base.episode.max_steps)
         for name in policies:  # an unknown name is refused before anything runs
             if name not in {*BASELINES, *WORLD_BASELINES, *SHIPPED_RECIPES, "maddpg"} and not Path(name).exists():
-                make_policy(name, sizes[0], base, 0)
+                make_policy(name, sizes[0], base, 0, setup=args.setup)
     except (ValueError, ScenarioError) as exc:
         print(f"sweep: {exc}", file=sys.stderr)
         return 2
-    key = {"episodes": episodes, "steps": steps, "seed": args.seed, "batch": args.batch,
+    key = {"episodes": episodes, "steps": steps, "seed": args.seed, "batch": args.batch, "setup": args.setup,
            "scenario": str(args.scenario) if args.scenario else None, "overrides": args.overrides}
     plan, cells, skipped = [], [], []
     for n in sizes:
@@ -277,7 +283,7 @@ def main(argv: list[str] | None = None) -> int:
                 cell = json.loads(path.read_text())
                 same_key = all(cell.get("key", {}).get(k) == v for k, v in key.items())
                 try:
-                    same_policy = cell.get("source") == policy_source(name, n)
+                    same_policy = cell.get("source") == policy_source(name, n, args.setup)
                 except (CheckpointError, OSError):
                     same_policy = False
                 if same_key and same_policy:
@@ -285,7 +291,7 @@ def main(argv: list[str] | None = None) -> int:
                     continue
                 log.info("note: %s was made with other settings or another policy file; running it again", path)
             try:
-                make_policy(name, n, scenario, 0, args.grid_altitude)
+                make_policy(name, n, scenario, 0, args.grid_altitude, args.setup)
             except Unavailable as exc:
                 log.info("note: skipping %s at %d UAVs: %s", name, n, exc)
                 skipped.append({"policy": name, "uavs": n, "reason": str(exc)})
@@ -297,7 +303,8 @@ def main(argv: list[str] | None = None) -> int:
     started = time.perf_counter()
     with _progress(total, disable=args.no_progress or not plan) as advance:
         for name, _n, scenario, path in plan:
-            cell = run_cell(name, scenario, episodes, steps, args.seed, args.batch, args.grid_altitude, advance)
+            cell = run_cell(name, scenario, episodes, steps, args.seed, args.batch, args.grid_altitude, advance,
+                            args.setup)
             cell["key"] = key
             cells.append(cell)
             if path is not None:

@@ -86,7 +86,8 @@ class Trainer:
         self.episode = 0  # next episode to run
         self.env_steps = 0
         # Fixed from the budget planned at the first start; a resumed state brings its own (see policies.config).
-        self.epsilon_decay_steps = config.epsilon_decay_steps(config.episodes * self.env.max_steps)
+        self.epsilon_decay_steps = config.epsilon_decay_steps(config.episodes * self.env.max_steps,
+                                                              self.env.max_steps)
         self.rows: list[dict[str, float]] = []
         self.wall_s = 0.0
         self.stop_requested = False
@@ -202,7 +203,7 @@ class Trainer:
         metadata = {
             "recipe": c.recipe,
             "reward": c.reward,
-            "setup": "letter",  # the letter's world: users and start positions drawn afresh each episode
+            "setup": c.setup,  # SPEC.md's set-up: its world is in "scenario", its training values in "train_config"
             "agent_spec": self.env.spec.to_dict(),
             "scenario": self.scenario.to_dict(),
             "train_config": c.to_dict(),
@@ -240,7 +241,7 @@ class Trainer:
                 flying = np.ones((env.n_worlds, env.n_agents), dtype=bool)
                 rewards, losses = [], []
                 while True:
-                    epsilon = c.epsilon(self.env_steps, self.epsilon_decay_steps)
+                    epsilon = c.epsilon(self.env_steps, self.epsilon_decay_steps, env.max_steps)
                     actions = learner.act_batch(obs, epsilon, self.exploration_rng)
                     next_obs, reward, terminated, truncated, _ = env.step(actions)
                     for b in range(env.n_worlds):
@@ -371,7 +372,7 @@ def main(argv: list[str] | None = None) -> int:
                             ("target_update_every", args.target_update_every)):
             if value is not None:
                 fields[name] = value
-        config = recipe_config(args.recipe, **fields)
+        config = recipe_config(args.recipe, setup=args.setup, **fields)
     except (ScenarioError, ValueError, TypeError) as exc:
         print(f"uav-train: {exc}", file=sys.stderr)
         return 2

@@ -150,16 +150,17 @@ def test_a_short_training_run_through_uav_train_writes_a_policy_that_loads_and_a
     assert refused.returncode == 2 and "another scenario or configuration" in refused.stderr
 
 
-def test_both_spec_versions_load_and_a_network_that_does_not_fit_its_neighbour_slots_is_refused(tmp_path, scenario):
+def test_every_spec_version_loads_and_a_network_that_does_not_fit_its_neighbour_slots_is_refused(tmp_path, scenario):
     v2 = AgentSpec.from_scenario(scenario, neighbour_slots=3)
     wide = StackedDDQN(2, v2.obs_dim, 7, TrainConfig(seed=1))
     path = save_policy(tmp_path / "v2.safetensors", wide.online.numpy_layers(), {"agent_spec": v2.to_dict()})
     policy = load_policy(path)
-    assert (policy.metadata["spec_version"], policy.spec.obs_dim) == (2, 20)
+    assert (policy.metadata["spec_version"], policy.spec.obs_dim) == (3, 20)
     assert policy.act(np.zeros((3, 2, 20), dtype=np.float32)).shape == (3, 2)
     with pytest.raises(ValueError, match=r"observations must end in \(2, 20\)"):
         policy.act(np.zeros((2, 5), dtype=np.float32))
-    v1 = {k: v for k, v in AgentSpec.from_scenario(scenario).to_dict().items() if k != "neighbour_slots"}
+    v1 = {k: v for k, v in AgentSpec.from_scenario(scenario).to_dict().items()
+          if k not in ("neighbour_slots", "coop_tie", "neighbourhood_nearest")}
     narrow = StackedDDQN(2, 5, 7, TrainConfig(seed=1)).online.numpy_layers()
     old = load_policy(save_policy(tmp_path / "v1.safetensors", narrow, {"agent_spec": {**v1, "version": 1}}))
     assert (old.metadata["spec_version"], old.spec.neighbour_slots) == (1, 0)

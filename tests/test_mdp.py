@@ -1,5 +1,7 @@
 """Observation, actions and the reward of eq. 10-11, every branch."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -12,7 +14,9 @@ from policies.mdp import (
     encode_neighbour_observation,
     encode_observation,
     fleet_observation,
+    nearest_neighbours,
     neighbourhood_connectivity,
+    neighbourhood_totals,
     reward,
 )
 
@@ -100,7 +104,7 @@ def test_spec_round_trips_and_refuses_another_version(spec):
 
 def test_neighbour_slots_hold_the_nearest_heard_neighbours_offsets_and_users_then_zeros(scenario):
     spec = AgentSpec.from_scenario(scenario, neighbour_slots=3)
-    assert spec.obs_dim == 20 and spec.version == SPEC_VERSION == 2
+    assert spec.obs_dim == 20 and spec.version == SPEC_VERSION == 3
     own = np.array([500.0, 500.0, 300.0])
     neighbours = np.array([[500.0, 900.0, 300.0],   # 400 m: heard, second nearest
                            [600.0, 500.0, 240.0],   # 117 m: heard, nearest
@@ -134,10 +138,44 @@ def test_the_fleet_observation_gives_each_uav_the_others_and_never_itself(scenar
     assert dead[0, 0, 5:].tolist() == [0.0] * 10  # an inactive UAV broadcasts nothing
 
 
-def test_a_version_1_spec_reads_as_no_neighbour_slots_and_cannot_have_any(spec):
-    v1 = {k: v for k, v in spec.to_dict().items() if k != "neighbour_slots"} | {"version": 1}
+def test_older_specs_read_as_they_were_meant_and_cannot_carry_what_they_did_not_know(spec):
+    later = ("neighbour_slots", "coop_tie", "neighbourhood_nearest")
+    v1 = {k: v for k, v in spec.to_dict().items() if k not in later} | {"version": 1}
     old = AgentSpec.from_dict(v1)
     assert (old.version, old.neighbour_slots, old.obs_dim) == (1, 0, 5)
+    assert (old.coop_tie, old.neighbourhood_nearest) == (-1.0, 0)  # the letter's reward
     with pytest.raises(ValueError, match="neighbour_slots must be a non-negative integer"):
         AgentSpec.from_dict({**v1, "neighbour_slots": 2})
-    assert SPEC_VERSIONS == (1, 2)
+    v2 = AgentSpec.from_dict({**v1, "version": 2, "neighbour_slots": 3})
+    assert (v2.neighbour_slots, v2.coop_tie, v2.neighbourhood_nearest) == (3, -1.0, 0)
+    with pytest.raises(ValueError, match="version 2 knows only the letter's reward"):
+        AgentSpec.from_dict({**v1, "version": 2, "coop_tie": 0.0})
+    assert SPEC_VERSIONS == (1, 2, 3)
+    with pytest.raises(ValueError, match="version 4 is not supported"):
+        AgentSpec.from_dict({**spec.to_dict(), "version": 4})
+
+
+def test_the_tie_value_is_the_cooperative_term_when_the_neighbourhood_did_not_change():
+    one = np.ones(3)
+    nb_now, nb_prev = np.array([5.0, 5.0, 4.0]), np.array([4.0, 5.0, 5.0])  # rose, same, fell
+    letter = reward(one, one, nb_now, nb_prev, one, one)
+    authors = reward(one, one, nb_now, nb_prev, one, one, coop_tie=0.0)
+    assert letter.tolist() == [1.0, -1.0, -1.0]
+    assert authors.tolist() == [1.0, 0.0, -1.0]
+
+
+def test_the_nearest_neighbourhood_is_the_k_nearest_others_at_any_range_against_their_own_past(spec):
+    nearest = dataclasses.replace(spec, neighbourhood_nearest=2)
+    # UAV 0 at the origin; 1 at 100 m, 2 at 300 m, 3 at 2 km (out of broadcast range, but among the 2 nearest of 3).
+    pos = np.array([[0.0, 0, 300], [100, 0, 300], [300, 0, 300], [2000, 0, 300]])
+    mask = nearest_neighbours(pos, 2)
+    assert mask[0].tolist() == [0, 1, 1, 0]  # never itself
+    assert mask[3].tolist() == [0, 1, 1, 0]  # 1 at 1900 m and 2 at 1700 m: both, whatever the range
+    assert nearest_neighbours(pos, 2, active=np.array([True, False, True, True]))[0].tolist() == [0, 0, 1, 1]
+    assert nearest_neighbours(pos[:2], 3)[0].tolist() == [0, 1]  # fewer others than k: all of them
+    served_now, served_prev = np.array([10.0, 20, 30, 40]), np.array([99.0, 25, 30, 0])
+    now, before = neighbourhood_totals(nearest, pos, served_now, served_prev, np.zeros(4))
+    assert now[0] == 50 and before[0] == 55  # UAVs 1 and 2 now vs the same two a step earlier; own 10 vs 99 ignored
+    # The letter's neighbourhood: itself and everyone within 500 m now, against j's own total of a step earlier.
+    now, before = neighbourhood_totals(spec, pos, served_now, served_prev, np.full(4, 7.0))
+    assert now.tolist() == [60, 60, 60, 40] and before.tolist() == [7.0] * 4

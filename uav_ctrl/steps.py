@@ -86,6 +86,7 @@ class StepLoop:
         self.latencies_ms: list[float] = []
         self.clock_rate = 1.0  # vehicle seconds per wall second, measured
         self._prev: tuple[int, float, float] | None = None  # (served, neighbourhood, energy) of the last step
+        self._served_of: dict[int, int] = {}  # users served each neighbour reported at the last step (by sysid)
         self._pending: _Step | None = None  # the decision whose bus message, reward and log are still to come
         self._waiting: tuple | None = None  # spec 2: (t_s, rx_ns, sysids still to tell, deadline timer)
         self._clock: tuple[float, float] | None = None  # (wall, vehicle) of the last step, for the clock rate
@@ -252,16 +253,27 @@ class StepLoop:
         pos, served = step.pos_m, step.served
         if not step.published:
             self._publish(step.t_s, pos, served)
-        heard = self.bus.table.neighbours(pos, p.spec.broadcast_range_m)
-        positions = np.array([pos] + [n.pos_m for n in heard], dtype=float)
-        counts = np.array([served] + [n.served for n in heard], dtype=float)
-        neighbourhood = float(neighbourhood_connectivity(positions, counts, p.spec.broadcast_range_m)[0])
+        spec = p.spec
+        k = spec.neighbourhood_nearest
+        # The reward of policies.mdp as this UAV can compute it from what it heard (logged, never acted on).
+        heard = self.bus.table.neighbours(pos, math.inf if k else spec.broadcast_range_m)
+        if k:  # the k nearest others now, against what the same UAVs reported at this UAV's previous step
+            heard = sorted(heard, key=lambda n: (n.distance_m(pos), n.sysid))[:k]
+            neighbourhood = float(sum(n.served for n in heard))
+            before = float(sum(self._served_of.get(n.sysid, n.served) for n in heard))
+        else:
+            positions = np.array([pos] + [n.pos_m for n in heard], dtype=float)
+            counts = np.array([served] + [n.served for n in heard], dtype=float)
+            neighbourhood = float(neighbourhood_connectivity(positions, counts, spec.broadcast_range_m)[0])
+            before = self._prev[1] if self._prev is not None else neighbourhood
         r = None
         if step.contiguous and self._prev is not None:
-            s_prev, nb_prev, e_prev = self._prev
-            r = float(reward(np.float64(served), np.float64(s_prev), np.float64(neighbourhood), np.float64(nb_prev),
-                             np.float64(step.energy_j), np.float64(e_prev)))
+            s_prev, _, e_prev = self._prev
+            r = float(reward(np.float64(served), np.float64(s_prev), np.float64(neighbourhood), np.float64(before),
+                             np.float64(step.energy_j), np.float64(e_prev), spec.coop_tie))
         self._prev = (served, neighbourhood, step.energy_j)
+        if k:
+            self._served_of = {n.sysid: n.served for n in self.bus.table.all_fresh()}
         if self.write_log is not None:
             self.write_log({
                 "type": "decision", "t_s": round(step.t_s, 3), "step": self.counters["decisions"] - 1,

@@ -76,12 +76,19 @@ kinematics:
 episode:
   dt_s: 1.0                     # s, one agent decision per step; SPEC.md from authors' code (dt = 1)
   max_steps: 1500               # steps per episode (truncation); paper, table I
+  layout: fresh                 # fresh: users and starts drawn anew each episode, the letter (SPEC.md set-up letter);
+                                # fixed: one map and one set of starts from layout_seed in every episode and world,
+                                # as in the authors' code (set-up "authors")
+  layout_seed: 0                # seed of the fixed layout (used only with layout: fixed); ours
 
 agent:
   horizontal_step_m: 20.0       # m, length of a +-x or +-y move; authors' code
   vertical_step_m: 15.0         # m, length of a +-z move; authors' code
   broadcast_range_m: 500.0      # m, neighbours heard for the cooperative factor of eq. 11; SPEC.md
   energy_scale_j: 500.0         # J, divides the last step's energy in the observation (about [0, 1]); ours
+  coop_tie: -1.0                # eq. 11's cooperative term on a tie (no change): -1 SPEC.md (letter); authors' code 0
+  neighbourhood_nearest: 0      # eq. 11's neighbourhood: 0 the UAV + all within broadcast_range_m, SPEC.md (letter);
+                                # k > 0 the k nearest other UAVs at any range (authors' code: 3)
 
 vehicle:                        # the built-in MAVLink vehicles (uav-sim), behaving like ArduPilot Copter
   home_lat_deg: 53.3438         # deg, latitude of the local origin (area corner); SPEC.md

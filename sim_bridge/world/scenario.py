@@ -19,7 +19,12 @@ from typing import Any
 
 import yaml
 
-__all__ = ["Scenario", "ScenarioError", "load_scenario", "default_scenario_text", "parse_override"]
+__all__ = ["SETUPS", "Scenario", "ScenarioError", "load_scenario", "default_scenario_text", "parse_override",
+           "setup_scenario_text"]
+
+# The named set-ups of SPEC.md ("Two set-ups to reproduce"): the world part of each is a scenario overlay in
+# sim_bridge/scenarios/ (None: the defaults are that set-up). The training part lives in policies.setups.
+SETUPS: dict[str, str | None] = {"letter": None, "authors": "authors.yaml"}
 
 
 class ScenarioError(ValueError):
@@ -131,6 +136,8 @@ class Kinematics:
 class Episode:
     dt_s: float = _num(0, 3600, lo_open=True)
     max_steps: int = _num(1, 10_000_000)
+    layout: str = _choice("fresh", "fixed")
+    layout_seed: int = _num(0, 2**63 - 1)
 
 
 @dataclass(frozen=True)
@@ -139,6 +146,8 @@ class Agent:
     vertical_step_m: float = _num(0)
     broadcast_range_m: float = _num(0)
     energy_scale_j: float = _num(0, lo_open=True)
+    coop_tie: float = _num(-1, 1)
+    neighbourhood_nearest: int = _num(0, 1000)
 
 
 @dataclass(frozen=True)
@@ -212,11 +221,24 @@ def default_scenario_text() -> str:
     return resources.files("sim_bridge.scenarios").joinpath("default.yaml").read_text(encoding="utf-8")
 
 
+def setup_scenario_text(setup: str) -> str | None:
+    """The scenario overlay of set-up ``setup`` (comments included), None for one that changes nothing."""
+    if setup not in SETUPS:
+        raise ScenarioError(f"unknown set-up {setup!r}; allowed: {', '.join(SETUPS)}")
+    name = SETUPS[setup]
+    return None if name is None else resources.files("sim_bridge.scenarios").joinpath(name).read_text("utf-8")
+
+
 def load_scenario(
-    path: str | Path | Mapping[str, Any] | None = None, overrides: Mapping[str, Any] | None = None
+    path: str | Path | Mapping[str, Any] | None = None, overrides: Mapping[str, Any] | None = None,
+    setup: str = "letter",
 ) -> Scenario:
-    """Defaults, then the file (or mapping) at ``path``, then ``overrides`` (dotted keys or nested dicts)."""
+    """Defaults, then set-up ``setup``'s overlay, then the file (or mapping) at ``path``, then ``overrides``
+    (dotted keys or nested dicts)."""
     base = yaml.safe_load(default_scenario_text())
+    overlay = setup_scenario_text(setup)
+    if overlay is not None:
+        base = _merge(base, yaml.safe_load(overlay), f"set-up {setup}")
     if path is not None:
         if isinstance(path, Mapping):
             user, origin = dict(path), "scenario"

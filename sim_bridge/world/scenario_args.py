@@ -1,7 +1,7 @@
 """The scenario options every command shares (``uav-sim``, ``uav-train``, ``uav-eval``, the sweep): one definition.
 
-    add_scenario_arguments(parser)          # --scenario FILE, --set SECTION.KEY=VALUE (repeatable), --uavs N
-    scenario = scenario_from_args(args)     # the defaults, then the file, then --set, then --uavs
+    add_scenario_arguments(parser)          # --setup NAME, --scenario FILE, --set SECTION.KEY=VALUE, --uavs N
+    scenario = scenario_from_args(args)     # the defaults, the set-up, then the file, then --set, then --uavs
 
 ``extra`` overrides (``{"episode.max_steps": 500}``) come last: the shortcuts a command offers for common keys.
 Bad values raise :class:`~sim_bridge.world.scenario.ScenarioError` naming the key and what is allowed.
@@ -14,12 +14,16 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from .scenario import Scenario, ScenarioError, load_scenario, parse_override
+from .scenario import SETUPS, Scenario, ScenarioError, load_scenario, parse_override
 
 __all__ = ["add_scenario_arguments", "scenario_from_args"]
 
 
 def add_scenario_arguments(parser: argparse.ArgumentParser, uavs_help: str = "fleet size") -> None:
+    parser.add_argument("--setup", default="letter", choices=list(SETUPS),
+                        help="set-up of SPEC.md: letter (users and starts drawn anew each episode, mobile users) "
+                             "[default] or authors (the authors' code: one fixed map of static users, fixed starts, "
+                             "tie worth 0, the 3 nearest UAVs as neighbourhood; sim_bridge/scenarios/authors.yaml)")
     parser.add_argument("--scenario", type=Path, help="scenario YAML (defaults: sim_bridge/scenarios/default.yaml)")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
                         help="override one scenario value, e.g. --set radio.tx_power_dbm=23 (repeatable)")
@@ -33,4 +37,4 @@ def scenario_from_args(args: argparse.Namespace, extra: Mapping[str, Any] | None
             raise ScenarioError(f"--uavs must be at least 1, got {args.uavs}")
         overrides["uav.count"] = args.uavs
     overrides.update({k: v for k, v in (extra or {}).items() if v is not None})
-    return load_scenario(args.scenario, overrides)
+    return load_scenario(args.scenario, overrides, setup=getattr(args, "setup", "letter"))

@@ -80,8 +80,24 @@ class GaussMarkovUsers:
         self._speed_pull = (1 - self._alpha) * self.mean_speed_mps
         self._dir_pull = (1 - self._alpha) * self.mean_direction_rad
 
+    def tile(self, n_worlds: int) -> None:
+        """Copy the state of a one-world instance to ``n_worlds`` identical worlds (a fixed layout)."""
+        if self.xy_m.shape[1] != 1:
+            raise ValueError(f"tile needs a one-world state, this one has {self.xy_m.shape[1]} worlds")
+        self.xy_m = np.repeat(self.xy_m, n_worlds, axis=1)
+        for name in ("mean_speed_mps", "mean_direction_rad", "speed_mps", "direction_rad", "_speed_pull",
+                     "_dir_pull"):
+            setattr(self, name, np.repeat(getattr(self, name), n_worlds, axis=0))
+
+    @property
+    def still(self) -> bool:
+        """True when no user can move (every speed limit is 0): a step changes nothing and is skipped."""
+        return self._speed_lim[1] == 0
+
     def step(self, dt_s: float, rng: np.random.Generator) -> None:
         """Advance every mobile user by ``dt_s`` (in place)."""
+        if self.still:
+            return
         speed, direction = self.speed_mps, self.direction_rad
         dist = speed * np.float32(dt_s)
         self.xy_m[0] += dist * np.cos(direction)

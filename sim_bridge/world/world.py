@@ -52,9 +52,13 @@ class World:
         """New users and start positions; ``seed`` reseeds the world's generator (None keeps its stream)."""
         if seed is not None:
             self.rng = np.random.default_rng(seed)
-        s, rng, b, n = self.scenario, self.rng, self.n_worlds, self.n_uavs
+        s, b, n = self.scenario, self.n_worlds, self.n_uavs
+        # The layout (start positions, users and their mobility state) comes from the world's stream, or with
+        # episode.layout "fixed" from layout_seed alone, drawn for one world and copied to all (set-up "authors").
+        fixed = s.episode.layout == "fixed"
+        rng, lb = (np.random.default_rng(s.episode.layout_seed), 1) if fixed else (self.rng, b)
         pos = np.empty((b, n, 3))
-        pos[..., :2] = rng.uniform(self.bounds_lo_m[:2], self.bounds_hi_m[:2], size=(b, n, 2))
+        pos[..., :2] = rng.uniform(self.bounds_lo_m[:2], self.bounds_hi_m[:2], size=(lb, n, 2))
         pos[..., 2] = s.uav.initial_altitude_m
         self.uav_pos_m = pos
         self.uav_vel_mps = np.zeros((b, n, 3))
@@ -70,8 +74,10 @@ class World:
         # matrix product wants. Rows 0-1 are the positions; only the mobile users' norms change after a step.
         self._user_feat = np.ones((b, 4, self.n_users), dtype=np.float32)
         self.user_xy_m = self._user_feat[:, :2]
-        self.user_xy_m[:, :, :n_static] = place_static_users(s, rng, b)
-        self.mobile = GaussMarkovUsers(s, rng, b)
+        self.user_xy_m[:, :, :n_static] = place_static_users(s, rng, lb)
+        self.mobile = GaussMarkovUsers(s, rng, lb)
+        if lb != b:
+            self.mobile.tile(b)
         self._mobile_feat = self._user_feat[:, :, n_static:]
         update_user_norms(self._user_feat)
         self._copy_mobile_users()
@@ -80,8 +86,9 @@ class World:
 
     def move_users(self) -> LinkState:
         """Advance the mobile users by one step of ``dt`` and re-evaluate the radio (the UAVs stay put)."""
-        self.mobile.step(self.dt_s, self.rng)
-        self._copy_mobile_users()
+        if not self.mobile.still:
+            self.mobile.step(self.dt_s, self.rng)
+            self._copy_mobile_users()
         return self.refresh_link()
 
     def _copy_mobile_users(self) -> None:
