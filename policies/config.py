@@ -72,6 +72,8 @@ class TrainConfig:
     reward_scale_bpj: float = _doc("fleet_ee_difference is divided by this (bit/J) so that rewards are about 1 "
                                    "(a UAV's share of the fleet's EE is of the order of 1 Mbit/J; ours)",
                                    default=1e6)
+    energy_level_weight: float = _doc("w of an extra reward term -w (e_j - e_hover) / e_hover: the step's energy "
+                                      "against a hover step's (0: none, the letter's; ours)", default=0.0)
     neighbour_slots: int = _doc("neighbours in the observation (nearest first, from what the bus carries: position "
                                 "and users served); 0 is the letter's observation (policies.mdp)", default=0)
     n_worlds: int = _doc("worlds stepped together (BatchedFleetEnv); each step stores one transition per agent and "

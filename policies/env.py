@@ -49,14 +49,18 @@ class BatchedFleetEnv:
         reward: str = "letter",
         reward_scale_bpj: float = 1e6,
         neighbour_slots: int = 0,
+        energy_level_weight: float = 0.0,
         **overrides: Any,
     ):
         """``reward``: ``letter`` (eq. 10-11, :func:`policies.mdp.reward`) or ``fleet_ee_difference``
         (:func:`policies.rewards.fleet_ee_difference` divided by ``reward_scale_bpj``); ``neighbour_slots``: neighbours
-        in the observation (:func:`policies.mdp.encode_neighbour_observation`), 0 for the letter's."""
+        in the observation (:func:`policies.mdp.encode_neighbour_observation`), 0 for the letter's;
+        ``energy_level_weight`` w adds ``-w (e_j - e_hover) / e_hover`` to each reward, the step's energy against a
+        hover step's (0 for the letter's: its omega term sees only the change of energy, not its level)."""
         if reward not in ("letter", "fleet_ee_difference"):
             raise ValueError(f"reward must be 'letter' or 'fleet_ee_difference', got {reward!r}")
         self.reward_kind, self.reward_scale_bpj = reward, float(reward_scale_bpj)
+        self.energy_level_weight = float(energy_level_weight)
         self.scenario = make_scenario(scenario, **overrides)
         self.spec = AgentSpec.from_scenario(self.scenario, neighbour_slots)
         self.world = World(self.scenario, n_worlds=n_worlds, seed=seed)
@@ -115,6 +119,9 @@ class BatchedFleetEnv:
             active = w.alive if w.transmitting.all() else w.alive & w.transmitting
             rew = fleet_ee_difference(w.radio, w.uav_pos_m, w.user_xy_m, active, energy, w.dt_s)
             rew /= self.reward_scale_bpj
+        if self.energy_level_weight:
+            hover_j = w.propulsion.hover_power_w * w.dt_s
+            rew = rew - self.energy_level_weight * (energy - hover_j) / hover_j
         rew *= was_alive
         self._served_prev, self._energy_prev, self._neighbourhood_prev = served, energy, neighbourhood
         self.episode.add(metrics, w.link.rate_bps, w.dt_s)

@@ -25,7 +25,9 @@ __all__ = ["fig3", "fig4", "main", "training_curves"]
 
 log = logging.getLogger(__name__)
 
-_FAMILIES = (("mad_ddqn_letter", "MAD-DDQN (letter's recipe)"), ("mad_ddqn", "MAD-DDQN"), ("maddpg", "MADDPG"))
+_FAMILIES = (("mad_ddqn_letter", "MAD-DDQN (letter's recipe)"),
+             ("mad_ddqn_letter_authors", "MAD-DDQN (letter's recipe, authors' set-up)"),
+             ("mad_ddqn", "MAD-DDQN"), ("maddpg", "MADDPG"))
 
 
 def _pyplot():

@@ -281,7 +281,8 @@ def main(argv: list[str] | None = None) -> int:
             path = _cell_path(args.out, name, n) if args.out else None
             if path is not None and path.is_file():
                 cell = json.loads(path.read_text())
-                same_key = all(cell.get("key", {}).get(k) == v for k, v in key.items())
+                made = {"setup": "letter", **cell.get("key", {})}  # cells from before --setup ran the letter's
+                same_key = all(made.get(k) == v for k, v in key.items())
                 try:
                     same_policy = cell.get("source") == policy_source(name, n, args.setup)
                 except (CheckpointError, OSError):

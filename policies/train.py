@@ -77,7 +77,8 @@ class Trainer:
         self.scenario, self.config = scenario, config
         self.out = Path(out_dir)
         self.env = BatchedFleetEnv(scenario, n_worlds=config.n_worlds, reward=config.reward,
-                                   reward_scale_bpj=config.reward_scale_bpj, neighbour_slots=config.neighbour_slots)
+                                   reward_scale_bpj=config.reward_scale_bpj, neighbour_slots=config.neighbour_slots,
+                                   energy_level_weight=config.energy_level_weight)
         n = self.env.n_agents
         self.learner = StackedDDQN(n, self.env.obs_dim, self.env.n_actions, config)
         self.exploration_rng = np.random.default_rng(derive_seed(config.seed, "exploration"))

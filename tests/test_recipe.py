@@ -142,7 +142,8 @@ def test_every_shipped_policy_loads_names_its_recipe_and_beats_random_on_a_fixed
     assert meta["recipe"] in RECIPES and "selection" in meta and "budget" in meta and "seed" in meta
     if path.stem.startswith("mad_ddqn_letter_"):
         assert meta["recipe"] == "letter"
-    scenario = load_scenario(None, {"uav.count": n})
+    assert meta["setup"] == ("authors" if "_authors_" in path.stem else "letter")
+    scenario = load_scenario(None, {"uav.count": n}, setup=meta["setup"])  # judged in the set-up it was made for
     ours = evaluate(policy, scenario, episodes=8, steps=600, seed=4242)
     rnd = evaluate(make_baseline("random", seed=4242), scenario, episodes=8, steps=600, seed=4242)
     assert ours["ee_bpj"] > rnd["ee_bpj"]
