@@ -156,3 +156,17 @@ def test_uav_eval_finds_both_recipes_shipped_policies(capsys):
     assert uav_eval(["--policy", "mad-ddqn", "--uavs", "6", "--episodes", "1", "--steps", "3"]) == 0
     assert uav_eval(["--policy", "mad-ddqn-letter", "--uavs", "12", "--episodes", "1", "--steps", "3"]) == 2
     assert "no shipped mad_ddqn_letter policy for 12 UAVs; shipped fleet sizes: [2, 4, 6]" in capsys.readouterr().err
+
+
+def test_the_energy_level_term_charges_a_step_by_its_energy_above_a_hover_step(scenario):
+    plain = BatchedFleetEnv(scenario, n_worlds=2, seed=3)
+    weighted = BatchedFleetEnv(scenario, n_worlds=2, seed=3, energy_level_weight=2.0)
+    moves = np.zeros((2, scenario.uav.count), dtype=int)
+    moves[:, 0] = 6  # UAV 0 hovers, the others fly +x
+    plain.reset(3), weighted.reset(3)
+    _, r_plain, *_ = plain.step(moves)
+    _, r_weighted, *_ = weighted.step(moves)
+    energy, hover_j = weighted.world.uav_energy_j, weighted.world.propulsion.hover_power_w * 1.0
+    assert energy[:, 0] == pytest.approx(HOVER_J, rel=1e-4) and (energy[:, 1:] > HOVER_J).all()
+    assert r_weighted == pytest.approx(r_plain - 2.0 * (energy - hover_j) / hover_j, abs=1e-6)
+    assert r_weighted[:, 0] == pytest.approx(r_plain[:, 0], abs=1e-3)  # a hover step costs nothing extra
