@@ -88,9 +88,11 @@ class StackedDDQN:
 
     Online and target networks live in one stack of ``2N`` networks (online ``0..N-1``, target ``N..2N-1``), so the
     next-state pass of both is one batched product per layer. The update writes its backward pass and RMSprop out
-    by hand, on the stacked tensors: with one taken action per sample the gradient is simple, and skipping
-    autograd's bookkeeping roughly halves the step. ``tests/test_learner.py`` checks it against
-    :class:`PerAgentDDQN` (autograd and ``torch.optim.RMSprop``) to 1e-5.
+    by hand, on the stacked tensors: with one taken action per sample the gradient is simple. Against autograd and
+    ``torch.optim.RMSprop`` over the same stacked tensors it gives the same weights bit for bit and a step 1.2-1.3x
+    faster at one thread, N = 4-12, batch 1024 (``benchmarks/bench_learner_ab.py``, ``results/learner_ab.json``),
+    so it stays. ``tests/test_learner.py`` checks it against :class:`PerAgentDDQN` (autograd and
+    ``torch.optim.RMSprop``) to 1e-5.
     """
 
     def __init__(self, n_agents: int, obs_dim: int, n_actions: int, config: TrainConfig):
