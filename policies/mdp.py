@@ -169,6 +169,9 @@ def _readonly(values: Any) -> np.ndarray:
     return array
 
 
+_OBS_CEILING = np.array([1.0, 1.0, 1.0, 1.0, np.inf], dtype=np.float32)  # the energy feature has no top
+
+
 def encode_observation(
     spec: AgentSpec, pos_m: np.ndarray, served_count: np.ndarray, energy_j: np.ndarray
 ) -> np.ndarray:
@@ -180,8 +183,9 @@ def encode_observation(
     obs -= spec.obs_offset
     obs /= spec.obs_scale
     # A real vehicle may report a position a little outside the bounds: keep the features in [0, 1].
-    np.clip(obs[..., :4], 0.0, 1.0, out=obs[..., :4])
-    np.maximum(obs[..., 4], 0.0, out=obs[..., 4])
+    # (two whole-array ufuncs, not np.clip on a strided slice: its Python wrapper cost a fifth of a one-world call)
+    np.maximum(obs, 0.0, out=obs)
+    np.minimum(obs, _OBS_CEILING, out=obs)
     return obs
 
 

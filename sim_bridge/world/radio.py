@@ -177,7 +177,7 @@ class RadioModel:
         rate *= connected
         rate *= np.float32(self.bandwidth_hz)
         # Users per UAV: one bincount over (world, serving UAV + 1), column 0 collecting the unconnected.
-        keys = served_by + (np.arange(n_worlds, dtype=np.int64)[:, None] * (n_uavs + 1) + 1)
+        keys = np.add(served_by, _count_offsets(n_worlds, n_uavs))
         counts = np.bincount(keys.ravel(), minlength=n_worlds * (n_uavs + 1)).reshape(n_worlds, n_uavs + 1)
         return LinkState(served_by=served_by, sinr=sinr, rate_bps=rate, served_count=counts[:, 1:])
 
@@ -188,6 +188,15 @@ def _uav_tags(mask: int, n_uavs: int, n_users: int) -> np.ndarray:
     tags = np.repeat((mask - np.arange(n_uavs, dtype=np.int32))[:, None], n_users, axis=1)
     tags.flags.writeable = False
     return tags
+
+
+@functools.lru_cache(maxsize=64)
+def _count_offsets(n_worlds: int, n_uavs: int) -> np.ndarray:
+    """``[B, 1]`` intp ``world * (N + 1) + 1``: the bincount key of world ``b``'s UAV 0 (a third of a one-world
+    step's count when made anew each time)."""
+    offsets = np.arange(n_worlds, dtype=np.intp)[:, None] * (n_uavs + 1) + 1
+    offsets.flags.writeable = False
+    return offsets
 
 
 def user_features(users: np.ndarray) -> np.ndarray:

@@ -118,41 +118,28 @@ class GaussMarkovUsers:
     def _reflect(self) -> None:
         """Fold positions back into the area and mirror the headings of the users that crossed an edge.
 
-        Headings change by arithmetic rather than masked stores (which run element by element): off a north/south
-        wall (x) ``d -> pi - d``, off an east/west wall (y) ``d -> -d``, off both ``d -> d - pi``; that is
-        ``d -> sign * d + offset`` with ``sign = (-1)^(hx + hy)`` and ``offset = pi hx (1 - 2 hy)``.
+        Only the few users that crossed are touched (one step moves a user at most 15 m of a 1 km area), gathered
+        by index: a pass over every user per operation cost more than the whole motion update. Off a north/south
+        wall (x) ``d -> pi - d``, off an east/west wall (y) ``d -> -d``, both in turn off a corner (``d - pi``).
         """
-        crossed = []
+        f32 = np.float32
+        # Flat views of the contiguous state (copy=False raises rather than write into a copy).
+        direction, mean, pull = (a.reshape(-1, copy=False)
+                                 for a in (self.direction_rad, self.mean_direction_rad, self._dir_pull))
         for axis in (0, 1):
-            coord = self.xy_m[axis]
+            coord = self.xy_m[axis].reshape(-1, copy=False)
             size = self._size[axis]
             if coord.size == 0 or (coord.min() >= 0 and coord.max() <= size):  # usual: two reductions, no folding
-                crossed.append(np.zeros(coord.shape, dtype=bool))
                 continue
-            # Mirror at 0 (c -> -c) and at the far edge (c -> 2 size - c); users that stayed inside keep their
+            # Mirror at 0 (c -> -c) or at the far edge (c -> 2 size - c); users that stayed inside keep their
             # coordinate bit for bit, so a world's history does not depend on what other worlds do. The clip
             # catches a jump longer than the area itself.
-            low = coord < 0
-            high = coord > size
-            folded = np.where(low, -coord, coord)
-            folded = np.where(high, 2 * size - folded, folded)
+            crossed = np.flatnonzero((coord < 0) | (coord > size))
+            c = coord[crossed]
+            folded = np.where(c < 0, -c, 2 * size - c)
             np.maximum(folded, 0, out=folded)
             np.minimum(folded, size, out=folded)
-            coord[...] = folded
-            crossed.append(low | high)
-        hx, hy = crossed
-        if not (hx.any() or hy.any()):
-            return
-        f32 = np.float32
-        sign = (hx ^ hy).astype(f32)
-        sign *= f32(-2.0)
-        sign += f32(1.0)
-        offset = hy.astype(f32)
-        offset *= f32(-2.0)
-        offset += f32(1.0)
-        offset *= hx
-        offset *= f32(math.pi)
-        for angle in (self.direction_rad, self.mean_direction_rad):
-            angle *= sign
-            angle += offset
-        np.multiply(1 - self._alpha, self.mean_direction_rad, out=self._dir_pull)
+            coord[crossed] = folded
+            for angle in (direction, mean):
+                angle[crossed] = f32(math.pi) - angle[crossed] if axis == 0 else -angle[crossed]
+            pull[crossed] = (1 - self._alpha) * mean[crossed]
