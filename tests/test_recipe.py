@@ -154,8 +154,11 @@ def test_uav_eval_finds_both_recipes_shipped_policies(capsys):
 
     assert uav_eval(["--policy", "mad-ddqn-letter", "--uavs", "2", "--episodes", "1", "--steps", "3"]) == 0
     assert uav_eval(["--policy", "mad-ddqn", "--uavs", "6", "--episodes", "1", "--steps", "3"]) == 0
-    assert uav_eval(["--policy", "mad-ddqn-letter", "--uavs", "12", "--episodes", "1", "--steps", "3"]) == 2
-    assert "no shipped mad_ddqn_letter policy for 12 UAVs; shipped fleet sizes: [2, 4, 6]" in capsys.readouterr().err
+    assert uav_eval(["--setup", "authors", "--policy", "mad-ddqn-letter", "--uavs", "4", "--episodes", "1",
+                     "--steps", "3"]) == 0  # the letter recipe trained in the authors' set-up
+    assert uav_eval(["--policy", "mad-ddqn-letter", "--uavs", "3", "--episodes", "1", "--steps", "3"]) == 2
+    err = capsys.readouterr().err
+    assert "no shipped mad_ddqn_letter policy for 3 UAVs; shipped fleet sizes: [2, 4, 6, 8" in err
 
 
 def test_the_energy_level_term_charges_a_step_by_its_energy_above_a_hover_step(scenario):
