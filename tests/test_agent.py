@@ -332,8 +332,9 @@ def test_the_agents_numpy_network_gives_the_torch_networks_actions(tmp_path):
 @pytest.mark.parametrize("which", ["shipped-2", "neighbour-slots-3"])
 def test_a_lockstep_fleet_flies_the_environments_episode_step_by_step(tmp_path, which):
     """Same seed and policy: through MAVLink and the bus, the agents see the in-process environment's observations
-    (within 1e-3) and take its actions, step by step, for 200 steps. With neighbour slots (spec 2) that includes
-    what the bus carried of the other UAVs in the same step."""
+    (within 1e-3), take its actions and log its rewards, step by step, for 200 steps. With neighbour slots (spec 2)
+    that includes what the bus carried of the other UAVs in the same step; the second case also rewards as the
+    authors' set-up does (tie 0, the nearest others against their own previous connectivity)."""
     from policies.checkpoint import load_policy, shipped_policy_path
     from policies.env import BatchedFleetEnv
 
@@ -342,7 +343,7 @@ def test_a_lockstep_fleet_flies_the_environments_episode_step_by_step(tmp_path, 
         n, overrides = 2, {}
         policy_path = shipped_policy_path(n)
     else:
-        n, overrides = 3, {"agent.broadcast_range_m": 1500.0}
+        n, overrides = 3, {"agent.broadcast_range_m": 1500.0, "agent.coop_tie": 0.0, "agent.neighbourhood_nearest": 1}
         policy_path = write_checkpoint(tmp_path / "v2.safetensors", load_scenario(None, overrides), n, seed=5,
                                        neighbour_slots=2)
     fleet = load_policy(policy_path, n_agents=n)
@@ -360,8 +361,13 @@ def test_a_lockstep_fleet_flies_the_environments_episode_step_by_step(tmp_path, 
     assert len({row["action"] for d in logs for row in d}) >= 3  # a flight, not a fleet hovering in place
     env = BatchedFleetEnv(load_scenario(None, {"uav.count": n, **overrides}), n_worlds=1, seed=seed,
                           neighbour_slots=fleet.spec.neighbour_slots)
+    env.spec = fleet.spec  # the checkpoint's reward fields too
     obs = env.reset(seed)[0]
+    rewards = np.zeros(n)
     for k in range(steps):
+        if k:  # the agent logs at step k the reward of the move that led there
+            logged = np.array([logs[j][k]["reward"] for j in range(n)])
+            assert logged == pytest.approx(rewards, abs=0.02), f"step {k}: rewards differ"
         flown = np.array([logs[j][k]["obs"] for j in range(n)])
         assert flown == pytest.approx(obs, abs=1e-3), f"step {k}: observations differ"
         q = fleet.q_values(obs)
@@ -371,7 +377,8 @@ def test_a_lockstep_fleet_flies_the_environments_episode_step_by_step(tmp_path, 
                 gap = q[j].max() - q[j][actions[j]]
                 raise AssertionError(f"step {k}, agent {j}: flew {actions[j]}, environment picks {q[j].argmax()} "
                                      f"(Q gap {gap:.2e})")
-        obs = env.step(actions[None])[0][0]
+        obs, rew, *_ = env.step(actions[None])
+        obs, rewards = obs[0], rew[0]
 
 
 def test_a_refused_command_is_logged_with_its_result_and_statustext_and_retried(tmp_path, checkpoint):

@@ -60,6 +60,7 @@ class _Step:
     contiguous: bool
     mode: str
     observed: list  # the neighbours the observation holds (spec 2), as heard at the decision
+    heard: list  # every fresh neighbour at the decision (the logged reward's neighbourhood comes from these)
     published: bool  # its neighbour message went out before the decision (spec 2)
 
 
@@ -210,8 +211,10 @@ class StepLoop:
         served = int(t.served or 0)
         pos = np.array(t.pos_m, dtype=float)
         observed: list = []
+        # Read once at the decision: by the time the step is logged, a neighbour may have told its next step.
+        fresh = self.bus.table.all_fresh()
         if getattr(p.spec, "neighbour_slots", 0):  # spec 2: what the neighbours last broadcast, nearest first
-            heard = observed = self.bus.table.neighbours(pos, p.spec.broadcast_range_m)
+            heard = observed = [n for n in fresh if n.distance_m(pos) <= p.spec.broadcast_range_m]
             obs = encode_neighbour_observation(
                 p.spec, pos, np.float64(served), np.float64(energy_j),
                 np.array([n.pos_m for n in heard], dtype=float).reshape(-1, 3),
@@ -233,7 +236,7 @@ class StepLoop:
         # every agent of the fleet decides at once, and N agents' bus messages (N^2 receptions) would compete
         # with the decisions still to come. Each agent takes its own physics tick (by system id) to spread them.
         self._pending = _Step(t_s, pos, served, energy_j, obs, q, action, target, (sent_ns - rx_ns) / 1e6,
-                              contiguous, t.mode, observed, published)
+                              contiguous, t.mode, observed, fresh, published)
 
     def _finish_step(self) -> None:
         step, self._pending = self._pending, None
@@ -256,7 +259,7 @@ class StepLoop:
         spec = p.spec
         k = spec.neighbourhood_nearest
         # The reward of policies.mdp as this UAV can compute it from what it heard (logged, never acted on).
-        heard = self.bus.table.neighbours(pos, math.inf if k else spec.broadcast_range_m)
+        heard = [n for n in step.heard if k or n.distance_m(pos) <= spec.broadcast_range_m]
         if k:  # the k nearest others now, against what the same UAVs reported at this UAV's previous step
             heard = sorted(heard, key=lambda n: (n.distance_m(pos), n.sysid))[:k]
             neighbourhood = float(sum(n.served for n in heard))
@@ -273,7 +276,7 @@ class StepLoop:
                              np.float64(step.energy_j), np.float64(e_prev), spec.coop_tie))
         self._prev = (served, neighbourhood, step.energy_j)
         if k:
-            self._served_of = {n.sysid: n.served for n in self.bus.table.all_fresh()}
+            self._served_of = {n.sysid: n.served for n in step.heard}
         if self.write_log is not None:
             self.write_log({
                 "type": "decision", "t_s": round(step.t_s, 3), "step": self.counters["decisions"] - 1,
