@@ -13,7 +13,13 @@
   replay memory of 100,000 transitions per agent (10,000 would hold six batched steps of history). The actions
   and the network's hidden layers are the letter's.
 
-- ``neighbours``: the ``difference`` recipe's set-up with the letter's reward (eq. 10-11): measured best.
+- ``neighbours``: the ``difference`` recipe's set-up with the letter's reward (eq. 10-11).
+- ``batched``: the letter's recipe unchanged (reward, observation, table I values) but 16 worlds per step for 16
+  episodes (the paper's transitions per agent in 24,000 learning steps instead of 375,000) and a validation
+  snapshot every episode: measured best at 6 UAVs (5 seeds: 2.49x random, sd 0.03; 1.13x the grid at 350 m) and at
+  4 (0.99x the grid), against 1.2-1.3x random for the one-world, last-network run of the paper's budget. Training
+  the letter's reward longer moves the greedy policy away from EE (``study/results.md``): fewer learning steps per
+  transition and model selection are what it needs.
 
 A recipe gives defaults; ``--config FIELD=VALUE`` still overrides any of them, and the checkpoint records both the
 recipe's name and every value used.
@@ -51,6 +57,8 @@ RECIPES: dict[str, dict[str, Any]] = {
 # set-up (neighbours in view, discount 0.99, lr 5e-4, 16 worlds per step) learns as well or better: 2.25x random
 # at 6 UAVs over 2 seeds, 2.70x at 4. The neighbour information, not the reward, is what made the agents learn.
 RECIPES["neighbours"] = {**RECIPES["difference"], "reward": "letter"}
+# Measured last (policies/study/results.md, section 7): the letter's recipe, batched over 16 worlds and selected.
+RECIPES["batched"] = {"n_worlds": 16, "episodes": 16, "validate_every": 1}
 
 
 def recipe_config(name: str, setup: str = "letter", **overrides: Any) -> TrainConfig:

@@ -347,7 +347,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--recipe", default="letter", choices=sorted(RECIPES),
                    help="training recipe (policies.recipes): letter, the letter's as published [default]; "
                         "difference (difference reward of the fleet's EE, neighbours in view, 16 worlds per step); "
-                        "neighbours (difference's set-up with the letter's reward)")
+                        "neighbours (difference's set-up with the letter's reward); batched (the letter's, over 16 "
+                        "worlds per step for 16 episodes, a validation snapshot every episode)")
     p.add_argument("--episodes", type=int, help=TrainConfig.help_of("episodes") + " [the recipe's: 250 or 16]")
     p.add_argument("--steps", type=int, help="steps per episode: the environment's truncation (same as --set "
                    "episode.max_steps=N) [1500]")

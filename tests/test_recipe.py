@@ -43,16 +43,19 @@ def test_the_letter_recipe_is_the_default_and_each_recipe_is_recorded_in_the_che
 
 
 def test_an_unknown_recipe_or_reward_is_refused_by_name(capsys):
-    with pytest.raises(ValueError, match="unknown recipe 'mine'; choose from letter, difference, neighbours"):
+    with pytest.raises(ValueError, match="unknown recipe 'mine'; choose from letter, difference, neighbours, batched"):
         recipe_config("mine")
     with pytest.raises(SystemExit):
         main(["--recipe", "mine", "--out", "unused"])
     assert "invalid choice: 'mine'" in capsys.readouterr().err
     with pytest.raises(ValueError, match="reward='ee'"):
         recipe_config("letter", reward="ee")
-    assert set(RECIPES) == {"letter", "difference", "neighbours"}
+    assert set(RECIPES) == {"letter", "difference", "neighbours", "batched"}
     assert recipe_config("neighbours").to_dict() == {**recipe_config("difference").to_dict(), "reward": "letter",
                                                      "recipe": "neighbours"}
+    # batched is the letter's recipe with 16 worlds per step for 16 episodes and a snapshot every episode
+    assert recipe_config("batched").to_dict() == {**recipe_config("letter").to_dict(), "recipe": "batched",
+                                                  "n_worlds": 16, "episodes": 16, "validate_every": 1}
 
 
 def two_uav_world(scenario, pos_m, users_m):
