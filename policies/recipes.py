@@ -17,9 +17,9 @@
 - ``batched``: the letter's recipe unchanged (reward, observation, table I values) but 16 worlds per step for 16
   episodes (the paper's transitions per agent in 24,000 learning steps instead of 375,000) and a validation
   snapshot every episode: measured best at 6 UAVs (5 seeds: 2.49x random, sd 0.03; 1.13x the grid at 350 m) and at
-  4 (3 seeds: 1.01x the grid on average, the best on validation 1.04x), against 1.2-1.3x random for the one-world, last-network run of the paper's budget. Training
-  the letter's reward longer moves the greedy policy away from EE (``study/results.md``): fewer learning steps per
-  transition and model selection are what it needs.
+  4 (3 seeds: 1.01x the grid on average, the best on validation 1.04x), against 1.2-1.3x random for the
+  one-world, last-network run of the paper's budget. Training the letter's reward longer moves the greedy policy
+  away from EE (``study/results.md``): fewer learning steps per transition and model selection are what it needs.
 
 A recipe gives defaults; ``--config FIELD=VALUE`` still overrides any of them, and the checkpoint records both the
 recipe's name and every value used.
