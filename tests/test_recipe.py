@@ -116,15 +116,17 @@ def test_the_environment_pays_the_difference_reward_scaled_and_nothing_to_an_emp
         BatchedFleetEnv(scenario, reward="ee")
 
 
-def test_a_short_run_of_the_difference_recipe_beats_its_untrained_network_on_the_validation_worlds(tmp_path):
+@pytest.mark.parametrize("recipe", ["difference", "neighbours", "batched", "letter"])
+def test_a_short_run_of_each_recipe_beats_its_untrained_network_on_the_validation_worlds(tmp_path, recipe):
     # 2 UAVs, 4 episodes of 300 steps in 8 worlds: 1,200 learning steps of batch 64 (a few seconds on one core)
     out = tmp_path / "run"
-    assert main(["--uavs", "2", "--recipe", "difference", "--episodes", "4", "--steps", "300", "--seed", "1",
+    assert main(["--uavs", "2", "--recipe", recipe, "--episodes", "4", "--steps", "300", "--seed", "1",
+                 "--config", "validate_every=1",
                  "--config", "n_worlds=8", "--config", "batch_size=64", "--config", "replay_capacity=20000",
                  "--config", "validation_worlds=4", "--threads", "1", "--no-progress", "--out", str(out)]) == 0
     policy = load_policy(out / "policy.safetensors")
     scenario = load_scenario(policy.metadata["scenario"])
-    config = recipe_config("difference", seed=1)
+    config = recipe_config(recipe, seed=1)
     untrained = NumpyPolicy(StackedDDQN(2, policy.spec.obs_dim, 7, config).online.numpy_layers(), policy.metadata)
     before = evaluate(untrained, scenario, episodes=4, seed=config.validation_seed)["ee_bpj"]
     sel = policy.metadata["selection"]
