@@ -21,6 +21,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from sim_bridge.world.scenario import SETUPS
+
 __all__ = ["EPSILON_SCHEDULES", "REWARDS", "SETUP_NAMES", "TrainConfig"]
 
 
@@ -57,7 +59,7 @@ def _typed(name: str, kind: Any, value: Any) -> Any:
 
 
 REWARDS = ("letter", "fleet_ee_difference")
-SETUP_NAMES = ("letter", "authors")  # the world part of each: sim_bridge.world.scenario.SETUPS
+SETUP_NAMES = tuple(SETUPS)  # the set-ups of SPEC.md; their world part is sim_bridge.world.scenario.SETUPS
 EPSILON_SCHEDULES = ("linear", "per_episode")
 
 
