@@ -5,7 +5,7 @@ import socket
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from uav_ctrl.link import MavLink, mavlink_timestamp_now
+from mavlink_common.link import MavLink, mavlink_timestamp_now
 
 KEY = bytes(range(32))
 

@@ -71,12 +71,14 @@ class AgentOptions:
     silence_s: float = 3.0
     neighbour_wait_s: float = 0.020  # wall s a spec-2 decision waits at most for the neighbours' step messages
     takeoff_tolerance_m: float = 0.1
+    take_over: bool = False  # switch a vehicle found flying in another mode (BRAKE, LOITER, ...) to GUIDED
+    connect_retry_s: float = 2.0  # wall s between two tries to open a TCP link that was refused
 
 
 class Agent:
     def __init__(self, opts: AgentOptions):
         self.opts = opts
-        self.vehicle = Vehicle(opts.connect, signing_key=opts.signing_key, origin_deg=opts.origin_deg,
+        self.vehicle = Vehicle(opts.connect, signing_key=opts.signing_key, area_origin_deg=opts.origin_deg,
                                sysid=opts.sysid)
         self.counters: Counter[str] = Counter()
         self.steps = StepLoop(self.vehicle, self.counters, decide_on=opts.decide_on,
@@ -91,6 +93,7 @@ class Agent:
         self._log: IO[str] | None = None
         self.guest = False
         self.needs_startup = True
+        self._origin_warned = False
 
     # The policy and the bus live with the decisions; the agent loads, swaps and opens them.
     @property
@@ -115,7 +118,6 @@ class Agent:
             self.opts.log_path.parent.mkdir(parents=True, exist_ok=True)
             self._log = open(self.opts.log_path, "a", buffering=1 << 16)
         try:
-            await self.vehicle.open()
             if not await self._connect():
                 return 0 if self.stopping.is_set() else 1
             self._check_vehicle()
@@ -145,9 +147,37 @@ class Agent:
             self.vehicle.close()
         return 0
 
-    async def _connect(self) -> bool:
-        """Wait for the autopilot's heartbeat, re-opening the link between tries (a log line for each)."""
+    async def _open_link(self) -> bool:
+        """Open the link; a TCP vehicle that is not listening yet (SITL boots after us as often as not) is tried
+        again every ``connect_retry_s`` with one log line per try. A UDP address that cannot be bound is final."""
         tries = 0
+        while not self.stopping.is_set():
+            try:
+                await self.vehicle.open()
+                if tries:
+                    log.info("connected to %s after %d refused tries", self.opts.connect, tries)
+                return True
+            except OSError as exc:
+                self.vehicle.close()
+                if self.vehicle.link.address.kind != "tcp":
+                    raise AgentExit(f"cannot open {self.opts.connect}: {exc.strerror or exc}") from None
+                tries += 1
+                self.counters["connect_refused"] += 1
+                last = bool(self.opts.connect_tries) and tries >= self.opts.connect_tries
+                log.warning("cannot connect to %s: %s (try %d%s)%s", self.opts.connect, exc.strerror or exc, tries,
+                            f" of {self.opts.connect_tries}" if self.opts.connect_tries else "",
+                            "" if last else f"; trying again in {self.opts.connect_retry_s:g} s")
+                if last:
+                    log.error("giving up: nothing listens on %s", self.opts.connect)
+                    return False
+                await self._sleep(self.opts.connect_retry_s)
+        return False
+
+    async def _connect(self) -> bool:
+        """Open the link and wait for the autopilot's heartbeat, re-opening it between tries (a log line each)."""
+        tries = 0
+        if not await self._open_link():
+            return False
         while not self.stopping.is_set():
             if await self.vehicle.wait_heartbeat(self.opts.heartbeat_timeout_s):
                 t = self.vehicle.t
@@ -162,7 +192,8 @@ class Agent:
                 log.error("giving up: no vehicle on %s", self.opts.connect)
                 return False
             self.vehicle.close()
-            await self.vehicle.open()
+            if not await self._open_link():
+                return False
         return False
 
     def _check_vehicle(self) -> None:
@@ -182,6 +213,8 @@ class Agent:
             raise AgentExit(f"cannot fly {self.opts.policy_path}: {exc}{hint}") from None
         self.agent_index = index
         log.info("flying %s", self.policy.describe())
+        if self.opts.origin_deg is None:  # the area's corner of the world the policy was trained in
+            self.vehicle.set_area_origin(self.policy.area_origin_deg)
 
     # -- supervision -----------------------------------------------------------------------------------------
     async def _supervise(self) -> None:
@@ -203,7 +236,6 @@ class Agent:
             self.steps.stop()
             self.counters["reconnects"] += 1
             v.close()
-            await v.open()
             if not await self._connect():
                 return False
             self._resume_or_restart()
@@ -221,13 +253,17 @@ class Agent:
 
     def _resume_or_restart(self) -> None:
         t = self.vehicle.t
-        if t.armed and not t.on_ground:
+        if t.armed and not t.on_ground and (t.in_guided or not self.opts.take_over):
             self.needs_startup = False
             self.guest = True  # resumes (and says so) as soon as it sees GUIDED
             if not t.in_guided:
-                self._event("guest", f"vehicle flying in {t.mode}: waiting for GUIDED")
+                self._say_waiting_for_guided()
         else:
             self.needs_startup = True
+
+    def _say_waiting_for_guided(self) -> None:
+        self._event("guest", f"vehicle flying in {self.vehicle.t.mode}: waiting for GUIDED (a pilot or ground station "
+                    "switches it; --take-over lets this agent do it)")
 
     def _enter_guest(self) -> None:
         self.steps.stop()
@@ -252,19 +288,26 @@ class Agent:
             # A fresh heartbeat first: after a reboot the one we hold may describe the vehicle before it.
             await v.wait_until(lambda: t.heartbeats > heartbeats, 3.0)
             if t.armed and not t.on_ground:
+                await self._learn_local_origin()
+                if not t.in_guided and self.opts.take_over:
+                    self._event("startup", f"vehicle flying in {t.mode}: --take-over switches it to GUIDED")
+                    await v.set_mode("GUIDED")
                 self.needs_startup = False
                 if t.in_guided:
                     self._event("startup", f"vehicle already flying in GUIDED: taking over at {_fmt(t.pos_m)}")
                     self._take_control(np.array(t.pos_m))
                 else:
                     self.guest = True
-                    self._event("guest", f"vehicle flying in {t.mode}: waiting for GUIDED")
+                    self._say_waiting_for_guided()
                 return
             alt = p.start_altitude_m
             self._event("startup", f"GUIDED, arm, take off to {alt:.1f} m")
             await v.set_mode("GUIDED")
             await v.arm()
+            # Send NAV_TAKEOFF right after the arm is accepted, or ArduPilot disarms itself; the local origin (set
+            # by the EKF before arming is allowed) is asked for once the climb is under way.
             await v.takeoff(alt)
+            await self._learn_local_origin()
             if not await self._wait_takeoff(alt):
                 return
             # Settle: hover one step at the start before taking control, so that the first observation's energy
@@ -285,13 +328,28 @@ class Agent:
             log.warning("start-up: %s; retrying", exc)
             await self._sleep(1.0)
 
+    async def _learn_local_origin(self) -> None:
+        """Ask for GPS_GLOBAL_ORIGIN, which places the vehicle's local frame in the area (see :mod:`.vehicle`)."""
+        v = self.vehicle
+        try:
+            await v.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+            await v.wait_until(lambda: v.t.local_origin_deg is not None, 2.0)
+        except (CommandRefused, CommandTimeout) as exc:
+            log.debug("GPS_GLOBAL_ORIGIN: %s", exc)
+        if v.t.local_origin_deg is None:
+            if not self._origin_warned:
+                self._origin_warned = True
+                log.warning("the vehicle does not tell its local origin (GPS_GLOBAL_ORIGIN): its LOCAL_NED frame "
+                            "is taken as the area's")
+        else:
+            ox, oy = v.local_origin_area_m
+            log.info("vehicle's local origin at (%.1f, %.1f) m in the area", ox, oy)
+
     async def _request_streams(self) -> None:
         assert self.policy is not None
         fast = 1.0 / self.policy.physics_rate_hz
         wanted = [(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, fast), (mavlink.MAVLINK_MSG_ID_SYS_STATUS, fast),
                   (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 1.0), (mavlink.MAVLINK_MSG_ID_HEARTBEAT, 1.0)]
-        if self.opts.origin_deg is not None:
-            wanted.append((mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, fast))
         for msg_id, interval in wanted:
             try:
                 await self.vehicle.set_message_interval(msg_id, interval)

@@ -5,12 +5,14 @@ from __future__ import annotations
 import argparse
 import asyncio
 import logging
+import re
 import sys
 from pathlib import Path
 
+from mavlink_common.link import LinkError, parse_address, read_signing_key
+
 from .agent import Agent, AgentOptions
 from .bus import open_bus, read_bus_key
-from .link import LinkError, parse_address, read_signing_key
 from .policy import CheckpointError, resolve_policy_path
 
 __all__ = ["main"]
@@ -36,6 +38,27 @@ def _positive(text: str) -> float:
     return value
 
 
+def _tries(text: str) -> int:
+    if not text.isdigit():
+        raise argparse.ArgumentTypeError(f"{text!r} is not a count: give 0 (forever) or a positive integer")
+    return int(text)
+
+
+def _join_negative_values(argv: list[str], options: tuple[str, ...] = ("--origin",)) -> list[str]:
+    """``--origin -35.36,149.16`` as ``--origin=-35.36,149.16``: argparse reads a value that starts with '-' and is
+    not a plain number as an option."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        if argv[i] in options and i + 1 < len(argv) and re.match(r"^-\d", argv[i + 1]):
+            out.append(f"{argv[i]}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(argv[i])
+        i += 1
+    return out
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uav-agent", description="MAD-DDQN agent of one UAV: flies its vehicle over "
                                 "MAVLink with a DDQN policy and shares its connectivity with its neighbours.")
@@ -58,13 +81,19 @@ def _parser() -> argparse.ArgumentParser:
                         "their messages of the step, and never past the vehicle's next physics tick [0.02]")
     p.add_argument("--signing-key", type=Path, help="MAVLink 2 signing key file (32 bytes raw, or 64 hex digits)")
     p.add_argument("--origin", type=_origin, metavar="LAT,LON",
-                   help="latitude,longitude of the area's corner, for a vehicle whose local frame is not the area's")
+                   help="latitude,longitude of the area's corner (negative values allowed: --origin -35.36,149.16); "
+                        "the vehicle's GPS_GLOBAL_ORIGIN is placed in the area from it [the policy scenario's "
+                        "vehicle.home_lat_deg, home_lon_deg]")
+    p.add_argument("--take-over", action="store_true",
+                   help="switch a vehicle found flying in another mode (BRAKE, LOITER, ...) to GUIDED and fly it; "
+                        "without it the agent waits until a pilot or ground station selects GUIDED")
     p.add_argument("--on-exit", choices=("brake", "land"), default="brake", help="mode to leave the vehicle in [brake]")
     p.add_argument("--decide-on", choices=("served", "time"), default="served",
                    help="what closes a world step: the radio payload's SERVED message, or the vehicle clock alone "
                         "(a vehicle without the payload) [served]")
     p.add_argument("--heartbeat-timeout", type=_positive, default=5.0, help="seconds per heartbeat wait [5]")
-    p.add_argument("--connect-tries", type=int, default=0, help="heartbeat waits before giving up (0: forever) [0]")
+    p.add_argument("--connect-tries", type=_tries, default=0,
+                   help="heartbeat waits (and refused TCP connects) before giving up (0: forever) [0]")
     p.add_argument("--log", type=Path, help="decision log: one JSON line per decision and event")
     p.add_argument("--summary", type=Path, help="JSON summary, refreshed every few seconds and written at exit")
     p.add_argument("-v", "--verbose", action="store_true")
@@ -90,11 +119,11 @@ def options_from_args(args: argparse.Namespace) -> AgentOptions:
         signing_key=read_signing_key(args.signing_key) if args.signing_key else None, origin_deg=args.origin,
         on_exit=args.on_exit, decide_on=args.decide_on, log_path=args.log, summary_path=args.summary,
         heartbeat_timeout_s=args.heartbeat_timeout, connect_tries=args.connect_tries,
-        neighbour_wait_s=args.neighbour_wait)
+        neighbour_wait_s=args.neighbour_wait, take_over=args.take_over)
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    args = _parser().parse_args(_join_negative_values(sys.argv[1:] if argv is None else list(argv)))
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s uav-agent: %(message)s", datefmt="%H:%M:%S")
     try:

@@ -53,6 +53,15 @@ class AgentPolicy:
     def physics_rate_hz(self) -> float:
         return float(self.scenario["kinematics"]["physics_rate_hz"])
 
+    @property
+    def area_origin_deg(self) -> tuple[float, float] | None:
+        """Latitude and longitude of the area's corner in the stored scenario (None in a scenario without one)."""
+        v = self.scenario.get("vehicle")
+        try:
+            return float(v["home_lat_deg"]), float(v["home_lon_deg"])
+        except (KeyError, TypeError, ValueError):
+            return None
+
     @functools.cached_property
     def _layers(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """This agent's weights as contiguous 2-D arrays: the per-decision path is three small matmuls."""

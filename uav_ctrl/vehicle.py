@@ -1,10 +1,13 @@
 """One vehicle seen over MAVLink, in the spirit of MAVSDK's ``System``: connect, commands that wait for their ACK
 and raise with the result code, position targets, and the latest telemetry.
 
-Frames: the vehicle's LOCAL_NED (x north, y east, z down) is turned into the area frame of the agent
-(x north, y east, h up) at this edge: ``pos_m = (x, y, -z)``, or, with an ``origin`` (latitude, longitude of the
-area's corner), from GLOBAL_POSITION_INT by a flat-earth conversion, for a real vehicle whose EKF origin is not the
-area's corner. Position targets go out as SET_POSITION_TARGET_LOCAL_NED in the vehicle's own local frame.
+Frames, one code path for every vehicle: positions come from LOCAL_POSITION_NED (x north, y east, z down, from the
+vehicle's local origin) and are turned into the area frame of the agent (x north, y east, h up, from the area's
+corner) at this edge, ``pos_m = (x + ox, y + oy, -z)``. ``(ox, oy)`` is where the vehicle's local origin lies in the
+area: the vehicle tells its origin as GPS_GLOBAL_ORIGIN (latitude, longitude), and the area's corner
+(``area_origin_deg``: the scenario's, or the agent's ``--origin``) places it by a flat-earth conversion.
+ArduPilot's local origin is its EKF origin, where it booted (its home); ``uav-sim``'s is the area's corner, so
+there the offset is 0. Position targets go out as SET_POSITION_TARGET_LOCAL_NED in the vehicle's own local frame.
 """
 
 from __future__ import annotations
@@ -20,7 +23,9 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from .link import LinkAddress, MavLink
+from mavlink_common.energy import EnergyMeter
+from mavlink_common.geodesy import FlatEarth
+from mavlink_common.link import LinkAddress, MavLink
 
 __all__ = ["CommandRefused", "CommandTimeout", "EnergyMeter", "Telemetry", "Vehicle", "mode_name", "result_name",
            "COPTER_MODES", "POSITION_ONLY_MASK"]
@@ -33,10 +38,10 @@ COPTER_MODES = {"STABILIZE": 0, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER":
 _MODE_NAMES = {v: k for k, v in COPTER_MODES.items()}
 # SET_POSITION_TARGET type_mask: ignore velocity, acceleration, yaw and yaw rate (position only) = 0x0DF8.
 POSITION_ONLY_MASK = 3576
-EARTH_RADIUS_M = 6_378_137.0
 # What this facade reads; other streams are not decoded.
-_READ = ("HEARTBEAT", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "SYS_STATUS", "NAMED_VALUE_INT",
+_READ = ("HEARTBEAT", "LOCAL_POSITION_NED", "GPS_GLOBAL_ORIGIN", "SYS_STATUS", "NAMED_VALUE_INT",
          "EXTENDED_SYS_STATE", "COMMAND_ACK", "STATUSTEXT")
+AUTOPILOT_COMPONENT = 1  # MAV_COMP_ID_AUTOPILOT1: its clock is the vehicle's; other components only talk
 
 
 def mode_name(custom_mode: int | None) -> str:
@@ -68,46 +73,6 @@ class CommandTimeout(TimeoutError):
         super().__init__(f"no COMMAND_ACK for {command_name(command)} after {tries} tries")
 
 
-class EnergyMeter:
-    """Propulsion energy from voltage x current samples, on the vehicle clock.
-
-    Each SYS_STATUS reports the power of the interval that ended when it was sent, so energy grows by
-    ``P * (t - t_previous_sample)`` (exact when samples come at the physics rate, as the agent asks for).
-    :meth:`energy_between` answers the energy spent between two vehicle times from the recent history.
-    """
-
-    def __init__(self, history: int = 256):
-        self._samples: deque[tuple[float, float]] = deque(maxlen=history)  # (t_s, cumulative J)
-        self.total_j = 0.0
-
-    def reset(self) -> None:
-        self._samples.clear()
-        self.total_j = 0.0
-
-    def add(self, t_s: float, power_w: float) -> None:
-        if self._samples:
-            t_prev = self._samples[-1][0]
-            if t_s <= t_prev:
-                return  # the same tick again (or a clock that went back: the vehicle handles that)
-            if t_s - t_prev <= 5.0:  # a long gap (the link was down) is unknown energy, not a ramp
-                self.total_j += max(0.0, power_w) * (t_s - t_prev)
-        self._samples.append((t_s, self.total_j))
-
-    def cumulative_at(self, t_s: float) -> float | None:
-        """Energy counter at vehicle time ``t_s`` (the last sample at or before it), None if not in the history."""
-        samples = self._samples
-        if not samples or t_s < samples[0][0] - 1e-6:
-            return None
-        for t, cum in reversed(samples):
-            if t <= t_s + 1e-6:
-                return cum
-        return None
-
-    def energy_between(self, t0_s: float, t1_s: float) -> float | None:
-        e0, e1 = self.cumulative_at(t0_s), self.cumulative_at(t1_s)
-        return None if e0 is None or e1 is None else e1 - e0
-
-
 @dataclass
 class Telemetry:
     """What the agent knows of its vehicle: from the vehicle's own messages (mode and arming also from ACKs)."""
@@ -123,6 +88,7 @@ class Telemetry:
     pos_m: tuple[float, float, float] | None = None  # area frame (x north, y east, h up)
     pos_t_s: float = -math.inf
     local_ned_m: tuple[float, float, float] | None = None
+    local_origin_deg: tuple[float, float] | None = None  # GPS_GLOBAL_ORIGIN: where LOCAL_NED's origin lies
     served: int | None = None
     served_t_s: float = -math.inf
     power_w: float = 0.0
@@ -151,22 +117,33 @@ class Vehicle:
     """
 
     def __init__(self, address: LinkAddress | str, *, signing_key: bytes | None = None,
-                 origin_deg: tuple[float, float] | None = None, sysid: int | None = None):
+                 area_origin_deg: tuple[float, float] | None = None, sysid: int | None = None):
         self.link = MavLink(address, self._on_message, signing_key=signing_key)
-        read = _READ if origin_deg is not None else tuple(n for n in _READ if n != "GLOBAL_POSITION_INT")
-        self.link.wanted = {getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in read} | {None}
+        self.link.wanted = {getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in _READ} | {None}
         self.t = Telemetry()
         self.energy = EnergyMeter()
         self.expected_sysid = sysid
-        self.origin_deg = origin_deg
-        if origin_deg is not None:
-            self._lat0, self._lon0 = math.radians(origin_deg[0]), math.radians(origin_deg[1])
-        self._local_minus_area: tuple[float, float] = (0.0, 0.0)
+        self.area: FlatEarth | None = None
+        self.set_area_origin(area_origin_deg)
         self._acks: dict[int, asyncio.Future] = {}
         self._changed = asyncio.Event()
         self.on_served: Callable[[float, int], None] | None = None
         self.on_position: Callable[[float, int], None] | None = None
         self.on_reboot: Callable[[float, float], None] | None = None
+
+    def set_area_origin(self, origin_deg: tuple[float, float] | None) -> None:
+        """The area's corner (latitude, longitude), which places the vehicle's local origin in the area frame."""
+        self.area = FlatEarth(*origin_deg) if origin_deg is not None else None
+        self._place_local_origin()
+
+    @property
+    def local_origin_area_m(self) -> tuple[float, float]:
+        """Where the vehicle's LOCAL_NED origin lies in the area frame (0, 0 until the vehicle tells its origin)."""
+        return self._origin_area_m
+
+    def _place_local_origin(self) -> None:
+        o = self.t.local_origin_deg
+        self._origin_area_m = (0.0, 0.0) if o is None or self.area is None else self.area.to_north_east(*o)
 
     # -- connection ------------------------------------------------------------------------------------------
     async def open(self) -> None:
@@ -249,10 +226,10 @@ class Vehicle:
 
     def send_position_target(self, target_m: Any, t_s: float) -> int:
         """One SET_POSITION_TARGET_LOCAL_NED (position only) to an area-frame target; returns the send time (ns)."""
-        dx, dy = self._local_minus_area
+        ox, oy = self._origin_area_m
         msg = self.link.mav.set_position_target_local_ned_encode(
             int(t_s * 1000) & 0xFFFFFFFF, self.t.sysid or 1, 1, mavlink.MAV_FRAME_LOCAL_NED, POSITION_ONLY_MASK,
-            float(target_m[0]) + dx, float(target_m[1]) + dy, -float(target_m[2]), 0, 0, 0, 0, 0, 0, 0, 0)
+            float(target_m[0]) - ox, float(target_m[1]) - oy, -float(target_m[2]), 0, 0, 0, 0, 0, 0, 0, 0)
         return self.link.send(msg)
 
     # -- telemetry -------------------------------------------------------------------------------------------
@@ -277,7 +254,9 @@ class Vehicle:
             return
         t.last_rx_wall_s = time.monotonic()
         boot_ms = getattr(msg, "time_boot_ms", None)
-        if boot_ms is not None:
+        # The clock is the autopilot's: another component (the radio payload) stamps its messages with a time of
+        # the autopilot's that reaches us late, and must neither move the clock nor look like a reboot.
+        if boot_ms is not None and msg.get_srcComponent() == AUTOPILOT_COMPONENT:
             now_s = boot_ms / 1000.0
             if now_s < t.time_boot_s - 1.0:  # the clock went back: the vehicle rebooted
                 old, t.time_boot_s = t.time_boot_s, now_s
@@ -288,18 +267,17 @@ class Vehicle:
                 t.time_boot_s = now_s
         if kind == "LOCAL_POSITION_NED":
             t.local_ned_m = (msg.x, msg.y, msg.z)
-            if self.origin_deg is None:
-                t.pos_m, t.pos_t_s = (msg.x, msg.y, -msg.z), msg.time_boot_ms / 1000.0
-                if self.on_position is not None:
-                    self.on_position(t.pos_t_s, rx_ns)
-        elif kind == "GLOBAL_POSITION_INT" and self.origin_deg is not None:
-            x = (math.radians(msg.lat / 1e7) - self._lat0) * EARTH_RADIUS_M
-            y = (math.radians(msg.lon / 1e7) - self._lon0) * EARTH_RADIUS_M * math.cos(self._lat0)
-            t.pos_m, t.pos_t_s = (x, y, msg.relative_alt / 1000.0), msg.time_boot_ms / 1000.0
-            if t.local_ned_m is not None:
-                self._local_minus_area = (t.local_ned_m[0] - x, t.local_ned_m[1] - y)
+            ox, oy = self._origin_area_m
+            t.pos_m, t.pos_t_s = (msg.x + ox, msg.y + oy, -msg.z), msg.time_boot_ms / 1000.0
             if self.on_position is not None:
                 self.on_position(t.pos_t_s, rx_ns)
+        elif kind == "GPS_GLOBAL_ORIGIN":
+            origin = (msg.latitude / 1e7, msg.longitude / 1e7)
+            if origin != t.local_origin_deg and -90 < origin[0] < 90 and -180 <= origin[1] <= 180:
+                t.local_origin_deg = origin
+                self._place_local_origin()
+                log.debug("vehicle %s: local origin at %.7f, %.7f = (%.1f, %.1f) m in the area", t.sysid, *origin,
+                          *self._origin_area_m)
         elif kind == "SYS_STATUS":
             if msg.voltage_battery not in (0, 65535) and msg.current_battery >= 0:
                 t.power_w = msg.voltage_battery / 1000.0 * msg.current_battery / 100.0

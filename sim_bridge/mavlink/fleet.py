@@ -37,7 +37,7 @@ from sim_bridge.world import Scenario, StepMetrics, World
 from .copter import CopterMode, SimCopter
 from .episode import EpisodeStart, Release
 from .link import VehicleLink
-from .record import StepRecord, step_row
+from .record import StepRecord, copter_entries, step_row
 from .signing import RecentSignatures
 from .telemetry import MESSAGE_IDS
 
@@ -113,13 +113,7 @@ class SimFleet:
         self._step_on_time: set[int] = set()  # ... and which of them had their target by then
         self._fresh_event = asyncio.Event()
         self._stop = asyncio.Event()
-        self._record: StepRecord | None = None
-        if record is not None:
-            try:
-                self._record = StepRecord(record)
-            except OSError as exc:
-                where = f" ({exc.filename})" if exc.filename and str(exc.filename) != str(record) else ""
-                raise FleetError(f"cannot write the record to {record}: {exc.strerror or exc}{where}") from exc
+        self._record = StepRecord.open_or_refuse(record, FleetError)
 
     # -- lifecycle -------------------------------------------------------------------------------------------
     async def start(self) -> list[str]:
@@ -290,5 +284,5 @@ class SimFleet:
             copter.energy_step_j = 0.0
             vlink.broadcast([copter.one_message(MSG_NAMED_VALUE_INT, vlink.mav, self.vehicle_s)])
         if self._record is not None:
-            self._record.write(step_row(self.vehicle_s, self.steps, metrics, self.copters, energy, late,
+            self._record.write(step_row(self.vehicle_s, self.steps, metrics, copter_entries(self.copters, energy, late),
                                         w.user_xy_m[0].T))

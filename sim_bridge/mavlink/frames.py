@@ -14,11 +14,10 @@ import math
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from mavlink_common.geodesy import EARTH_RADIUS_M, FlatEarth
 from sim_bridge.world import Scenario
 
 __all__ = ["EARTH_RADIUS_M", "GlobalFrame", "body_to_ned"]
-
-EARTH_RADIUS_M = 6_378_137.0
 
 _AMSL_FRAMES = {mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT}
 _ABOVE_HOME_FRAMES = {mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
@@ -31,19 +30,16 @@ class GlobalFrame:
 
     def __init__(self, s: Scenario):
         v = s.vehicle
-        self._lat0, self._lon0 = math.radians(v.home_lat_deg), math.radians(v.home_lon_deg)
+        self.plane = FlatEarth(v.home_lat_deg, v.home_lon_deg)
         self.home_amsl_m = v.home_amsl_m
 
     def to_global(self, pos_m: np.ndarray) -> tuple[float, float, float]:
         """(lat deg, lon deg, AMSL m) of a local position."""
-        lat = self._lat0 + pos_m[0] / EARTH_RADIUS_M
-        lon = self._lon0 + pos_m[1] / (EARTH_RADIUS_M * math.cos(self._lat0))
-        return math.degrees(lat), math.degrees(lon), self.home_amsl_m + pos_m[2]
+        lat, lon = self.plane.to_lat_lon(float(pos_m[0]), float(pos_m[1]))
+        return lat, lon, self.home_amsl_m + pos_m[2]
 
     def from_global(self, lat_deg: float, lon_deg: float) -> tuple[float, float]:
-        x = (math.radians(lat_deg) - self._lat0) * EARTH_RADIUS_M
-        y = (math.radians(lon_deg) - self._lon0) * EARTH_RADIUS_M * math.cos(self._lat0)
-        return x, y
+        return self.plane.to_north_east(lat_deg, lon_deg)
 
     def height_m(self, frame: int, alt_m: float) -> float | None:
         """Height above home of an altitude given in a global ``frame`` (None: not a global frame)."""

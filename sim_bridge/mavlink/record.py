@@ -22,7 +22,7 @@ from sim_bridge.world import StepMetrics
 
 from .copter import CopterMode, SimCopter
 
-__all__ = ["StepRecord", "step_row"]
+__all__ = ["StepRecord", "copter_entries", "step_row"]
 
 
 class StepRecord:
@@ -33,6 +33,17 @@ class StepRecord:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = self.path.open("w", buffering=1)  # line-buffered: a live reader sees every finished step
 
+    @classmethod
+    def open_or_refuse(cls, path: str | Path | None, error: type[Exception]) -> StepRecord | None:
+        """The record at ``path`` (None: no record), or ``error`` saying why it cannot be written."""
+        if path is None:
+            return None
+        try:
+            return cls(path)
+        except OSError as exc:
+            where = f" ({exc.filename})" if exc.filename and str(exc.filename) != str(path) else ""
+            raise error(f"cannot write the record to {path}: {exc.strerror or exc}{where}") from exc
+
     def write(self, row: dict[str, Any]) -> None:
         self._file.write(json.dumps(row) + "\n")
 
@@ -40,9 +51,9 @@ class StepRecord:
         self._file.close()
 
 
-def step_row(t_s: float, step: int, metrics: StepMetrics, copters: Sequence[SimCopter], energy_j: np.ndarray,
-             late: Sequence[bool], user_xy_m: np.ndarray) -> dict[str, Any]:
-    """One row; ``user_xy_m [U, 2]``, ``energy_j [N]`` and ``late [N]`` of this step."""
+def step_row(t_s: float, step: int, metrics: StepMetrics, vehicles: Sequence[dict[str, Any]],
+             user_xy_m: np.ndarray) -> dict[str, Any]:
+    """One row; ``user_xy_m [U, 2]`` and one entry per vehicle (:func:`copter_entries`, or the payload world's)."""
     users = np.round(np.asarray(user_xy_m, dtype=float), 1)
     return {
         "t_s": round(t_s, 6),
@@ -52,11 +63,16 @@ def step_row(t_s: float, step: int, metrics: StepMetrics, copters: Sequence[SimC
         "bits": float(metrics.bits[0]),
         "energy_j": float(metrics.energy_j[0]),
         "users": {"x_m": users[:, 0].tolist(), "y_m": users[:, 1].tolist()},
-        "vehicles": [
-            {"sysid": c.sysid, "x_m": round(float(c.pos_m[0]), 3), "y_m": round(float(c.pos_m[1]), 3),
-             "h_m": round(float(c.pos_m[2]), 3), "mode": CopterMode.NAMES.get(c.mode, str(c.mode)),
-             "armed": c.armed, "served": c.served_users, "power_w": round(c.power_w, 3),
-             "energy_j": round(float(e), 3), "battery_j": round(c.battery_j, 1), "target_late": bool(lt)}
-            for c, e, lt in zip(copters, energy_j, late, strict=True)
-        ],
+        "vehicles": list(vehicles),
     }
+
+
+def copter_entries(copters: Sequence[SimCopter], energy_j: np.ndarray, late: Sequence[bool]) -> list[dict[str, Any]]:
+    """The simulated vehicles' entries of a row; ``energy_j [N]`` and ``late [N]`` of this step."""
+    return [
+        {"sysid": c.sysid, "x_m": round(float(c.pos_m[0]), 3), "y_m": round(float(c.pos_m[1]), 3),
+         "h_m": round(float(c.pos_m[2]), 3), "mode": CopterMode.NAMES.get(c.mode, str(c.mode)),
+         "armed": c.armed, "served": c.served_users, "power_w": round(c.power_w, 3),
+         "energy_j": round(float(e), 3), "battery_j": round(c.battery_j, 1), "target_late": bool(lt)}
+        for c, e, lt in zip(copters, energy_j, late, strict=True)
+    ]

@@ -35,7 +35,7 @@ _STREAM_KEYS = {
     "GPS_RAW_INT": "gps_raw_interval_s",
     "EXTENDED_SYS_STATE": "extended_sys_state_interval_s",
 }
-_ON_REQUEST = ("HOME_POSITION", "AUTOPILOT_VERSION", "NAMED_VALUE_INT")
+_ON_REQUEST = ("HOME_POSITION", "GPS_GLOBAL_ORIGIN", "AUTOPILOT_VERSION", "NAMED_VALUE_INT")
 MESSAGE_IDS = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in (*_STREAM_KEYS, *_ON_REQUEST)}
 NAME_OF_ID = {v: k for k, v in MESSAGE_IDS.items()}
 
@@ -73,15 +73,15 @@ class Telemetry:
             "HEARTBEAT": self.heartbeat, "GLOBAL_POSITION_INT": self._global_position, "LOCAL_POSITION_NED":
             self._local_position, "ATTITUDE": self._attitude, "VFR_HUD": self._vfr_hud, "SYS_STATUS": self._sys_status,
             "BATTERY_STATUS": self._battery_status, "GPS_RAW_INT": self._gps_raw, "EXTENDED_SYS_STATE":
-            self._extended_sys_state, "HOME_POSITION": self._home_position, "AUTOPILOT_VERSION":
-            self._autopilot_version, "NAMED_VALUE_INT": self._served,
+            self._extended_sys_state, "HOME_POSITION": self._home_position, "GPS_GLOBAL_ORIGIN": self._origin,
+            "AUTOPILOT_VERSION": self._autopilot_version, "NAMED_VALUE_INT": self._served,
         }
 
     # -- streams ---------------------------------------------------------------------------------------------
     def set_interval(self, msg_id: int, interval_us: float) -> tuple[int, str]:
         """SET_MESSAGE_INTERVAL: -1 stops the stream, 0 restores its default, > 0 sets it (at least 1 ms)."""
         name = NAME_OF_ID.get(msg_id)
-        if name is None or name in ("AUTOPILOT_VERSION", "NAMED_VALUE_INT"):
+        if name is None or name in ("AUTOPILOT_VERSION", "NAMED_VALUE_INT", "GPS_GLOBAL_ORIGIN"):
             return mavlink.MAV_RESULT_UNSUPPORTED, f"No stream for message {msg_id}"
         if interval_us == -1:
             self.streams.pop(name, None)
@@ -205,6 +205,11 @@ class Telemetry:
         lat, lon, amsl = c.to_global(home)
         return mav.home_position_encode(int(lat * 1e7), int(lon * 1e7), int(amsl * 1000), home[0], home[1], 0.0,
                                         [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(now_s * 1e6))
+
+    def _origin(self, mav: mavlink.MAVLink, now_s: float) -> Any:
+        """The local frame's origin, as ArduPilot tells its EKF origin: here the area's corner on the ground."""
+        lat, lon, amsl = self.copter.to_global(np.zeros(3))
+        return mav.gps_global_origin_encode(round(lat * 1e7), round(lon * 1e7), round(amsl * 1000), int(now_s * 1e6))
 
     def _autopilot_version(self, mav: mavlink.MAVLink, now_s: float) -> Any:
         return mav.autopilot_version_encode(CAPABILITIES, self.flight_sw_version, 0, 0, 0, [0] * 8, [0] * 8,

@@ -47,8 +47,9 @@ class Child:
     """One process of the run: ``argv`` with stderr (and stdout, unless ``stdout_path``) into ``log_path``."""
 
     def __init__(self, name: str, argv: Sequence[str], log_path: Path, *, stdout_path: Path | None = None,
-                 env: dict[str, str] | None = None, redact: Sequence[str] = ()):
+                 env: dict[str, str] | None = None, redact: Sequence[str] = (), cwd: Path | None = None):
         self.name = name
+        self.cwd = cwd
         self.argv = list(argv)
         self.log_path = log_path
         self.stdout_path = stdout_path
@@ -62,7 +63,8 @@ class Child:
             out = self.stdout_path.open("wb") if self.stdout_path else err
             try:
                 self.popen = subprocess.Popen(self.argv, stdin=subprocess.DEVNULL, stdout=out, stderr=err,
-                                              env=self.env, start_new_session=True, preexec_fn=_die_with_parent)
+                                              env=self.env, start_new_session=True, preexec_fn=_die_with_parent,
+                                              cwd=self.cwd)
             finally:
                 if out is not err:
                     out.close()

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import socket
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -16,10 +17,10 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
 
+from mavlink_common.link import LinkError, parse_address, read_signing_key
 from policies.checkpoint import CheckpointError, load_policy, shipped_policy_path
 
 from ..bus import open_bus, read_bus_key
-from ..link import LinkError, parse_address, read_signing_key
 
 __all__ = ["DEFAULT_BASE_PORT", "PORT_STRIDE", "FleetPlan", "OptionError", "make_plan", "parser", "redact_url"]
 
@@ -51,10 +52,28 @@ class FleetPlan:
     seed: int
     out: Path
     base_port: int | None         # None with --vehicles
-    vehicles: list[str] | None    # addresses of running vehicles, or None for uav-sim
+    vehicles: list[str] | None    # addresses of running vehicles, or None for uav-sim or SITL
     status: bool
-    gcs: list[str] = field(default_factory=list)  # udp:HOST:PORT that uav-sim also streams to (--out)
+    gcs: list[str] = field(default_factory=list)  # udp:HOST:PORT that uav-sim (or SITL's SERIAL2) also streams to
     notes: list[str] = field(default_factory=list)
+    sitl: Path | None = None      # the arducopter binary of --sitl
+    sitl_defaults: tuple[Path, ...] = ()  # SITL parameter files applied before the payload world's
+    payload: list[str] | None = None  # with --vehicles: the payload world's link to each vehicle (--payload)
+    take_over: bool = False
+
+    @property
+    def builtin(self) -> bool:
+        """The built-in vehicles (uav-sim), which carry the world themselves."""
+        return self.vehicles is None and self.sitl is None
+
+    @property
+    def payload_world(self) -> bool:
+        """A payload world (uav-payload) runs the users and the radio for autopilots flown elsewhere."""
+        return self.sitl is not None or self.payload is not None
+
+    @property
+    def has_record(self) -> bool:
+        return self.builtin or self.payload_world
 
     @property
     def target_steps(self) -> int:
@@ -89,9 +108,19 @@ def parser() -> argparse.ArgumentParser:
                     "the next free block]")
     up.add_argument("--vehicles", metavar="ADDRESS,...", help="fly vehicles that are already running (udpout:HOST:"
                     "PORT, udpin:HOST:PORT or tcp:HOST:PORT), one agent each, instead of starting uav-sim")
+    up.add_argument("--sitl", type=Path, metavar="PATH",
+                    help="fly ArduPilot SITL: start one instance of this arducopter binary per UAV (its home where "
+                         "the environment starts that UAV, MAVLink on loopback only) and the payload world")
+    up.add_argument("--sitl-defaults", type=Path, action="append", metavar="FILE",
+                    help="SITL parameter file applied first (repeatable) [copter.parm next to the binary, if any]")
+    up.add_argument("--payload", metavar="ADDRESS,...",
+                    help="with --vehicles: a second link to each vehicle (e.g. SITL's SERIAL1, tcp:127.0.0.1:5762) "
+                         "for the payload world, which then serves the users of the scenario to these vehicles")
+    up.add_argument("--take-over", action="store_true",
+                    help="agents switch a vehicle found flying in another mode (BRAKE, LOITER) to GUIDED")
     up.add_argument("--gcs", action="append", default=[], metavar="udp:HOST:PORT",
                     help="also stream every vehicle to this ground station address, e.g. QGroundControl on "
-                         "udp:127.0.0.1:14550 (repeatable; uav-sim's --out)")
+                         "udp:127.0.0.1:14550 (repeatable with uav-sim (its --out); one with --sitl (SERIAL2))")
     up.add_argument("--no-status", dest="status", action="store_false", help="no live table or periodic lines")
     up.add_argument("-v", "--verbose", action="store_true", help="debug log lines (and agents started with -v)")
     return p
@@ -114,18 +143,41 @@ def _check_bus(text: str, key: bytes | None) -> str:
     return text
 
 
-def _check_vehicles(text: str) -> list[str]:
+def _check_vehicles(text: str, option: str = "--vehicles") -> list[str]:
     addresses = [a.strip() for a in text.split(",") if a.strip()]
     if not addresses:
-        raise OptionError("--vehicles needs at least one address (udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT)")
+        raise OptionError(f"{option} needs at least one address (udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT)")
     for address in addresses:
         try:
             parse_address(address)  # the agent's parser: what it accepts, and nothing else
         except LinkError as exc:
-            raise OptionError(f"--vehicles: {exc}") from None
+            raise OptionError(f"{option}: {exc}") from None
     if len(set(addresses)) != len(addresses):
-        raise OptionError(f"--vehicles names a vehicle twice: {text}; each agent needs its own vehicle")
+        raise OptionError(f"{option} names a vehicle twice: {text}; each needs its own link")
     return addresses
+
+
+def _check_sitl(args: argparse.Namespace) -> tuple[Path, tuple[Path, ...]]:
+    from .sitl import default_sitl_defaults
+
+    binary = args.sitl.expanduser().resolve()
+    if not binary.is_file() or not os.access(binary, os.X_OK):
+        raise OptionError(f"--sitl {args.sitl}: not an executable file; give the path of ArduPilot's SITL "
+                          "arducopter (build it with ./waf configure --board sitl && ./waf copter: build/sitl/bin/"
+                          "arducopter)")
+    for option, value in (("--vehicles", args.vehicles), ("--lockstep", args.lockstep),
+                          ("--signing-key", args.signing_key), ("--payload", args.payload)):
+        if value is not None:
+            raise OptionError(f"{option} cannot be used with --sitl (SITL keeps its own clock; its signing is set up "
+                              "by SETUP_SIGNING, which --sitl does not do; --vehicles and --payload name vehicles "
+                              "that are already running)")
+    if len(args.gcs) > 1:
+        raise OptionError("--sitl streams to one ground station (SITL's SERIAL2): give --gcs once")
+    defaults = args.sitl_defaults if args.sitl_defaults else default_sitl_defaults(binary)
+    for path in defaults:
+        if not path.is_file():
+            raise OptionError(f"--sitl-defaults {path}: no such file")
+    return binary, tuple(p.resolve() for p in defaults)
 
 
 def _check_keys(bus_key: Path | None, signing_key: Path | None) -> bytes | None:
@@ -142,31 +194,33 @@ def _check_keys(bus_key: Path | None, signing_key: Path | None) -> bytes | None:
     return key
 
 
-def _busy_udp_port(base: int, n: int) -> int | None:
-    """The first of the fleet's UDP ports (``base + i * PORT_STRIDE``) that is taken on 127.0.0.1, or None."""
+def _busy_udp_port(base: int, n: int, offsets: tuple[int, ...] = (0,)) -> int | None:
+    """The first of the fleet's UDP ports (``base + i * PORT_STRIDE + offset``) taken on 127.0.0.1, or None."""
     for i in range(n):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            try:
-                s.bind(("127.0.0.1", base + i * PORT_STRIDE))
-            except OSError:
-                return base + i * PORT_STRIDE
+        for offset in offsets:
+            port = base + i * PORT_STRIDE + offset
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                try:
+                    s.bind(("127.0.0.1", port))
+                except OSError:
+                    return port
     return None
 
 
-def _pick_base_port(explicit: int | None, n: int, notes: list[str]) -> int:
-    span = (n - 1) * PORT_STRIDE
+def _pick_base_port(explicit: int | None, n: int, notes: list[str], offsets: tuple[int, ...] = (0,)) -> int:
+    span = (n - 1) * PORT_STRIDE + max(offsets)
     if explicit is not None:
         if not 1024 <= explicit <= 65535 - span:
             raise OptionError(f"--base-port {explicit}: {n} vehicles need ports {explicit}..{explicit + span}; "
                               f"allowed: 1024..{65535 - span}")
-        busy = _busy_udp_port(explicit, n)
+        busy = _busy_udp_port(explicit, n, offsets)
         if busy is not None:
             raise OptionError(f"--base-port {explicit}: UDP port {busy} on 127.0.0.1 is in use (another uav-sim or "
                               f"SITL?); choose another --base-port or leave it out to take a free block")
         return explicit
     block = n * PORT_STRIDE
     for base in range(DEFAULT_BASE_PORT, 65535 - span, block):
-        busy = _busy_udp_port(base, n)
+        busy = _busy_udp_port(base, n, offsets)
         if busy is None:
             if base != DEFAULT_BASE_PORT:
                 notes.append(f"UDP ports from {DEFAULT_BASE_PORT} are in use: the vehicles listen on {base}, "
@@ -187,10 +241,16 @@ def _default_out() -> Path:
 def make_plan(args: argparse.Namespace) -> FleetPlan:
     """Check every option and decide everything; raises :class:`OptionError` naming the option. Starts nothing."""
     notes: list[str] = []
+    sitl, sitl_defaults = _check_sitl(args) if args.sitl is not None else (None, ())
     vehicles = _check_vehicles(args.vehicles) if args.vehicles is not None else None
+    payload = _check_vehicles(args.payload, "--payload") if args.payload is not None else None
+    if payload is not None and vehicles is None:
+        raise OptionError("--payload names the payload world's links to vehicles that are already running: give "
+                          "--vehicles too")
     if vehicles is not None:
         for option, value in (("--speedup", args.speedup), ("--lockstep", args.lockstep),
-                              ("--base-port", args.base_port), ("--seed", args.seed), ("--gcs", args.gcs or None)):
+                              ("--base-port", args.base_port), ("--seed", None if payload else args.seed),
+                              ("--gcs", args.gcs or None)):
             if value is not None:
                 raise OptionError(f"{option} sets up the built-in vehicles (uav-sim); it cannot be used with "
                                   "--vehicles, which flies vehicles that are already running")
@@ -220,6 +280,8 @@ def make_plan(args: argparse.Namespace) -> FleetPlan:
     if vehicles is not None and len(vehicles) != n:
         raise OptionError(f"--vehicles names {len(vehicles)} vehicles but the fleet has {n} UAVs (--uavs or the "
                           "policy); name one address per UAV")
+    if payload is not None and len(payload) != n:
+        raise OptionError(f"--payload names {len(payload)} links but the fleet has {n} UAVs; name one per vehicle")
 
     scenario = policy.metadata.get("scenario")
     scenario = dict(scenario) if isinstance(scenario, dict) else None
@@ -230,12 +292,14 @@ def make_plan(args: argparse.Namespace) -> FleetPlan:
     out = args.out if args.out is not None else _default_out()
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise OptionError(f"--out {out}: exists and is not an empty folder; choose a new one")
-    base_port = None if vehicles is not None else _pick_base_port(args.base_port, n, notes)
+    offsets = (0, 1) if sitl is not None else (0,)  # SITL: the agent's port, then the payload world's
+    base_port = None if vehicles is not None else _pick_base_port(args.base_port, n, notes, offsets)
     return FleetPlan(uavs=n, duration_s=duration_s, dt_s=dt_s, speedup=speedup if vehicles is None else 1.0,
                      lockstep=bool(args.lockstep), bus=bus, bus_key=args.bus_key, signing_key=args.signing_key,
                      policy=policy_path, scenario=scenario, seed=0 if args.seed is None else args.seed, out=out,
                      base_port=base_port, vehicles=vehicles, status=args.status, notes=notes,
-                     gcs=[_check_gcs(text) for text in args.gcs])
+                     gcs=[_check_gcs(text) for text in args.gcs], sitl=sitl, sitl_defaults=sitl_defaults,
+                     payload=payload, take_over=args.take_over)
 
 
 def _check_gcs(text: str) -> str:

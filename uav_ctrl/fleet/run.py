@@ -33,6 +33,7 @@ from .broker import BrokerError, LocalBroker
 from .children import Child, describe_exit, stop_in_order
 from .jsonl import JsonlTail, read_jsonl
 from .plan import PORT_STRIDE, FleetPlan, OptionError, make_plan, parser, redact_url
+from .sitl import SitlInstance
 from .summary import FLEET_FIGURES, agent_entry, decision_rows, episode_rows, fleet_figures
 
 __all__ = ["main", "FleetRun", "RunFailure"]
@@ -40,7 +41,8 @@ __all__ = ["main", "FleetRun", "RunFailure"]
 log = logging.getLogger("uav-fleet")
 
 STOP_TIMEOUT_S = 10.0           # wall s a child gets after SIGTERM before SIGKILL
-SIM_START_TIMEOUT_S = 30.0      # wall s for uav-sim to bind its ports
+SIM_START_TIMEOUT_S = 30.0      # wall s for uav-sim (or the payload world) to bind its ports
+SITL_READY_TIMEOUT_S = 60.0     # wall s for every SITL instance to be heard by the payload world
 SETTLE_MAX_S = 2.0              # wall s at most between the agents' exit and the simulator's stop
 BROKER_START_TIMEOUT_S = 10.0   # wall s for mosquitto to listen
 DEPLOY_TIMEOUT_VEHICLE_S = 600.0  # vehicle s from start to the release: heartbeats, arming, a 42 s take-off, the hold
@@ -82,6 +84,8 @@ class FleetRun:
         self.logs = self.root / "logs"
         self.broker: LocalBroker | None = None
         self.sim: Child | None = None
+        self.payload: Child | None = None
+        self.sitl: list[Child] = []
         self.agents: list[Child] = []
         self.bus_url = plan.bus
         self.addresses: list[str] = list(plan.vehicles or [])
@@ -96,7 +100,12 @@ class FleetRun:
     @property
     def children(self) -> list[Child]:
         broker = [self.broker.child] if self.broker else []
-        return broker + ([self.sim] if self.sim else []) + self.agents
+        return broker + [c for c in (self.sim, self.payload) if c] + self.sitl + self.agents
+
+    @property
+    def _world_and_vehicles(self) -> list[Child]:
+        """What the agents fly in: stopped after them, so that they can leave their vehicles in BRAKE."""
+        return [c for c in (self.sim, self.payload) if c] + self.sitl
 
     # -- lifecycle -----------------------------------------------------------------------------------------
     def run(self) -> int:
@@ -117,10 +126,10 @@ class FleetRun:
             if running:
                 log.info("stopping %s (agents first: they leave their vehicles in BRAKE)", ", ".join(running[::-1]))
             stop_in_order([self.agents], STOP_TIMEOUT_S)
-            if self.sim is not None and self.sim.running and self.agents:
+            if any(c.running for c in self._world_and_vehicles) and self.agents:
                 # Two more world steps, so that the record ends with the vehicles as the agents left them.
                 time.sleep(min(SETTLE_MAX_S, 2 * self.plan.dt_s / self.plan.speedup))
-            stop_in_order([[self.sim] if self.sim else [], [self.broker.child] if self.broker else []], STOP_TIMEOUT_S)
+            stop_in_order([self._world_and_vehicles, [self.broker.child] if self.broker else []], STOP_TIMEOUT_S)
         if outcome == "completed" and self.signal is not None:
             outcome = "interrupted"
         summary = self._write_outputs(outcome, failure, started, time.monotonic() - t0)
@@ -150,8 +159,13 @@ class FleetRun:
             self.bus_url = self.broker.url
             log.info("private mosquitto on 127.0.0.1:%d (user and password generated for this run)", self.broker.port)
         self._check_signal()
-        if plan.vehicles is None:
+        if plan.builtin:
             self._start_sim()
+        elif plan.sitl is not None:
+            self._start_sitl_fleet()
+        elif plan.payload is not None:
+            self._start_payload(plan.payload, anywhere=True)
+            self._wait_ready()
         self._check_signal()
         secret = [self.broker.password] if self.broker else [urlsplit(plan.bus).password or ""]
         for j, address in enumerate(self.addresses):
@@ -160,26 +174,103 @@ class FleetRun:
                     "--log", str(self.decision_log(j)), "--summary", str(self.agent_summary(j))]
             argv += ["--bus-key", str(plan.bus_key)] if plan.bus_key else []
             argv += ["--signing-key", str(plan.signing_key)] if plan.signing_key else []
+            argv += ["--take-over"] if plan.take_over else []
             argv += ["-v"] if self.verbose else []
             child = Child(f"agent-{j + 1}", argv, self.logs / f"agent-{j + 1}.log", env=self.env, redact=secret)
             child.start()
             self.agents.append(child)
         log.info("%d agents flying %s (bus %s)", len(self.agents), plan.policy.name, redact_url(self.bus_url))
 
-    def _start_sim(self) -> None:
-        import yaml  # only the built-in vehicles need the scenario file
+    def _scenario_args(self) -> list[str]:
+        """``--scenario FILE`` of the world the policy was trained in (written to the run folder), or nothing."""
+        import yaml  # only the worlds (uav-sim, the payload world) need the scenario file
 
+        plan = self.plan
+        if plan.scenario is None:
+            return []
+        scenario = {k: dict(v) if isinstance(v, dict) else v for k, v in plan.scenario.items()}
+        scenario.setdefault("uav", {})["count"] = plan.uavs
+        path = self.root / "scenario.yaml"
+        path.write_text("# the world of this run: the policy's training scenario, uav.count from --uavs\n"
+                        + yaml.safe_dump(scenario, sort_keys=False))
+        return ["--scenario", str(path)]
+
+    def _wait_lines(self, child: Child, out: Path, key: str, timeout_s: float, what: str,
+                    watch: list[Child] | None = None) -> dict[int, list[str]]:
+        """Lines ``vehicle J KEY ...`` of ``child``'s stdout, by J, once all ``plan.uavs`` are there."""
+        found: dict[int, list[str]] = {}
+        deadline = time.monotonic() + timeout_s
+        while True:
+            self._check_signal()
+            for line in out.read_text(errors="replace").splitlines():
+                parts = line.split()
+                if len(parts) >= 3 and parts[0] == "vehicle" and parts[1].isdigit() and parts[2] == key:
+                    found[int(parts[1])] = parts[3:]
+            if len(found) >= self.plan.uavs:
+                return found
+            for c in [child, *(watch or [])]:
+                if not c.running:
+                    raise RunFailure(self._death(c, "at start"))
+            if time.monotonic() > deadline:
+                missing = sorted(set(range(1, self.plan.uavs + 1)) - set(found))
+                raise RunFailure(f"{what} within {timeout_s:.0f} s (vehicle {', '.join(map(str, missing))}); "
+                                 f"{child.name}'s last log lines:\n    " + "\n    ".join(child.last_lines()))
+            time.sleep(0.05)
+
+    def _start_payload(self, links: list[str], *, anywhere: bool) -> dict[int, str]:
+        """The payload world (``uav-payload``) on ``links``; returns each vehicle's home (LAT,LON,ALT,HDG)."""
+        plan = self.plan
+        argv = [sys.executable, "-m", "sim_bridge.payload", "--vehicles", ",".join(links), "--uavs",
+                str(plan.uavs), "--record", str(self.record_path), "--seed", str(plan.seed), *self._scenario_args()]
+        if plan.sitl is not None:
+            argv += ["--sitl-params", str(self.root / "sitl" / "fleet.parm")]
+        argv += ["--anywhere"] if anywhere else []
+        argv += ["--signing-key", str(plan.signing_key)] if plan.signing_key else []
+        argv += ["-v"] if self.verbose else []
+        (self.root / "sitl").mkdir(exist_ok=True) if plan.sitl is not None else None
+        out = self.logs / "uav-payload.out"
+        self.payload = Child("uav-payload", argv, self.logs / "uav-payload.log", stdout_path=out, env=self.env)
+        self.payload.start()
+        homes = self._wait_lines(self.payload, out, "home", SIM_START_TIMEOUT_S, "the payload world did not bind "
+                                 "its ports")
+        log.info("payload world: %d vehicles' users and radio (uav-payload)", plan.uavs)
+        return {j: parts[0] for j, parts in homes.items()}
+
+    def _wait_ready(self) -> None:
+        assert self.payload is not None
+        self._wait_lines(self.payload, self.logs / "uav-payload.out", "ready", SITL_READY_TIMEOUT_S,
+                         "the payload world did not hear every autopilot", watch=self.sitl)
+
+    def _start_sitl_fleet(self) -> None:
+        """The payload world first (it knows where each UAV starts), then one SITL per UAV, then wait for them."""
+        plan = self.plan
+        assert plan.sitl is not None and plan.base_port is not None
+        ports = [plan.base_port + i * PORT_STRIDE for i in range(plan.uavs)]
+        links = [SitlInstance(i, plan.sitl, Path(), p, "", plan.speedup, ()).payload_address
+                 for i, p in enumerate(ports)]
+        homes = self._start_payload(links, anywhere=False)
+        parms = (*plan.sitl_defaults, self.root / "sitl" / "fleet.parm")
+        gcs = plan.gcs[0].removeprefix("udp:") if plan.gcs else None
+        instances = []
+        for i, port in enumerate(ports):
+            inst = SitlInstance(i, plan.sitl, self.root / "sitl" / f"vehicle-{i + 1}", port, homes[i + 1],
+                                plan.speedup, parms, gcs)
+            inst.folder.mkdir(parents=True, exist_ok=True)
+            child = Child(f"sitl-{i + 1}", inst.argv(), self.logs / f"sitl-{i + 1}.log", env=self.env,
+                          cwd=inst.folder)
+            child.start()
+            self.sitl.append(child)
+            instances.append(inst)
+        self.addresses = [inst.agent_address for inst in instances]
+        self._wait_ready()
+        log.info("SITL: %d ArduCopter instances (%s), speed-up %g, agents on udpin:127.0.0.1:%d.. (+%d)",
+                 plan.uavs, plan.sitl.name, plan.speedup, ports[0], PORT_STRIDE)
+
+    def _start_sim(self) -> None:
         plan = self.plan
         argv = [sys.executable, "-m", "sim_bridge", "--uavs", str(plan.uavs), "--base-port", str(plan.base_port),
                 "--port-stride", str(PORT_STRIDE), "--speedup", f"{plan.speedup:g}", "--record",
-                str(self.record_path), "--seed", str(plan.seed)]
-        if plan.scenario is not None:  # fly the world the policy was trained in
-            scenario = {k: dict(v) if isinstance(v, dict) else v for k, v in plan.scenario.items()}
-            scenario.setdefault("uav", {})["count"] = plan.uavs
-            path = self.root / "scenario.yaml"
-            path.write_text("# the world of this run: the policy's training scenario, uav.count from --uavs\n"
-                            + yaml.safe_dump(scenario, sort_keys=False))
-            argv += ["--scenario", str(path)]
+                str(self.record_path), "--seed", str(plan.seed), *self._scenario_args()]
         argv += ["--lockstep"] if plan.lockstep else []
         argv += ["--signing-key", str(plan.signing_key)] if plan.signing_key else []
         for address in plan.gcs:
@@ -222,7 +313,7 @@ class FleetRun:
         n = plan.uavs
         status = FleetStatus(n_agents=n, target_steps=plan.target_steps, dt_s=plan.dt_s,
                              sysids=list(range(1, n + 1)) if plan.vehicles is None else [])
-        record = JsonlTail(self.record_path) if plan.vehicles is None else None
+        record = JsonlTail(self.record_path) if plan.has_record else None
         tails = [JsonlTail(self.decision_log(j)) for j in range(n)]
         live = None
         if plan.status and sys.stdout.isatty():
@@ -283,7 +374,7 @@ class FleetRun:
         plan = self.plan
         missing: list[str] = []
         rows, bad_rows, total_rows = [], 0, 0
-        if plan.vehicles is None:
+        if plan.has_record:
             all_rows, bad_rows = read_jsonl(self.record_path)
             total_rows = len(all_rows)
             rows = episode_rows(all_rows, plan.target_steps)
@@ -307,7 +398,7 @@ class FleetRun:
             agents.append(agent_entry(j, sysid, _read_json(self.agent_summary(j)), len(decisions),
                                       child.exit_code if child else None, files))
         plots: list[str] = []
-        plot_rows = rows if plan.vehicles is None else decision_rows(logs)
+        plot_rows = rows if plan.has_record else decision_rows(logs)
         if plot_rows:
             try:
                 plots = [str(p.relative_to(self.root)) for p in write_plots(plot_rows, self.root / "plots").values()]
@@ -315,7 +406,7 @@ class FleetRun:
                 log.error("plots failed: %s: %s", type(exc).__name__, exc)
         for name, file in PLOT_FILES.items():
             shown = f"plots/{file}"
-            if shown not in plots and shown not in missing and (name != "ee_outage" or plan.vehicles is None):
+            if shown not in plots and shown not in missing and (name != "ee_outage" or plan.has_record):
                 missing.append(shown)
         summary = {
             "fleet": fleet,
@@ -327,7 +418,10 @@ class FleetRun:
                 "bus": redact_url(self.bus_url) + (" (private mosquitto)" if self.broker else ""),
                 "bus_key": str(plan.bus_key) if plan.bus_key else None,
                 "signing_key": str(plan.signing_key) if plan.signing_key else None,
-                "policy": str(plan.policy), "seed": plan.seed if plan.vehicles is None else None,
+                "policy": str(plan.policy), "seed": plan.seed if plan.has_record else None,
+                "sitl": str(plan.sitl) if plan.sitl else None,
+                "sitl_defaults": [str(p) for p in plan.sitl_defaults] if plan.sitl else None,
+                "payload": plan.payload,
                 "vehicles": self.addresses, "base_port": plan.base_port,
                 "started": started, "wall_s": round(wall_s, 3), "outcome": outcome, "failure": failure,
                 "exit_codes": {c.name: c.exit_code for c in self.children},
@@ -336,7 +430,7 @@ class FleetRun:
                 "notes": plan.notes,
             },
             "record": ({"file": self.record_path.name, "rows": total_rows, "unreadable_lines": bad_rows}
-                       if plan.vehicles is None else None),
+                       if plan.has_record else None),
             "plots": plots,
             "missing": missing,
         }

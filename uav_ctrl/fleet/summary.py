@@ -13,6 +13,12 @@ from typing import Any
 __all__ = ["FLEET_FIGURES", "episode_rows", "fleet_figures", "decision_rows", "agent_entry"]
 
 FLEET_FIGURES = ("ee_bpj", "outage", "energy_j", "steps", "bits")
+# Where a record's energy comes from: uav-sim flies SPEC's model; the payload world measures the autopilots'.
+ENERGY_SOURCES = {
+    "model": "uav-sim: SPEC's rotary-wing propulsion model (Zeng et al. 2019) of the simulated flight",
+    "battery": "the autopilots' battery telemetry: SYS_STATUS voltage x current integrated over each step "
+               "(model_energy_j: SPEC's rotary-wing model of the same flight, for comparison)",
+}
 
 
 def episode_rows(rows: Iterable[dict[str, Any]], max_step: int | None = None) -> list[dict[str, Any]]:
@@ -30,13 +36,20 @@ def fleet_figures(rows: Sequence[dict[str, Any]], max_step: int | None = None) -
     steps = [r for r in episode_rows(rows, max_step) if r["step"] >= 1]
     bits = float(sum(r["bits"] for r in steps))
     energy_j = float(sum(r["energy_j"] for r in steps))
-    return {
+    out: dict[str, Any] = {
         "ee_bpj": bits / energy_j if energy_j > 0 else None,
         "outage": sum(r["outage"] for r in steps) / len(steps) if steps else None,
         "energy_j": energy_j,
         "steps": len(steps),
         "bits": bits,
     }
+    if any(r.get("energy_source") == "battery" for r in steps):  # the payload world's record (real autopilots)
+        model_j = float(sum(r.get("model_energy_j") or 0.0 for r in steps))
+        out |= {"energy_source": ENERGY_SOURCES["battery"], "model_energy_j": model_j,
+                "model_ee_bpj": bits / model_j if model_j > 0 else None}
+    elif steps:
+        out["energy_source"] = ENERGY_SOURCES["model"]
+    return out
 
 
 def decision_rows(logs: Sequence[Sequence[dict[str, Any]]]) -> list[dict[str, Any]]:
