@@ -149,6 +149,9 @@ class MavLink:
     # -- lifecycle -------------------------------------------------------------------------------------------
     async def open(self) -> None:
         loop = asyncio.get_running_loop()
+        # A transport closed just before releases its socket on the loop's next turn: let it, so that a udpin
+        # address can be bound again at once.
+        await asyncio.sleep(0)
         a = self.address
         self._parser = self._codec(self.mav.srcSystem, self.mav.srcComponent)  # fresh replay state per connection
         if a.kind == "tcp":

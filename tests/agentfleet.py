@@ -39,13 +39,15 @@ def random_bus() -> str:
 class AgentProc:
     """One ``uav-agent`` process with its decision log and summary in ``folder``."""
 
-    def __init__(self, folder: Path, port: int, policy: Path, *extra: str, sysid: int | None = None):
+    def __init__(self, folder: Path, port: int, policy: Path, *extra: str, sysid: int | None = None,
+                 address: str | None = None):
         self.folder = folder
         tag = f"{sysid or port}"
         self.log = folder / f"agent-{tag}.jsonl"
         self.summary_path = folder / f"agent-{tag}.summary.json"
         self.stderr_path = folder / f"agent-{tag}.stderr"
-        cmd = [sys.executable, "-m", "uav_ctrl", "--connect", f"udpout:127.0.0.1:{port}", "--policy", str(policy),
+        cmd = [sys.executable, "-m", "uav_ctrl", "--connect", address or f"udpout:127.0.0.1:{port}", "--policy",
+               str(policy),
                "--log", str(self.log), "--summary", str(self.summary_path), "--heartbeat-timeout", "2", *extra]
         self._stderr = open(self.stderr_path, "w")
         self.proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=self._stderr, cwd=REPO,

@@ -33,7 +33,7 @@ from .broker import BrokerError, LocalBroker
 from .children import Child, describe_exit, stop_in_order
 from .jsonl import JsonlTail, read_jsonl
 from .plan import PORT_STRIDE, FleetPlan, OptionError, make_plan, parser, redact_url
-from .sitl import SitlInstance
+from .sitl import SitlInstance, first_free_instance
 from .summary import FLEET_FIGURES, agent_entry, decision_rows, episode_rows, fleet_figures
 
 __all__ = ["main", "FleetRun", "RunFailure"]
@@ -251,10 +251,14 @@ class FleetRun:
         homes = self._start_payload(links, anywhere=False)
         parms = (*plan.sitl_defaults, self.root / "sitl" / "fleet.parm")
         gcs = plan.gcs[0].removeprefix("udp:") if plan.gcs else None
+        try:
+            first = first_free_instance(plan.uavs)
+        except OSError as exc:
+            raise RunFailure(str(exc)) from None
         instances = []
         for i, port in enumerate(ports):
             inst = SitlInstance(i, plan.sitl, self.root / "sitl" / f"vehicle-{i + 1}", port, homes[i + 1],
-                                plan.speedup, parms, gcs)
+                                plan.speedup, parms, gcs, first + i)
             inst.folder.mkdir(parents=True, exist_ok=True)
             child = Child(f"sitl-{i + 1}", inst.argv(), self.logs / f"sitl-{i + 1}.log", env=self.env,
                           cwd=inst.folder)

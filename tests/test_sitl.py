@@ -1,0 +1,174 @@
+"""Against the real autopilot: ArduCopter 4.6 SITL (``../shared/sitl/arducopter``, or ``$ARDUCOPTER_SITL``).
+
+A 2-UAV fleet on SITL with the payload world (users served reach the agents through each autopilot's routing), an
+agent started before its vehicle, and SITL killed mid-flight and started again. Every SITL process a test starts
+is stopped by it. Skipped, with the reason, where the binary is absent (a user's fresh clone).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from agentfleet import AgentProc, random_bus, wait_until
+from mavsim import REPO, free_base_port
+
+from policies.checkpoint import shipped_policy_path
+from sim_bridge.payload.sitl import write_sitl_parameters
+from sim_bridge.world import load_scenario
+from uav_ctrl.fleet.jsonl import read_jsonl
+from uav_ctrl.fleet.sitl import first_free_instance
+
+
+def _find_sitl() -> Path | None:
+    for candidate in (os.environ.get("ARDUCOPTER_SITL"), REPO.parent / "shared" / "sitl" / "arducopter"):
+        if candidate and Path(candidate).is_file() and os.access(candidate, os.X_OK):
+            return Path(candidate)
+    return None
+
+
+SITL = _find_sitl()
+pytestmark = pytest.mark.skipif(SITL is None, reason="ArduCopter SITL not found: build it (./waf configure --board "
+                                "sitl && ./waf copter) and set ARDUCOPTER_SITL, or put it at ../shared/sitl/arducopter")
+ENV = {**os.environ, "PYTHONPATH": str(REPO)}
+SPEEDUP = "10"
+
+
+def _arducopter_pids(text: str) -> list[int]:
+    """Live arducopter processes whose command line mentions ``text``."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            state = (entry / "stat").read_text().split()[2]
+        except (OSError, IndexError):
+            continue
+        if "arducopter" in cmdline and text in cmdline and state != "Z":
+            found.append(int(entry.name))
+    return found
+
+
+class SitlProc:
+    """One ArduCopter SITL process in its own folder, with the scenario's kinematics parameters."""
+
+    def __init__(self, folder: Path, *serials: str, sysid: int = 1, home: str = "53.3445804,-6.2536238,20,0",
+                 instance: int | None = None):
+        folder.mkdir(parents=True, exist_ok=True)
+        parms = folder / "fleet.parm"
+        write_sitl_parameters(load_scenario(), parms)
+        self.folder = folder
+        self.instance = first_free_instance(1) if instance is None else instance
+        defaults = [str(SITL.parent / "copter.parm")] if (SITL.parent / "copter.parm").is_file() else []
+        self.argv = [str(SITL), "--model", "+", "--speedup", SPEEDUP, "-I", str(self.instance), "-w",
+                     "--sysid", str(sysid), "--home", home, "--defaults", ",".join([*defaults, str(parms)]),
+                     *serials]
+        self.proc: subprocess.Popen | None = None
+        self.start()
+
+    def start(self) -> None:
+        self._log = open(self.folder / "sitl.log", "ab")
+        self.proc = subprocess.Popen(self.argv, cwd=self.folder, stdin=subprocess.DEVNULL, stdout=self._log,
+                                     stderr=subprocess.STDOUT)
+
+    def kill(self, sig: int = signal.SIGKILL) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._log.close()
+
+
+def _events(agent: AgentProc, name: str) -> list[dict]:
+    return [e for e in agent.records("event") if e.get("event") == name]
+
+
+def test_a_two_uav_fleet_on_sitl_decides_every_step_and_the_users_served_reach_its_agents(tmp_path):
+    out = tmp_path / "run"
+    steps = 100
+    done = subprocess.run([sys.executable, "-m", "uav_ctrl.fleet", "up", "--sitl", str(SITL), "--uavs", "2",
+                           "--duration", str(steps), "--speedup", SPEEDUP, "--out", str(out), "--bus", random_bus(),
+                           "--no-status"], cwd=REPO, env=ENV, capture_output=True, text=True, timeout=280)
+    try:
+        assert done.returncode == 0, done.stdout + done.stderr
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["run"]["outcome"] == "completed" and summary["missing"] == []
+        fleet = summary["fleet"]
+        assert fleet["steps"] == steps and fleet["ee_bpj"] > 0 and fleet["energy_j"] > 0
+        assert fleet["energy_source"].startswith("the autopilots' battery telemetry")
+        # SITL's quad hovers at 300-400 W (its battery model); SPEC's rotary-wing model at 168 W
+        assert 250 < fleet["energy_j"] / steps / 2 < 600
+        assert fleet["model_energy_j"] > 0
+        rows = [r for r in read_jsonl(out / "record.jsonl")[0] if 0 <= r["step"] <= steps]
+        assert [r["step"] for r in rows] == list(range(steps + 1))
+        for j, agent in enumerate(summary["agents"]):
+            assert agent["decisions"] >= steps + 1 and agent["missed"] == 0, agent
+            decisions = [d for d in read_jsonl(out / "agents" / f"agent-{j + 1}.jsonl")[0]
+                         if d.get("type") == "decision"]
+            served_at = {round(d["t_s"], 3): d["served"] for d in decisions}
+            # every step's SERVED went from the payload world through the autopilot to the agent, which decided on it
+            told = [(r["vehicles"][j]["vehicle_t_s"], r["vehicles"][j]["served"]) for r in rows]
+            assert all(served_at.get(round(t, 3)) == n for t, n in told), (told[:5], list(served_at.items())[:5])
+            assert sum(n for _, n in told) > 0  # users really served, not a stream of zeros
+        for name in ("trajectories_top.png", "trajectories_3d.png", "ee_outage.png"):
+            assert (out / "plots" / name).stat().st_size > 10_000
+        assert (out / "sitl" / "vehicle-1" / "eeprom.bin").is_file()  # each SITL ran in its own folder
+    finally:
+        left = _arducopter_pids(str(out))
+        for pid in left:
+            os.kill(pid, signal.SIGKILL)
+    assert left == [], "arducopter left running after the fleet stopped"
+
+
+def test_an_agent_started_before_its_tcp_vehicle_retries_without_a_traceback_and_flies_it(tmp_path):
+    instance = first_free_instance(1)
+    port = 5760 + 10 * instance  # SITL's SERIAL0 TCP server of that instance
+    agent = AgentProc(tmp_path, port, shipped_policy_path(2), "--bus", random_bus(), "--decide-on", "time",
+                      "--agent-index", "0", sysid=1, address=f"tcp:127.0.0.1:{port}")
+    sitl = None
+    try:
+        wait_until(lambda: agent.stderr().count("cannot connect to") >= 2, 20, "two refused tries", procs=[agent])
+        sitl = SitlProc(tmp_path / "sitl", "--serial1", "none", "--serial2", "none", instance=instance)
+        wait_until(lambda: len(agent.decisions()) >= 5, 120, "five decisions on SITL", procs=[agent])
+    finally:
+        agent.stop()
+        if sitl is not None:
+            sitl.kill(signal.SIGTERM)
+    err = agent.stderr()
+    assert "Traceback" not in err
+    assert "connected to tcp:127.0.0.1" in err and _events(agent, "airborne")
+    assert agent.decisions()[0]["pos_m"][2] > 200  # took off to the start altitude (210 m) before deciding
+
+
+def test_sitl_killed_mid_flight_and_started_again_is_flown_again_by_the_same_agent(tmp_path):
+    port = free_base_port(1)
+    serials = ("--serial0", f"udpclient:127.0.0.1:{port}", "--serial1", "none", "--serial2", "none")
+    agent = AgentProc(tmp_path, port, shipped_policy_path(2), "--bus", random_bus(), "--decide-on", "time",
+                      "--agent-index", "0", sysid=1, address=f"udpin:127.0.0.1:{port}")
+    sitl = SitlProc(tmp_path / "sitl", *serials)
+    try:
+        wait_until(lambda: len(agent.decisions()) >= 5, 120, "five decisions on SITL", procs=[agent])
+        sitl.kill()  # mid-flight, as a crash
+        wait_until(lambda: "telemetry silent" in agent.stderr(), 30, "the agent noticing", procs=[agent])
+        before = len(agent.decisions())
+        sitl.start()  # a fresh boot on the ground at home
+        wait_until(lambda: len(_events(agent, "airborne")) >= 2 and len(agent.decisions()) >= before + 5, 120,
+                   "take-off again and five more decisions", procs=[agent])
+    finally:
+        agent.stop()
+        sitl.kill(signal.SIGTERM)
+    assert "Traceback" not in agent.stderr()
+    summary = agent.summary()
+    assert summary["reconnects"] >= 1 and summary["startups"] >= 2
+    after = agent.decisions()[before:]
+    assert all(d["pos_m"][2] > 200 for d in after)
+    assert after[0]["t_s"] < agent.decisions()[before - 1]["t_s"]  # the new boot's clock
