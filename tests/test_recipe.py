@@ -116,23 +116,45 @@ def test_the_environment_pays_the_difference_reward_scaled_and_nothing_to_an_emp
         BatchedFleetEnv(scenario, reward="ee")
 
 
+# Episodes of each recipe's short run below. The difference reward's greedy snapshots first fall below its untrained
+# network and pass it from episode 4-5 on: after 4 episodes its best was 3.1-5.4 Mbit/J over seeds 0-5 (random: 4.6),
+# after 8 it was 6.9-9.7 over seeds 0-9 (~9 s). The other recipes learn in the first episode: 4 are enough.
+SHORT_RUN_EPISODES = {"difference": 8, "neighbours": 4, "batched": 4, "letter": 4}
+
+
 @pytest.mark.parametrize("recipe", ["difference", "neighbours", "batched", "letter"])
 def test_a_short_run_of_each_recipe_beats_its_untrained_network_on_the_validation_worlds(tmp_path, recipe):
-    # 2 UAVs, 4 episodes of 300 steps in 8 worlds: 1,200 learning steps of batch 64 (a few seconds on one core)
+    # 2 UAVs, 4 (difference: 8) episodes of 300 steps in 8 worlds: 1,200 (2,400) learning steps of batch 64, a few
+    # seconds on one core. Torch's float results differ between CPUs and so does the run's path (the untrained
+    # network does not): the margins below are over seeds 0-9 (0-5), each a different path, not one machine's.
+    episodes = SHORT_RUN_EPISODES[recipe]
     out = tmp_path / "run"
-    assert main(["--uavs", "2", "--recipe", recipe, "--episodes", "4", "--steps", "300", "--seed", "1",
+    assert main(["--uavs", "2", "--recipe", recipe, "--episodes", str(episodes), "--steps", "300", "--seed", "1",
                  "--config", "validate_every=1",
                  "--config", "n_worlds=8", "--config", "batch_size=64", "--config", "replay_capacity=20000",
                  "--config", "validation_worlds=4", "--threads", "1", "--no-progress", "--out", str(out)]) == 0
     policy = load_policy(out / "policy.safetensors")
     scenario = load_scenario(policy.metadata["scenario"])
     config = recipe_config(recipe, seed=1)
+    seed = config.validation_seed
     untrained = NumpyPolicy(StackedDDQN(2, policy.spec.obs_dim, 7, config).online.numpy_layers(), policy.metadata)
-    before = evaluate(untrained, scenario, episodes=4, seed=config.validation_seed)["ee_bpj"]
+    # The reference is the best policy that learns nothing: the run's own untrained network (a run whose update does
+    # nothing ships exactly it), random or hover moves. Seed 1's untrained network happens to be a good fixed policy
+    # for difference and neighbours (5.1 Mbit/J; 1.7-6.4 over seeds 0-5); random is 4.6, hover 4.7.
+    reference = {name: evaluate(p, scenario, episodes=4, seed=seed)["ee_bpj"]
+                 for name, p in (("untrained", untrained), ("random", make_baseline("random", seed=seed)),
+                                 ("hover", make_baseline("hover")))}
+    # Learning is judged on the second half's snapshots: an early one can be a lucky fixed policy. With the reward's
+    # sign flipped the difference recipe's first greedy snapshots are "always climb" (10.0 Mbit/J, more than any of
+    # these short runs reach), then fall to 3.6-4.9 by the second half. The best of the second half was at least
+    # 1.35x seed 1's reference over seeds 0-9 (difference; the others at least 1.6x over seeds 0-5), under 1.0x
+    # with the reward flipped, exactly 1.0x with learning_rate=0: 1.2 leaves room both ways.
     sel = policy.metadata["selection"]
-    assert sel["validation_ee_bpj"] > 1.1 * before, (before, sel["snapshots"])
-    # the shipped file is the chosen snapshot: evaluated again on the same worlds it gives the recorded EE
-    again = evaluate(policy, scenario, episodes=4, seed=config.validation_seed)["ee_bpj"]
+    late = max(ee for episode, ee in sel["snapshots"] if episode > episodes / 2)
+    assert late > 1.2 * max(reference.values()), (reference, sel["snapshots"])
+    # the shipped file is the chosen snapshot, the best of all: evaluated again on the same worlds it gives its EE
+    assert sel["validation_ee_bpj"] == pytest.approx(max(ee for _, ee in sel["snapshots"]), abs=0.1)
+    again = evaluate(policy, scenario, episodes=4, seed=seed)["ee_bpj"]
     assert again == pytest.approx(sel["validation_ee_bpj"], rel=1e-9)
 
 
