@@ -42,6 +42,7 @@ class AgentProc:
     def __init__(self, folder: Path, port: int, policy: Path, *extra: str, sysid: int | None = None,
                  address: str | None = None):
         self.folder = folder
+        folder.mkdir(parents=True, exist_ok=True)
         tag = f"{sysid or port}"
         self.log = folder / f"agent-{tag}.jsonl"
         self.summary_path = folder / f"agent-{tag}.summary.json"

@@ -316,6 +316,14 @@ def _refused(capsys, tmp_path, *argv: str) -> str:
     (["--vehicles", "udpout:127.0.0.1:14550,udpout:127.0.0.1:14560", "--uavs", "4"], ["--vehicles names 2"]),
     (["--base-port", "80"], ["--base-port 80", "allowed: 1024.."]),
     (["--gcs", "127.0.0.1"], ["--gcs", "udp:HOST:PORT"]),
+    (["--sitl", "/nonexistent/arducopter"], ["--sitl /nonexistent/arducopter", "not an executable", "./waf copter"]),
+    (["--sitl", sys.executable, "--lockstep"], ["--lockstep cannot be used with --sitl"]),
+    (["--sitl", sys.executable, "--vehicles", "udpout:127.0.0.1:14550"], ["--vehicles cannot be used with --sitl"]),
+    (["--sitl", sys.executable, "--gcs", "udp:127.0.0.1:14550", "--gcs", "udp:127.0.0.1:14551"], ["give --gcs once"]),
+    (["--sitl", sys.executable, "--sitl-defaults", "/nonexistent.parm"], ["--sitl-defaults /nonexistent.parm"]),
+    (["--payload", "udpout:127.0.0.1:14550"], ["--payload", "give --vehicles too"]),
+    (["--vehicles", "udpout:127.0.0.1:14550,udpout:127.0.0.1:14560", "--payload", "tcp:127.0.0.1:5762"],
+     ["--payload names 1 links", "2 UAVs"]),
 ])
 def test_bad_options_are_refused_naming_the_option(capsys, tmp_path, argv, expected):
     err = _refused(capsys, tmp_path, *argv)

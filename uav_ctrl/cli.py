@@ -15,7 +15,7 @@ from .agent import Agent, AgentOptions
 from .bus import open_bus, read_bus_key
 from .policy import CheckpointError, resolve_policy_path
 
-__all__ = ["main"]
+__all__ = ["main", "options_from_args", "parse_args"]
 
 
 def _origin(text: str) -> tuple[float, float]:
@@ -122,8 +122,13 @@ def options_from_args(args: argparse.Namespace) -> AgentOptions:
         neighbour_wait_s=args.neighbour_wait, take_over=args.take_over)
 
 
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The command line as ``uav-agent`` reads it (``--origin -35.36,149.16`` included)."""
+    return _parser().parse_args(_join_negative_values(sys.argv[1:] if argv is None else list(argv)))
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(_join_negative_values(sys.argv[1:] if argv is None else list(argv)))
+    args = parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s uav-agent: %(message)s", datefmt="%H:%M:%S")
     try:

@@ -86,6 +86,7 @@ class PayloadWorld:
         self.steps = -1  # the last world step run (0 is the release)
         self.first_deployed_s: float | None = None
         self._settled_since_s: list[float | None] = [None] * n
+        self._last_step: int | None = None  # the step after which run() ends (duration_s)
         self.counters: Counter[str] = Counter()
         self._stop = asyncio.Event()
         self._record = StepRecord.open_or_refuse(record, PayloadError)
@@ -118,6 +119,7 @@ class PayloadWorld:
         """Until :meth:`stop`, or ``duration_s`` of vehicle time after the release. ``on_heard(autopilot)`` is
         called once per vehicle when its autopilot is first heard (the launcher's sign that it is up)."""
         told: set[int] = set()
+        self._last_step = None if duration_s is None else max(0, round(duration_s / self.dt_s))
         while not self._stop.is_set():
             for ap in self.autopilots:
                 ap.housekeeping()
@@ -127,7 +129,7 @@ class PayloadWorld:
                         on_heard(ap)
             if self.released:
                 self._advance()  # a vehicle that went silent no longer holds the world
-                if duration_s is not None and self.steps * self.dt_s >= duration_s - 1e-9:
+                if self._last_step is not None and self.steps >= self._last_step:
                     return
             try:
                 await asyncio.wait_for(self._stop.wait(), HOUSEKEEPING_S)
@@ -207,6 +209,8 @@ class PayloadWorld:
     def _advance(self) -> None:
         while not self._stop.is_set():
             k = self.steps + 1
+            if self._last_step is not None and k > self._last_step:
+                return
             stepping = self._stepping()
             if not stepping:
                 return
@@ -251,6 +255,7 @@ class PayloadWorld:
             row = step_row(t_s, k, metrics, self._entries(on, served, energy, model, k), w.user_xy_m[0].T)
             row["model_energy_j"] = round(float(model.sum()), 3)
             row["energy_source"] = "battery"
+            row["wall_s"] = round(time.time(), 4)  # the autopilots' clocks against the wall: the speed they kept
             self._record.write(row)
 
     def _entries(self, on: set[int], served: np.ndarray, energy: np.ndarray, model: np.ndarray,
