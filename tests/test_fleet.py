@@ -361,3 +361,15 @@ def test_a_busy_default_port_block_is_replaced_by_a_free_one_and_said(tmp_path):
         s.close()
     assert plan.base_port != DEFAULT_BASE_PORT
     assert any(f"--base-port {plan.base_port}" in note for note in plan.notes)
+
+
+def test_a_long_take_off_is_not_taken_for_a_stall():
+    """At speed-up 1 a real climb to 210 m takes longer than the stall limit: the release is progress."""
+    from uav_ctrl.fleet.run import _Watchdog
+
+    watchdog = _Watchdog(deploy_deadline=1000.0, stall_s=30.0, t0=0.0)
+    assert watchdog.check(0, False, 0.0) is None
+    assert watchdog.check(0, True, 70.0) is None  # step 0 arrives 70 s after the start
+    assert watchdog.check(0, True, 99.0) is None
+    assert "no new step for 31 s (at step 0)" in watchdog.check(0, True, 101.0)
+    assert "did not all deploy" in _Watchdog(deploy_deadline=10.0, stall_s=30.0, t0=0.0).check(0, False, 11.0)

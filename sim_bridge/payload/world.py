@@ -5,10 +5,12 @@ drone): the payload world reads each one's position and power over its own MAVLi
 runs the rest of SPEC's world around them, the same code as the training environment (:class:`~sim_bridge.world.World`
 with one world, seeded as ``BatchedFleetEnv(scenario, n_worlds=1, seed)``: the same users and start positions).
 
-Episode. As in ``uav-sim``, the world is held until every vehicle is deployed: armed, airborne, in GUIDED and within
+Episode. As in ``uav-sim``, the world is held until every vehicle is deployed: armed, airborne, in GUIDED, within
 ``vehicle.start_tolerance_m`` of its start (x, y of the environment's start at ``uav.initial_altitude_m``; with
-``hold_at_starts=False``, for vehicles whose homes are not ours to set, of the start altitude only), or
-``vehicle.episode_start_timeout_s`` of vehicle time after the first one was. That position report is step 0.
+``hold_at_starts=False``, for vehicles whose homes are not ours to set, of the start altitude only) and standing
+still there for two steps (the payload cannot see whether an agent commands the vehicle, as ``uav-sim`` can; an
+agent holds its start until the first SERVED), or ``vehicle.episode_start_timeout_s`` of vehicle time after the
+first one was. That position report is step 0.
 
 Clocks. Each autopilot has its own clock (``time_boot_ms``): vehicle ``j``'s step ``k`` is at ``a_j + k dt`` of its
 clock, ``a_j`` its time at step 0. A world step runs once every vehicle still talking has reported a position at

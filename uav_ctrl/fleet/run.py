@@ -467,10 +467,12 @@ class _Watchdog:
     t0: float
     progress: int = -1
     last_progress: float = 0.0
+    was_started: bool = False
 
     def check(self, done: int, started: bool, now: float) -> str | None:
-        if done > self.progress:
+        if done > self.progress or (started and not self.was_started):  # the release counts as progress
             self.progress, self.last_progress = done, now
+        self.was_started = started
         if not started and now > self.deploy_deadline:
             return (f"no episode step within {now - self.t0:.0f} s: the vehicles did not all deploy (armed, airborne, "
                     "GUIDED at their start and controlled)")
