@@ -112,6 +112,11 @@ def test_a_two_uav_fleet_on_sitl_decides_every_step_and_the_users_served_reach_i
         assert [r["step"] for r in rows] == list(range(steps + 1))
         for j, agent in enumerate(summary["agents"]):
             assert agent["decisions"] >= steps + 1 and agent["missed"] == 0, agent
+            # The shipped 2-UAV policy observes its neighbour: though each autopilot keeps its own clock, the agents
+            # tell each other's messages of the step by the world's step index (STEP). Before, every decision waited
+            # to its limit (the next physics tick: 10 ms at 10x); measured here 0 and 25 of 101 (the two SITLs'
+            # routing delays differ by a few ms, the tick's limit at 10x).
+            assert agent["neighbour_waits_timed_out"] < 0.75 * steps, agent
             decisions = [d for d in read_jsonl(out / "agents" / f"agent-{j + 1}.jsonl")[0]
                          if d.get("type") == "decision"]
             served_at = {round(d["t_s"], 3): d["served"] for d in decisions}
@@ -159,16 +164,22 @@ def test_sitl_killed_mid_flight_and_started_again_is_flown_again_by_the_same_age
         wait_until(lambda: len(agent.decisions()) >= 5, 120, "five decisions on SITL", procs=[agent])
         sitl.kill()  # mid-flight, as a crash
         wait_until(lambda: "telemetry silent" in agent.stderr(), 30, "the agent noticing", procs=[agent])
-        before = len(agent.decisions())
         sitl.start()  # a fresh boot on the ground at home
-        wait_until(lambda: len(_events(agent, "airborne")) >= 2 and len(agent.decisions()) >= before + 5, 120,
-                   "take-off again and five more decisions", procs=[agent])
+        wait_until(lambda: len(_events(agent, "airborne")) >= 2 and len(_after_reboot(agent.decisions())) >= 5, 120,
+                   "take-off again and five decisions on the new boot", procs=[agent])
     finally:
         agent.stop()
         sitl.kill(signal.SIGTERM)
     assert "Traceback" not in agent.stderr()
     summary = agent.summary()
     assert summary["reconnects"] >= 1 and summary["startups"] >= 2
-    after = agent.decisions()[before:]
-    assert all(d["pos_m"][2] > 200 for d in after)
-    assert after[0]["t_s"] < agent.decisions()[before - 1]["t_s"]  # the new boot's clock
+    after = _after_reboot(agent.decisions())
+    assert all(d["pos_m"][2] > 200 for d in after)  # taken off again before deciding
+
+
+def _after_reboot(decisions: list[dict]) -> list[dict]:
+    """The decisions on the vehicle's new boot: from where its clock went back."""
+    for i in range(1, len(decisions)):
+        if decisions[i]["t_s"] < decisions[i - 1]["t_s"]:
+            return decisions[i:]
+    return []

@@ -134,7 +134,8 @@ class StepLoop:
         if pos is None:
             return
         self._publish(t_s, pos, served)
-        waiting = {n.sysid for n in self.bus.table.all_fresh() if abs(n.t_s - t_s) > 1e-6}
+        step_t = self._bus_time(t_s)
+        waiting = {n.sysid for n in self.bus.table.all_fresh() if abs(n.t_s - step_t) > 1e-6}
         if not waiting:
             self._decide(t_s, rx_ns)
             return
@@ -144,7 +145,7 @@ class StepLoop:
 
     def on_neighbour(self, n: Any) -> None:
         w = self._waiting
-        if w is not None and abs(n.t_s - w[0]) <= 1e-6:
+        if w is not None and abs(n.t_s - self._bus_time(w[0])) <= 1e-6:
             w[2].discard(n.sysid)
             if not w[2]:
                 self._decide_waiting(False)
@@ -158,8 +159,17 @@ class StepLoop:
             self.counters["neighbour_waits_timed_out"] += 1
         self._decide(w[0], w[1], published=True)
 
+    def _bus_time(self, t_s: float) -> float:
+        """The step's time as the fleet compares it on the bus: the vehicle's time of the step where the fleet
+        shares one clock (uav-sim), or the world's step index x dt where the payload tells it (STEP): autopilots
+        that keep their own clocks (SITL, drones) then still agree on which step a message describes."""
+        t = self.vehicle.t
+        if t.step_index is not None and abs(t.step_t_s - t_s) <= 1e-6 and self.policy is not None:
+            return t.step_index * self.policy.dt_s
+        return t_s
+
     def _publish(self, t_s: float, pos_m: Any, served: int) -> None:
-        self.bus.publish_nowait(NeighbourMessage(self.vehicle.t.sysid, self.seq, self.boot, t_s,
+        self.bus.publish_nowait(NeighbourMessage(self.vehicle.t.sysid, self.seq, self.boot, self._bus_time(t_s),
                                                  tuple(float(x) for x in pos_m), served))
         self.seq += 1
 

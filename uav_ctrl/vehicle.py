@@ -91,6 +91,10 @@ class Telemetry:
     local_origin_deg: tuple[float, float] | None = None  # GPS_GLOBAL_ORIGIN: where LOCAL_NED's origin lies
     served: int | None = None
     served_t_s: float = -math.inf
+    # The world's step index, where the payload tells it (NAMED_VALUE_INT STEP before SERVED: the payload world,
+    # whose autopilots each keep their own clock); None from a vehicle whose clock is the fleet's (uav-sim).
+    step_index: int | None = None
+    step_t_s: float = -math.inf
     power_w: float = 0.0
     last_rx_wall_s: float = -math.inf  # time.monotonic() of the last message from the vehicle
     statustext: deque[tuple[float, str]] = field(default_factory=lambda: deque(maxlen=16))
@@ -283,7 +287,10 @@ class Vehicle:
                 t.power_w = msg.voltage_battery / 1000.0 * msg.current_battery / 100.0
                 self.energy.add(t.time_boot_s, t.power_w)
         elif kind == "NAMED_VALUE_INT":
-            if _text(msg.name) == "SERVED":
+            name = _text(msg.name)
+            if name == "STEP":
+                t.step_index, t.step_t_s = int(msg.value), msg.time_boot_ms / 1000.0
+            elif name == "SERVED":
                 t.served, t.served_t_s = int(msg.value), msg.time_boot_ms / 1000.0
                 if self.on_served is not None:
                     self.on_served(t.served_t_s, rx_ns)

@@ -11,10 +11,10 @@ id and component ``MAV_COMP_ID_PERIPHERAL`` (158) once it has heard it. It reads
 - the mode, arming and landed state (HEARTBEAT, EXTENDED_SYS_STATE).
 
 It asks for those streams at the physics rate (SET_MESSAGE_INTERVAL, again until they flow: a rebooted autopilot
-forgets them) and sends, once per world step, NAMED_VALUE_INT ``SERVED`` stamped with the step's time on the
-autopilot's clock. The message has no target, so the autopilot forwards it to its other links: the agent on the
-companion computer gets it there, as on a real drone whose radio payload and companion computer both hang off the
-flight controller.
+forgets them) and sends, once per world step, NAMED_VALUE_INT ``STEP`` (the step's index) and ``SERVED`` stamped
+with the step's time on the autopilot's clock. The messages have no target, so the autopilot forwards them to its
+other links: the agent on the companion computer gets them there, as on a real drone whose radio payload and
+companion computer both hang off the flight controller.
 """
 
 from __future__ import annotations
@@ -102,9 +102,14 @@ class Autopilot:
                                                        mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id,
                                                        self.interval_s * 1e6, 0, 0, 0, 0, 0))
 
-    def send_served(self, t_s: float, served: int) -> None:
+    def send_served(self, t_s: float, served: int, step: int) -> None:
+        """NAMED_VALUE_INT ``STEP`` (the world's step index: the fleet's autopilots keep clocks of their own, so
+        the agents compare steps by it on their bus), then ``SERVED``, which closes the step; both stamped
+        ``t_s`` on this autopilot's clock."""
         link = self.link
-        link.send(link.mav.named_value_int_encode(int(round(t_s * 1000)) & 0xFFFFFFFF, b"SERVED", int(served)))
+        boot_ms = int(round(t_s * 1000)) & 0xFFFFFFFF
+        link.send(link.mav.named_value_int_encode(boot_ms, b"STEP", int(step)))
+        link.send(link.mav.named_value_int_encode(boot_ms, b"SERVED", int(served)))
 
     # -- state -----------------------------------------------------------------------------------------------
     @property

@@ -249,7 +249,7 @@ class PayloadWorld:
         metrics = StepMetrics.compute(link.rate_bps, energy[None], link.served_count, w.dt_s)
         served = link.served_count[0]
         for ap in stepping:
-            ap.send_served(self.anchors_s[ap.index] + k * self.dt_s, int(served[ap.index]))
+            ap.send_served(self.anchors_s[ap.index] + k * self.dt_s, int(served[ap.index]), k)
         if self._record is not None:
             ref = stepping[0] if stepping else self.autopilots[0]
             anchor = self.anchors_s[ref.index]

@@ -74,7 +74,8 @@ class NeighbourMessage:
     sysid: int  # MAVLink system id of the sender's vehicle, 1..255
     seq: int  # 0, 1, 2, ... per boot of the sending agent
     boot: str  # 16 lowercase hex chars, random per agent start, so a restarted agent is not taken for a replay
-    t_s: float  # vehicle time (time_boot_ms / 1000) of the step it describes
+    t_s: float  # time of the step it describes: the vehicle's (time_boot_ms / 1000) where the fleet shares one
+    # clock (uav-sim); the world's step index x dt where the payload world tells the index (autopilots' own clocks)
     pos_m: tuple[float, float, float]  # x north, y east, h up, in the area frame (metres)
     served: int  # ground users it serves
 
