@@ -16,6 +16,7 @@ Prints figures and writes JSON; asserts nothing about time.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import subprocess
@@ -26,6 +27,7 @@ from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 frames, as the vehicles speak
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import numpy as np  # noqa: E402
 from _common import write  # noqa: E402
 from _fleet import ENV, REPO, find_sitl, fly  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
@@ -52,17 +54,19 @@ def _wait(conn, kind: str, cond, timeout_s: float):
 def time_to_20m(conn, sysid: int) -> float:
     """Vehicle seconds from a 20 m north target sent at a hover at 210 m to within 0.5 m of it."""
     conn.target_system, conn.target_component = sysid, 1
-    for msg_id in (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT):
-        conn.mav.command_long_send(sysid, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id, 50_000, 0, 0, 0, 0, 0)
-    conn.mav.command_long_send(sysid, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, 4, 0, 0, 0, 0, 0)
+    _wait(conn, "HEARTBEAT", lambda m: True, 30)  # udpin: nothing goes out before the vehicle is heard
+    conn.mav.command_long_send(sysid, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                               50_000, 0, 0, 0, 0, 0)
     deadline = time.monotonic() + 120
-    while True:  # arm when the autopilot allows it (SITL: once its EKF uses GPS)
+    while True:  # GUIDED and armed when the autopilot allows it (SITL: once its EKF uses GPS)
+        conn.mav.command_long_send(sysid, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, 4, 0, 0, 0, 0, 0)
         conn.mav.command_long_send(sysid, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
-        ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=1.0)
-        if ack is not None and ack.command == M.MAV_CMD_COMPONENT_ARM_DISARM and ack.result == 0:
+        hb = _wait(conn, "HEARTBEAT", lambda m: True, 5)
+        if hb.custom_mode == 4 and hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED:
             break
         if time.monotonic() > deadline:
-            raise TimeoutError("not armed")
+            raise TimeoutError("not armed in GUIDED")
+        time.sleep(1.0)
     conn.mav.command_long_send(sysid, 1, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, math.nan, 0, 0, 210)
     _wait(conn, "LOCAL_POSITION_NED", lambda m: -m.z > 209.5, 120)
     here = _wait(conn, "LOCAL_POSITION_NED", lambda m: abs(m.vx) + abs(m.vy) + abs(m.vz) < 0.1, 60)
@@ -72,6 +76,30 @@ def time_to_20m(conn, sysid: int) -> float:
     sent = _wait(conn, "LOCAL_POSITION_NED", lambda m: True, 5)
     there = _wait(conn, "LOCAL_POSITION_NED", lambda m: math.hypot(m.x - x - 20, m.y - y) < 0.5, 60)
     return round((there.time_boot_ms - sent.time_boot_ms) / 1000.0, 2)
+
+
+def energy_feature_effect(out: Path, result: dict) -> dict:
+    """How much SITL's energy telemetry changes the policy's choices: each decision of the run again with the
+    observation's energy feature scaled by SPEC's model over SITL's battery (hover steps of the same flight)."""
+    from uav_ctrl.policy import load_agent_policy
+
+    e = result["energy_per_step_j"]
+    if not e["hover"] or not e["model_hover"]:
+        return {}
+    factor = e["model_hover"] / e["hover"]
+    changed = total = 0
+    for j in range(len(result["decisions"])):
+        policy = load_agent_policy(json.loads((out / "summary.json").read_text())["run"]["policy"], j)
+        for line in (out / "agents" / f"agent-{j + 1}.jsonl").read_text().splitlines():
+            d = json.loads(line)
+            if d.get("type") != "decision":
+                continue
+            obs = np.array(d["obs"], dtype=np.float32)
+            obs[4] *= factor
+            total += 1
+            changed += int(policy.q_values(obs).argmax()) != d["action"]
+    return {"scale": round(factor, 4), "decisions": total, "actions_changed": changed,
+            "share_changed": round(changed / max(1, total), 4)}
 
 
 def reach_times(sitl: Path, folder: Path) -> dict:
@@ -118,10 +146,17 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="sitl-vs-sim-") as tmp:
         for n in (int(x) for x in args.sizes.split(",")):
             for kind, extra in (("uav_sim", []), ("sitl", ["--sitl", str(sitl)])):
-                result = fly(Path(tmp) / f"{kind}-{n}", "--uavs", str(n), *common, *extra)
+                out = Path(tmp) / f"{kind}-{n}"
+                result = fly(out, "--uavs", str(n), *common, *extra)
+                if kind == "sitl":
+                    result["energy_feature"] = energy_feature_effect(out, result)
                 figures["runs"][f"{kind}_n{n}"] = result
                 print(f"{n} UAVs on {kind}: {result}", flush=True)
-        figures["time_to_20m_target_s"] = reach_times(sitl, Path(tmp))
+        write("sitl_vs_sim", figures)  # the runs are kept even if what follows fails
+        try:
+            figures["time_to_20m_target_s"] = reach_times(sitl, Path(tmp))
+        except (TimeoutError, OSError) as exc:
+            figures["time_to_20m_target_s"] = {"error": str(exc)}
     print(f"time to a 20 m target (vehicle s): {figures['time_to_20m_target_s']}")
     print()
     print(table(figures))
@@ -130,19 +165,22 @@ def main() -> int:
 
 
 def table(figures: dict) -> str:
-    lines = ["| fleet | vehicles | EE Mbit/J | outage | J per vehicle-step, hover | J, moving | SPEC model of the same "
-             "flight, hover / moving J | decisions on time |", "|---|---|---|---|---|---|---|---|"]
+    reach = figures.get("time_to_20m_target_s", {})
+    lines = ["| fleet | vehicles | EE Mbit/J | outage | J per vehicle-step: hover (steps) | moving (steps) | SPEC's "
+             "model of the same flight: hover / moving J | 20 m target reached in | decisions on time |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for key, r in figures["runs"].items():
         kind, n = key.rsplit("_n", 1)
         e = r["energy_per_step_j"]
         model = f"{e['model_hover']} / {e['model_moving']}" if e["model_hover"] is not None else "(the same)"
-        ee = f"{r['ee_mbpj']}" + (f" (model {r['model_ee_mbpj']})" if r["model_ee_mbpj"] else "")
-        decided = f"{min(r['decisions'])}/{r['steps'] + 1}, missed {max(m or 0 for m in r['missed'])}"
+        ee = f"{r['ee_mbpj']:.2f}" + (f" (model {r['model_ee_mbpj']:.2f})" if r["model_ee_mbpj"] else "")
+        decided = f"{min(r['decisions'])} of {r['steps'] + 1}, missed {max(m or 0 for m in r['missed'])}, late " \
+                  f"{sum(x or 0 for x in r['late'])}"
+        t = reach.get(kind)
         lines.append(f"| {n} UAVs | {'SITL (battery)' if kind == 'sitl' else 'uav-sim (model)'} | {ee} | "
                      f"{r['outage']:.1%} | {e['hover']} ({e['hover_steps']}) | {e['moving']} ({e['moving_steps']}) | "
-                     f"{model} | {decided} |")
+                     f"{model} | {'-' if t is None else f'{t} s'} | {decided} |")
     return "\n".join(lines)
-
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -183,3 +183,28 @@ def _after_reboot(decisions: list[dict]) -> list[dict]:
         if decisions[i]["t_s"] < decisions[i - 1]["t_s"]:
             return decisions[i:]
     return []
+
+
+def test_a_users_own_sitl_gets_the_payload_world_on_its_second_link(tmp_path):
+    """uav-fleet up --vehicles A --payload B: a SITL the user started (TCP SERIAL0 for the agent, SERIAL1 for the
+    payload world), which the launcher neither starts nor stops; the episode starts where the vehicle is."""
+    from agentfleet import write_checkpoint
+
+    instance = first_free_instance(1)
+    agent_port, payload_port = 5760 + 10 * instance, 5762 + 10 * instance
+    sitl = SitlProc(tmp_path / "sitl", "--serial2", "none", instance=instance)  # SERIAL0/1: TCP 5760/5762 + 10 k
+    out = tmp_path / "run"
+    policy = write_checkpoint(tmp_path / "one.safetensors", load_scenario(None, {"uav.count": 1}), 1)
+    try:
+        done = subprocess.run([sys.executable, "-m", "uav_ctrl.fleet", "up", "--vehicles",
+                               f"tcp:127.0.0.1:{agent_port}", "--payload", f"tcp:127.0.0.1:{payload_port}",
+                               "--policy", str(policy), "--duration", "20", "--out", str(out), "--bus", random_bus(),
+                               "--no-status"], cwd=REPO, env=ENV, capture_output=True, text=True, timeout=240)
+        assert done.returncode == 0, done.stdout + done.stderr
+        assert sitl.proc.poll() is None  # the user's vehicle is theirs: still running
+    finally:
+        sitl.kill(signal.SIGTERM)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["run"]["outcome"] == "completed" and summary["fleet"]["steps"] == 20
+    assert summary["fleet"]["energy_source"].startswith("the autopilots' battery telemetry")
+    assert summary["agents"][0]["decisions"] >= 21 and summary["agents"][0]["missed"] == 0
