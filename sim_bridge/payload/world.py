@@ -49,6 +49,7 @@ log = logging.getLogger(__name__)
 
 ENERGY_SOURCE = "autopilot battery telemetry (SYS_STATUS voltage x current, integrated over each step)"
 HOUSEKEEPING_S = 0.5  # wall s between heartbeats and stream requests
+TCP_RETRY_S = 2.0  # wall s between two tries to open a refused or dropped TCP link
 SETTLED_SPEED_MPS = 0.3  # a vehicle slower than this, horizontally and vertically, stands still
 SETTLE_STEPS = 2  # steps of standing still at its start before a vehicle counts as deployed
 
@@ -101,11 +102,23 @@ class PayloadWorld:
     # -- lifecycle -------------------------------------------------------------------------------------------
     async def start(self) -> None:
         for ap in self.autopilots:
-            try:
-                await ap.open()
-            except OSError as exc:
-                self.close()
-                raise PayloadError(f"vehicle {ap.index + 1}: cannot open {ap.address}: {exc.strerror or exc}") from exc
+            if not await self._open(ap):
+                if ap.link.address.kind != "tcp":
+                    self.close()
+                    raise PayloadError(f"vehicle {ap.index + 1}: cannot open {ap.address}")
+
+    async def _open(self, ap: Autopilot) -> bool:
+        """Open one link; a TCP autopilot that is not listening (yet, or again after a restart) is tried again
+        every ``TCP_RETRY_S`` by :meth:`run`, one log line per try."""
+        try:
+            await ap.open()
+            return True
+        except OSError as exc:
+            ap.close()
+            self.counters["connect_refused"] += 1
+            log.warning("vehicle %d: cannot open %s: %s%s", ap.index + 1, ap.address, exc.strerror or exc,
+                        f"; trying again in {TCP_RETRY_S:g} s" if ap.link.address.kind == "tcp" else "")
+            return False
 
     def stop(self) -> None:
         self._stop.set()
@@ -122,8 +135,14 @@ class PayloadWorld:
         called once per vehicle when its autopilot is first heard (the launcher's sign that it is up)."""
         told: set[int] = set()
         self._last_step = None if duration_s is None else max(0, round(duration_s / self.dt_s))
+        retry_at = [0.0] * len(self.autopilots)
         while not self._stop.is_set():
             for ap in self.autopilots:
+                if not ap.link.is_open:  # a TCP link refused or dropped
+                    if time.monotonic() >= retry_at[ap.index]:
+                        retry_at[ap.index] = time.monotonic() + TCP_RETRY_S
+                        await self._open(ap)
+                    continue
                 ap.housekeeping()
                 if ap.heard and ap.index not in told:
                     told.add(ap.index)

@@ -164,8 +164,9 @@ class FleetRun:
         elif plan.sitl is not None:
             self._start_sitl_fleet()
         elif plan.payload is not None:
+            # Not waiting for the payload world to hear them: a SITL started by hand opens its SERIAL1 only once
+            # a client is on SERIAL0 (the agent); the payload world tries its TCP links again until they answer.
             self._start_payload(plan.payload, anywhere=True)
-            self._wait_ready()
         self._check_signal()
         secret = [self.broker.password] if self.broker else [urlsplit(plan.bus).password or ""]
         for j, address in enumerate(self.addresses):
