@@ -57,9 +57,10 @@ def test_the_local_origin_the_vehicle_tells_places_it_in_the_area():
 def test_a_vehicle_left_in_brake_waits_for_guided_and_is_taken_over_only_with_take_over(tmp_path):
     policy = write_checkpoint(tmp_path / "p.safetensors", load_scenario(), 1)
     sim = Sim("--speedup", SPEEDUP, "--set", "vehicle.controller_timeout_s=600", n=1)
-    first = AgentProc(tmp_path / "a", sim.ports[1], policy, "--bus", random_bus(), sysid=1)
-    agents = [first]
+    agents: list[AgentProc] = []
     try:
+        first = AgentProc(tmp_path / "a", sim.ports[1], policy, "--bus", random_bus(), sysid=1)
+        agents.append(first)
         wait_until(lambda: len(first.decisions()) >= 3, 60, "three decisions", procs=[first])
         assert first.stop() == 0  # leaves the vehicle flying in BRAKE
         conn = sim.connect(1)

@@ -53,10 +53,11 @@ def test_on_uav_sim_the_battery_energy_it_measures_is_the_rotary_wing_models(tmp
     sim = Sim("--speedup", "10", "--seed", str(seed), "--set", "vehicle.controller_timeout_s=600", n=n)
     record = tmp_path / "payload.jsonl"
     links = ",".join(f"udpout:127.0.0.1:{sim.ports[s]}" for s in (1, 2))
-    payload = subprocess.Popen([sys.executable, "-m", "sim_bridge.payload", "--uavs", str(n), "--vehicles", links,
-                                "--seed", str(seed), "--record", str(record), "--duration", str(steps)], cwd=REPO,
-                               env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    payload = None
     try:
+        payload = subprocess.Popen([sys.executable, "-m", "sim_bridge.payload", "--uavs", str(n), "--vehicles", links,
+                                    "--seed", str(seed), "--record", str(record), "--duration", str(steps)],
+                                   cwd=REPO, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         conns = [sim.connect(s) for s in (1, 2)]
         for conn in conns:
             guided_takeoff(conn, 210.0)  # at home: where the environment starts each UAV
@@ -71,7 +72,9 @@ def test_on_uav_sim_the_battery_energy_it_measures_is_the_rotary_wing_models(tmp
         out, err = payload.communicate(timeout=60)
         assert payload.returncode == 0, err
     finally:
-        payload.kill()
+        if payload is not None:
+            payload.kill()
+            payload.wait()
         sim.close()
     assert "vehicle 1 ready sysid 1" in out and "vehicle 2 ready sysid 2" in out
     rows = [json.loads(line) for line in record.read_text().splitlines()]

@@ -159,8 +159,9 @@ def test_sitl_killed_mid_flight_and_started_again_is_flown_again_by_the_same_age
     serials = ("--serial0", f"udpclient:127.0.0.1:{port}", "--serial1", "none", "--serial2", "none")
     agent = AgentProc(tmp_path, port, shipped_policy_path(2), "--bus", random_bus(), "--decide-on", "time",
                       "--agent-index", "0", sysid=1, address=f"udpin:127.0.0.1:{port}")
-    sitl = SitlProc(tmp_path / "sitl", *serials)
+    sitl = None
     try:
+        sitl = SitlProc(tmp_path / "sitl", *serials)
         wait_until(lambda: len(agent.decisions()) >= 5, 120, "five decisions on SITL", procs=[agent])
         sitl.kill()  # mid-flight, as a crash
         wait_until(lambda: "telemetry silent" in agent.stderr(), 30, "the agent noticing", procs=[agent])
@@ -169,7 +170,8 @@ def test_sitl_killed_mid_flight_and_started_again_is_flown_again_by_the_same_age
                    "take-off again and five decisions on the new boot", procs=[agent])
     finally:
         agent.stop()
-        sitl.kill(signal.SIGTERM)
+        if sitl is not None:
+            sitl.kill(signal.SIGTERM)
     assert "Traceback" not in agent.stderr()
     summary = agent.summary()
     assert summary["reconnects"] >= 1 and summary["startups"] >= 2
@@ -192,9 +194,9 @@ def test_a_users_own_sitl_gets_the_payload_world_on_its_second_link(tmp_path):
 
     instance = first_free_instance(1)
     agent_port, payload_port = 5760 + 10 * instance, 5762 + 10 * instance
-    sitl = SitlProc(tmp_path / "sitl", "--serial2", "none", instance=instance)  # SERIAL0/1: TCP 5760/5762 + 10 k
     out = tmp_path / "run"
     policy = write_checkpoint(tmp_path / "one.safetensors", load_scenario(None, {"uav.count": 1}), 1)
+    sitl = SitlProc(tmp_path / "sitl", "--serial2", "none", instance=instance)  # SERIAL0/1: TCP 5760/5762 + 10 k
     try:
         done = subprocess.run([sys.executable, "-m", "uav_ctrl.fleet", "up", "--vehicles",
                                f"tcp:127.0.0.1:{agent_port}", "--payload", f"tcp:127.0.0.1:{payload_port}",
