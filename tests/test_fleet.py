@@ -28,6 +28,7 @@ from uav_ctrl.fleet.plan import DEFAULT_BASE_PORT, make_plan, parser
 from uav_ctrl.fleet.plots import split_users, write_plots
 from uav_ctrl.fleet.summary import episode_rows, fleet_figures
 
+pytestmark = pytest.mark.xdist_group("fleet")  # one worker: some of these use the launcher's default port block
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 ENV = {**os.environ, "PYTHONPATH": str(REPO)}
 

@@ -50,7 +50,7 @@ def test_on_uav_sim_the_battery_energy_it_measures_is_the_rotary_wing_models(tmp
     model of the reported velocity) must agree step by step: this checks the integration over each step's interval
     of every autopilot's own clock, the positions in the area frame and the release at the starts."""
     n, seed, steps = 2, 3, 20
-    sim = Sim("--speedup", "10", "--seed", str(seed), "--set", "vehicle.controller_timeout_s=600", n=n)
+    sim = Sim("--speedup", "20", "--seed", str(seed), "--set", "vehicle.controller_timeout_s=600", n=n)
     record = tmp_path / "payload.jsonl"
     links = ",".join(f"udpout:127.0.0.1:{sim.ports[s]}" for s in (1, 2))
     payload = None

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 from agentfleet import AgentProc, random_bus, wait_until
-from mavsim import REPO, free_base_port
+from mavsim import REPO
 
 from policies.checkpoint import shipped_policy_path
 from sim_bridge.payload.sitl import write_sitl_parameters
@@ -33,8 +33,11 @@ def _find_sitl() -> Path | None:
 
 
 SITL = _find_sitl()
-pytestmark = pytest.mark.skipif(SITL is None, reason="ArduCopter SITL not found: build it (./waf configure --board "
-                                "sitl && ./waf copter) and set ARDUCOPTER_SITL, or put it at ../shared/sitl/arducopter")
+pytestmark = [
+    pytest.mark.skipif(SITL is None, reason="ArduCopter SITL not found: build it (./waf configure --board sitl && "
+                       "./waf copter) and set ARDUCOPTER_SITL, or put it at ../shared/sitl/arducopter"),
+    pytest.mark.xdist_group("sitl"),  # one worker: each picks a free SITL instance number, then binds it
+]
 ENV = {**os.environ, "PYTHONPATH": str(REPO)}
 SPEEDUP = "10"
 
@@ -134,7 +137,10 @@ def test_a_two_uav_fleet_on_sitl_decides_every_step_and_the_users_served_reach_i
     assert left == [], "arducopter left running after the fleet stopped"
 
 
-def test_an_agent_started_before_its_tcp_vehicle_retries_without_a_traceback_and_flies_it(tmp_path):
+def test_an_agent_started_before_its_tcp_vehicle_flies_it_and_flies_it_again_after_sitl_is_killed_and_restarted(
+        tmp_path):
+    """Refused while SITL is not up (a line per try, no traceback), the dropped TCP link when it is killed
+    mid-flight, and the new boot: the same agent takes off and decides again."""
     instance = first_free_instance(1)
     port = 5760 + 10 * instance  # SITL's SERIAL0 TCP server of that instance
     agent = AgentProc(tmp_path, port, shipped_policy_path(2), "--bus", random_bus(), "--decide-on", "time",
@@ -144,25 +150,7 @@ def test_an_agent_started_before_its_tcp_vehicle_retries_without_a_traceback_and
         wait_until(lambda: agent.stderr().count("cannot connect to") >= 2, 20, "two refused tries", procs=[agent])
         sitl = SitlProc(tmp_path / "sitl", "--serial1", "none", "--serial2", "none", instance=instance)
         wait_until(lambda: len(agent.decisions()) >= 5, 120, "five decisions on SITL", procs=[agent])
-    finally:
-        agent.stop()
-        if sitl is not None:
-            sitl.kill(signal.SIGTERM)
-    err = agent.stderr()
-    assert "Traceback" not in err
-    assert "connected to tcp:127.0.0.1" in err and _events(agent, "airborne")
-    assert agent.decisions()[0]["pos_m"][2] > 200  # took off to the start altitude (210 m) before deciding
-
-
-def test_sitl_killed_mid_flight_and_started_again_is_flown_again_by_the_same_agent(tmp_path):
-    port = free_base_port(1)
-    serials = ("--serial0", f"udpclient:127.0.0.1:{port}", "--serial1", "none", "--serial2", "none")
-    agent = AgentProc(tmp_path, port, shipped_policy_path(2), "--bus", random_bus(), "--decide-on", "time",
-                      "--agent-index", "0", sysid=1, address=f"udpin:127.0.0.1:{port}")
-    sitl = None
-    try:
-        sitl = SitlProc(tmp_path / "sitl", *serials)
-        wait_until(lambda: len(agent.decisions()) >= 5, 120, "five decisions on SITL", procs=[agent])
+        refused = agent.stderr().count("cannot connect to")
         sitl.kill()  # mid-flight, as a crash
         wait_until(lambda: "telemetry silent" in agent.stderr(), 30, "the agent noticing", procs=[agent])
         sitl.start()  # a fresh boot on the ground at home
@@ -172,11 +160,12 @@ def test_sitl_killed_mid_flight_and_started_again_is_flown_again_by_the_same_age
         agent.stop()
         if sitl is not None:
             sitl.kill(signal.SIGTERM)
-    assert "Traceback" not in agent.stderr()
+    err = agent.stderr()
+    assert "Traceback" not in err and "connected to tcp:127.0.0.1" in err
+    assert agent.decisions()[0]["pos_m"][2] > 200  # took off to the start altitude (210 m) before deciding
     summary = agent.summary()
-    assert summary["reconnects"] >= 1 and summary["startups"] >= 2
-    after = _after_reboot(agent.decisions())
-    assert all(d["pos_m"][2] > 200 for d in after)  # taken off again before deciding
+    assert summary["reconnects"] >= 1 and summary["startups"] >= 2 and summary["connect_refused"] >= refused
+    assert all(d["pos_m"][2] > 200 for d in _after_reboot(agent.decisions()))  # taken off again before deciding
 
 
 def _after_reboot(decisions: list[dict]) -> list[dict]:

@@ -455,7 +455,7 @@ class Agent:
             "reboots": c["reboots"], "guest_periods": c["guest_periods"], "swaps": c["swaps"],
             "swaps_refused": c["swaps_refused"], "keepalive_targets": c["keepalive_targets"],
             "energy_estimated": c["energy_estimated"], "clock_rate": round(self.steps.clock_rate, 3),
-            "neighbour_waits_timed_out": c["neighbour_waits_timed_out"],
+            "neighbour_waits_timed_out": c["neighbour_waits_timed_out"], "connect_refused": c["connect_refused"],
             "latency_ms": None if lat is None else {
                 "p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)), "max": float(lat.max()),
                 "n": int(lat.size)},
