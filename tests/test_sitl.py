@@ -96,11 +96,14 @@ def _events(agent: AgentProc, name: str) -> list[dict]:
 
 
 def test_a_two_uav_fleet_on_sitl_decides_every_step_and_the_users_served_reach_its_agents(tmp_path):
-    out = tmp_path / "run"
     steps = 100
+    # As a user types it: no --out, so the run folder is relative (runs/fleet-...) to where it is started, while
+    # each SITL runs in a folder of its own.
     done = subprocess.run([sys.executable, "-m", "uav_ctrl.fleet", "up", "--sitl", str(SITL), "--uavs", "2",
-                           "--duration", str(steps), "--speedup", SPEEDUP, "--out", str(out), "--bus", random_bus(),
-                           "--no-status"], cwd=REPO, env=ENV, capture_output=True, text=True, timeout=280)
+                           "--duration", str(steps), "--speedup", SPEEDUP, "--bus", random_bus(), "--no-status"],
+                          cwd=tmp_path, env=ENV, capture_output=True, text=True, timeout=280)
+    runs = sorted((tmp_path / "runs").glob("fleet-*"))
+    out = runs[-1] if runs else tmp_path / "runs"
     try:
         assert done.returncode == 0, done.stdout + done.stderr
         summary = json.loads((out / "summary.json").read_text())

@@ -78,7 +78,7 @@ class FleetRun:
     def __init__(self, plan: FleetPlan, verbose: bool = False):
         self.plan = plan
         self.verbose = verbose
-        self.root = plan.out
+        self.root = plan.out.resolve()  # absolute: SITL instances run in folders of their own
         self.env = _child_env()
         self.record_path = self.root / "record.jsonl"
         self.logs = self.root / "logs"
@@ -214,8 +214,9 @@ class FleetRun:
                     raise RunFailure(self._death(c, "at start"))
             if time.monotonic() > deadline:
                 missing = sorted(set(range(1, self.plan.uavs + 1)) - set(found))
+                lines = [f"{c.name}: {line}" for c in [child, *(watch or [])] for line in c.last_lines(4)]
                 raise RunFailure(f"{what} within {timeout_s:.0f} s (vehicle {', '.join(map(str, missing))}); "
-                                 f"{child.name}'s last log lines:\n    " + "\n    ".join(child.last_lines()))
+                                 "the last log lines:\n    " + "\n    ".join(lines))
             time.sleep(0.05)
 
     def _start_payload(self, links: list[str], *, anywhere: bool) -> dict[int, str]:
@@ -456,7 +457,7 @@ class FleetRun:
             figures = "no simulator record"
         print(f"uav-fleet: {run['outcome']} after {run['wall_s']:.0f} s: {figures}; decisions {decisions}; "
               f"missed {missed}", flush=True)
-        print(f"uav-fleet: run folder {self.root}", flush=True)
+        print(f"uav-fleet: run folder {self.plan.out}", flush=True)
 
 
 @dataclass
