@@ -38,6 +38,10 @@ class Sim:
 
     def __init__(self, *args: str, n: int = 2, base_port: int | None = None):
         self.base = free_base_port(n) if base_port is None else base_port
+        if not any("controller_timeout_s" in a for a in args):
+            # The controller failsafe waits 3 s of vehicle time: 150 ms of wall time at 20x, which a busy machine
+            # (the suite runs on two workers) can stall for. Tests of the failsafe set their own timeout.
+            args = (*args, "--set", "vehicle.controller_timeout_s=30")
         cmd = [sys.executable, "-m", "sim_bridge", "--uavs", str(n), "--base-port", str(self.base), *args]
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
                                      env={**os.environ, "PYTHONPATH": str(REPO)})

@@ -170,7 +170,7 @@ def test_with_an_origin_the_position_comes_from_the_global_position(tmp_path, ch
 
 
 def test_a_killed_agent_leaves_its_vehicle_to_the_controller_failsafe(tmp_path, checkpoint):
-    sim = Sim("--speedup", SPEEDUP, n=1)
+    sim = Sim("--speedup", SPEEDUP, "--set", "vehicle.controller_timeout_s=3", n=1)
     agent = AgentProc(tmp_path, sim.ports[1], checkpoint, "--bus", random_bus(), sysid=1)
     try:
         wait_until(lambda: len(agent.decisions()) >= 3, 90, "decisions", procs=[agent])
