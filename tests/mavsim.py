@@ -167,3 +167,20 @@ def send_target(conn, x_m: float, y_m: float, h_m: float) -> None:
 def hold_here(conn, local) -> None:
     """Take control with a target at the position ``local`` (a LOCAL_POSITION_NED) reports: hover there."""
     send_target(conn, local.x, local.y, -local.z)
+
+
+def processes_mentioning(text: str) -> list[int]:
+    """Live processes whose command line contains ``text`` (our run folder): there must be none after a run."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            state = next((line for line in (entry / "status").read_text().splitlines() if line.startswith("State")),
+                         "")
+        except OSError:
+            continue
+        if text in cmdline and "zombie" not in state:
+            found.append(int(entry.name))
+    return found

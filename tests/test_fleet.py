@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from matplotlib.image import imread
-from mavsim import REPO, Sim, free_base_port, guided_takeoff, wait_for
+from mavsim import REPO, Sim, free_base_port, guided_takeoff, processes_mentioning, wait_for
 from pymavlink import mavutil
 
 from policies.checkpoint import load_policy, save_policy, shipped_policy_path
@@ -38,23 +38,6 @@ def _assert_png(path: Path) -> None:
     image = imread(path)
     assert image.shape[0] > 200 and image.shape[1] > 200
     assert float(np.std(image[..., :3])) > 0.01, f"{path} is blank"
-
-
-def _processes_mentioning(text: str) -> list[int]:
-    """Live processes whose command line contains ``text`` (our run folder): there must be none after a run."""
-    found = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit() or int(entry.name) == os.getpid():
-            continue
-        try:
-            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            state = next((line for line in (entry / "status").read_text().splitlines() if line.startswith("State")),
-                         "")
-        except OSError:
-            continue
-        if text in cmdline and "zombie" not in state:
-            found.append(int(entry.name))
-    return found
 
 
 def _policy_for(n: int, path: Path) -> Path:
@@ -184,7 +167,7 @@ def test_fleet_up_flies_three_agents_and_writes_the_run_folder_then_leaves_no_pr
     for name in ("uav-sim.log", "agent-1.log", "agent-2.log", "agent-3.log"):
         assert (out / "logs" / name).is_file()
 
-    assert _processes_mentioning(str(out)) == []
+    assert processes_mentioning(str(out)) == []
     for i in range(3):  # the vehicles' ports are free again
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
             s.bind(("127.0.0.1", base + 10 * i))
@@ -207,7 +190,7 @@ def test_fleet_up_with_bus_mqtt_runs_a_private_password_protected_broker_and_sto
     argv = next(p["argv"] for p in summary["run"]["processes"] if p["name"] == "agent-1")
     password = argv[argv.index("--bus") + 1].split(":")[2].split("@")[0]
     assert password == "***"  # the run folder keeps no password
-    assert _processes_mentioning(str(out)) == []
+    assert processes_mentioning(str(out)) == []
 
 
 def test_fleet_up_flies_vehicles_that_are_already_running_and_lists_what_it_lacks(tmp_path):
@@ -229,7 +212,7 @@ def test_fleet_up_flies_vehicles_that_are_already_running_and_lists_what_it_lack
     for name in ("trajectories_top.png", "trajectories_3d.png"):  # drawn from the agents' own positions
         _assert_png(out / "plots" / name)
     assert summary["run"]["vehicles"] == vehicles.split(",")
-    assert _processes_mentioning(str(out)) == []
+    assert processes_mentioning(str(out)) == []
 
 
 def _wait_for_decision(proc: subprocess.Popen, log: Path, timeout_s: float = 60.0) -> None:
@@ -261,7 +244,7 @@ def test_ctrl_c_stops_the_agents_first_so_the_vehicles_are_left_in_brake_and_kee
     assert 1 <= summary["fleet"]["steps"] < 600
     last = read_jsonl(out / "record.jsonl")[0][-1]  # the simulator outlived the agents and saw them brake
     assert [v["mode"] for v in last["vehicles"]] == ["BRAKE", "BRAKE"]
-    assert _processes_mentioning(str(out)) == []
+    assert processes_mentioning(str(out)) == []
 
 
 def test_an_agent_that_dies_mid_flight_is_named_with_its_last_lines_and_the_rest_are_stopped(tmp_path):
@@ -272,7 +255,7 @@ def test_an_agent_that_dies_mid_flight_is_named_with_its_last_lines_and_the_rest
     try:
         log = out / "agents" / "agent-2.jsonl"
         _wait_for_decision(proc, log)
-        victims = _processes_mentioning(f"--log {log}")
+        victims = processes_mentioning(f"--log {log}")
         assert len(victims) == 1
         os.kill(victims[0], signal.SIGKILL)
         _, stderr = proc.communicate(timeout=60)
@@ -285,7 +268,7 @@ def test_an_agent_that_dies_mid_flight_is_named_with_its_last_lines_and_the_rest
     summary = json.loads((out / "summary.json").read_text())
     assert summary["run"]["outcome"] == "failed" and "agent-2" in summary["run"]["failure"]
     assert summary["run"]["exit_codes"]["agent-1"] == 0 and summary["run"]["exit_codes"]["uav-sim"] == 0
-    assert _processes_mentioning(str(out)) == []
+    assert processes_mentioning(str(out)) == []
 
 
 # -- (3) bad options are refused before anything starts --------------------------------------------------------

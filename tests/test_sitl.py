@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 from agentfleet import AgentProc, random_bus, wait_until
-from mavsim import REPO
+from mavsim import REPO, processes_mentioning
 
 from policies.checkpoint import shipped_policy_path
 from sim_bridge.payload.sitl import write_sitl_parameters
@@ -40,22 +40,6 @@ pytestmark = [
 ]
 ENV = {**os.environ, "PYTHONPATH": str(REPO)}
 SPEEDUP = "10"
-
-
-def _arducopter_pids(text: str) -> list[int]:
-    """Live arducopter processes whose command line mentions ``text``."""
-    found = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            state = (entry / "stat").read_text().split()[2]
-        except (OSError, IndexError):
-            continue
-        if "arducopter" in cmdline and text in cmdline and state != "Z":
-            found.append(int(entry.name))
-    return found
 
 
 class SitlProc:
@@ -134,10 +118,10 @@ def test_a_two_uav_fleet_on_sitl_decides_every_step_and_the_users_served_reach_i
             assert (out / "plots" / name).stat().st_size > 10_000
         assert (out / "sitl" / "vehicle-1" / "eeprom.bin").is_file()  # each SITL ran in its own folder
     finally:
-        left = _arducopter_pids(str(out))
+        left = processes_mentioning(str(out))  # SITL (its --defaults are in the run folder), agents, the payload
         for pid in left:
             os.kill(pid, signal.SIGKILL)
-    assert left == [], "arducopter left running after the fleet stopped"
+    assert left == [], "processes left running after the fleet stopped"
 
 
 def test_an_agent_started_before_its_tcp_vehicle_flies_it_and_flies_it_again_after_sitl_is_killed_and_restarted(

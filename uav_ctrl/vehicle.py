@@ -41,7 +41,7 @@ POSITION_ONLY_MASK = 3576
 # What this facade reads; other streams are not decoded.
 _READ = ("HEARTBEAT", "LOCAL_POSITION_NED", "GPS_GLOBAL_ORIGIN", "SYS_STATUS", "NAMED_VALUE_INT",
          "EXTENDED_SYS_STATE", "COMMAND_ACK", "STATUSTEXT")
-AUTOPILOT_COMPONENT = 1  # MAV_COMP_ID_AUTOPILOT1: its clock is the vehicle's; other components only talk
+AUTOPILOT_COMPONENT = mavlink.MAV_COMP_ID_AUTOPILOT1  # its clock is the vehicle's; other components only talk
 
 
 def mode_name(custom_mode: int | None) -> str:

@@ -6,6 +6,6 @@ autopilots' clocks, :mod:`.sitl` the ArduCopter parameters that make SITL fly th
 """
 
 from .autopilot import PAYLOAD_COMPONENT, Autopilot
-from .world import ENERGY_SOURCE, PayloadError, PayloadWorld
+from .world import PayloadError, PayloadWorld
 
-__all__ = ["Autopilot", "ENERGY_SOURCE", "PAYLOAD_COMPONENT", "PayloadError", "PayloadWorld"]
+__all__ = ["Autopilot", "PAYLOAD_COMPONENT", "PayloadError", "PayloadWorld"]

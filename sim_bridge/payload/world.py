@@ -43,11 +43,10 @@ from sim_bridge.world import Scenario, StepMetrics, World
 
 from .autopilot import Autopilot
 
-__all__ = ["PayloadError", "PayloadWorld", "ENERGY_SOURCE"]
+__all__ = ["PayloadError", "PayloadWorld"]
 
 log = logging.getLogger(__name__)
 
-ENERGY_SOURCE = "autopilot battery telemetry (SYS_STATUS voltage x current, integrated over each step)"
 HOUSEKEEPING_S = 0.5  # wall s between heartbeats and stream requests
 TCP_RETRY_S = 2.0  # wall s between two tries to open a refused or dropped TCP link
 SETTLED_SPEED_MPS = 0.3  # a vehicle slower than this, horizontally and vertically, stands still
@@ -87,7 +86,7 @@ class PayloadWorld:
         self.anchors_s: list[float | None] = [None] * n  # a_j: vehicle j's clock at step 0 (None: not stepping)
         self.released = False
         self.steps = -1  # the last world step run (0 is the release)
-        self.first_deployed_s: float | None = None
+        self._first_deployed: tuple[Autopilot, float] | None = None  # the first vehicle deployed, and its clock then
         self._settled_since_s: list[float | None] = [None] * n
         self._last_step: int | None = None  # the step after which run() ends (duration_s)
         self.counters: Counter[str] = Counter()
@@ -184,12 +183,11 @@ class PayloadWorld:
         ready = [a for a in self.autopilots if self._deployed(a)]
         if not ready:
             return
-        if self.first_deployed_s is None:
-            self.first_deployed_s = time.monotonic()
-            self._first_clock = (ap, ap.pos_t_s)
+        if self._first_deployed is None:
+            self._first_deployed = (ready[0], ready[0].pos_t_s)
             log.info("vehicle %s deployed; the episode starts when all %d are (or %g s of vehicle time from now)",
                      ", ".join(str(a.index + 1) for a in ready), len(self.autopilots), self.start_timeout_s)
-        first, t0 = self._first_clock
+        first, t0 = self._first_deployed
         timed_out = first.pos_t_s - t0 >= self.start_timeout_s - 1e-9
         if len(ready) < len(self.autopilots) and not timed_out:
             return

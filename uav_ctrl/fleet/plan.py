@@ -22,7 +22,8 @@ from policies.checkpoint import CheckpointError, load_policy, shipped_policy_pat
 
 from ..bus import open_bus, read_bus_key
 
-__all__ = ["DEFAULT_BASE_PORT", "PORT_STRIDE", "FleetPlan", "OptionError", "make_plan", "parser", "redact_url"]
+__all__ = ["DEFAULT_BASE_PORT", "PORT_STRIDE", "FleetPlan", "OptionError", "make_plan", "parser", "redact_url",
+           "udp_port_free"]
 
 DEFAULT_UAVS = 6
 DEFAULT_SPEEDUP = 10.0
@@ -194,16 +195,23 @@ def _check_keys(bus_key: Path | None, signing_key: Path | None) -> bytes | None:
     return key
 
 
+def udp_port_free(port: int, host: str = "127.0.0.1") -> bool:
+    """Whether UDP ``port`` can be bound on ``host`` now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind((host, port))
+        except OSError:
+            return False
+    return True
+
+
 def _busy_udp_port(base: int, n: int, offsets: tuple[int, ...] = (0,)) -> int | None:
     """The first of the fleet's UDP ports (``base + i * PORT_STRIDE + offset``) taken on 127.0.0.1, or None."""
     for i in range(n):
         for offset in offsets:
             port = base + i * PORT_STRIDE + offset
-            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-                try:
-                    s.bind(("127.0.0.1", port))
-                except OSError:
-                    return port
+            if not udp_port_free(port):
+                return port
     return None
 
 

@@ -33,7 +33,7 @@ from .broker import BrokerError, LocalBroker
 from .children import Child, describe_exit, stop_in_order
 from .jsonl import JsonlTail, read_jsonl
 from .plan import PORT_STRIDE, FleetPlan, OptionError, make_plan, parser, redact_url
-from .sitl import SitlInstance, first_free_instance
+from .sitl import SitlInstance, first_free_instance, payload_address
 from .summary import FLEET_FIGURES, agent_entry, decision_rows, episode_rows, fleet_figures
 
 __all__ = ["main", "FleetRun", "RunFailure"]
@@ -196,17 +196,20 @@ class FleetRun:
                         + yaml.safe_dump(scenario, sort_keys=False))
         return ["--scenario", str(path)]
 
-    def _wait_lines(self, child: Child, out: Path, key: str, timeout_s: float, what: str,
+    def _wait_lines(self, child: Child, out: Path, key: str | None, timeout_s: float, what: str,
                     watch: list[Child] | None = None) -> dict[int, list[str]]:
-        """Lines ``vehicle J KEY ...`` of ``child``'s stdout, by J, once all ``plan.uavs`` are there."""
+        """The words after ``vehicle J KEY`` (``key`` None: after ``vehicle J``) in ``child``'s stdout, by J, once
+        every UAV has its line; a child that stops or the timeout is a :class:`RunFailure`."""
         found: dict[int, list[str]] = {}
         deadline = time.monotonic() + timeout_s
+        skip = 2 if key is None else 3
         while True:
             self._check_signal()
             for line in out.read_text(errors="replace").splitlines():
                 parts = line.split()
-                if len(parts) >= 3 and parts[0] == "vehicle" and parts[1].isdigit() and parts[2] == key:
-                    found[int(parts[1])] = parts[3:]
+                if len(parts) > skip and parts[0] == "vehicle" and parts[1].isdigit() \
+                        and (key is None or parts[2] == key):
+                    found[int(parts[1])] = parts[skip:]
             if len(found) >= self.plan.uavs:
                 return found
             for c in [child, *(watch or [])]:
@@ -229,7 +232,8 @@ class FleetRun:
         argv += ["--anywhere"] if anywhere else []
         argv += ["--signing-key", str(plan.signing_key)] if plan.signing_key else []
         argv += ["-v"] if self.verbose else []
-        (self.root / "sitl").mkdir(exist_ok=True) if plan.sitl is not None else None
+        if plan.sitl is not None:
+            (self.root / "sitl").mkdir(exist_ok=True)  # where the payload world writes fleet.parm
         out = self.logs / "uav-payload.out"
         self.payload = Child("uav-payload", argv, self.logs / "uav-payload.log", stdout_path=out, env=self.env)
         self.payload.start()
@@ -248,9 +252,7 @@ class FleetRun:
         plan = self.plan
         assert plan.sitl is not None and plan.base_port is not None
         ports = [plan.base_port + i * PORT_STRIDE for i in range(plan.uavs)]
-        links = [SitlInstance(i, plan.sitl, Path(), p, "", plan.speedup, ()).payload_address
-                 for i, p in enumerate(ports)]
-        homes = self._start_payload(links, anywhere=False)
+        homes = self._start_payload([payload_address(p) for p in ports], anywhere=False)
         parms = (*plan.sitl_defaults, self.root / "sitl" / "fleet.parm")
         gcs = plan.gcs[0].removeprefix("udp:") if plan.gcs else None
         try:
@@ -285,22 +287,8 @@ class FleetRun:
         out = self.logs / "uav-sim.out"
         self.sim = Child("uav-sim", argv, self.logs / "uav-sim.log", stdout_path=out, env=self.env)
         self.sim.start()
-        ports: dict[int, int] = {}
-        deadline = time.monotonic() + SIM_START_TIMEOUT_S
-        while len(ports) < plan.uavs:
-            self._check_signal()
-            for line in out.read_text(errors="replace").splitlines():
-                parts = line.split()
-                if len(parts) == 3 and parts[0] == "vehicle" and parts[1].isdigit():
-                    ports[int(parts[1])] = int(parts[2].rsplit(":", 1)[1])
-            if len(ports) >= plan.uavs:
-                break
-            if not self.sim.running:
-                raise RunFailure(self._death(self.sim, "at start"))
-            if time.monotonic() > deadline:
-                raise RunFailure(f"uav-sim did not bind its ports within {SIM_START_TIMEOUT_S:.0f} s; its last log "
-                                 "lines:\n    " + "\n    ".join(self.sim.last_lines()))
-            time.sleep(0.05)
+        lines = self._wait_lines(self.sim, out, None, SIM_START_TIMEOUT_S, "uav-sim did not bind its ports")
+        ports = {s: int(words[0].rsplit(":", 1)[1]) for s, words in lines.items()}  # vehicle S udp:HOST:PORT
         self.addresses = [f"udpout:127.0.0.1:{ports[s]}" for s in sorted(ports)]
         log.info("uav-sim: %d vehicles on udp:127.0.0.1:%d.. (+%d), speed-up %g%s", plan.uavs, plan.base_port,
                  PORT_STRIDE, plan.speedup, ", lockstep" if plan.lockstep else "")

@@ -22,11 +22,13 @@ after a timeout) in every case, so no ``arducopter`` outlives a run.
 
 from __future__ import annotations
 
-import socket
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["SITL_PAYLOAD_PORT_OFFSET", "SitlInstance", "default_sitl_defaults", "first_free_instance"]
+from .plan import udp_port_free
+
+__all__ = ["SITL_PAYLOAD_PORT_OFFSET", "SitlInstance", "default_sitl_defaults", "first_free_instance",
+           "payload_address"]
 
 SITL_PAYLOAD_PORT_OFFSET = 1  # the payload world's port: the agent's + 1
 SITL_RC_PORT = 5501  # SITL's RC input, UDP on 0.0.0.0, + 10 per instance (ArduPilot's SITL_State)
@@ -36,18 +38,14 @@ MAX_INSTANCE = 250
 def first_free_instance(n: int) -> int:
     """The first instance number ``k`` whose RC input ports for instances ``k .. k + n - 1`` are all free."""
     for k in range(0, MAX_INSTANCE - n):
-        if all(_udp_free(SITL_RC_PORT + 10 * (k + i)) for i in range(n)):
+        if all(udp_port_free(SITL_RC_PORT + 10 * (k + i), "0.0.0.0") for i in range(n)):
             return k
     raise OSError(f"no {n} free SITL instance numbers (UDP {SITL_RC_PORT} + 10 x instance all taken)")
 
 
-def _udp_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind(("0.0.0.0", port))
-        except OSError:
-            return False
-    return True
+def payload_address(agent_port: int) -> str:
+    """Where the payload world listens for the SITL whose agent listens on ``agent_port`` (its SERIAL1)."""
+    return f"udpin:127.0.0.1:{agent_port + SITL_PAYLOAD_PORT_OFFSET}"
 
 
 def default_sitl_defaults(binary: Path) -> list[Path]:
@@ -82,9 +80,6 @@ class SitlInstance:
     def agent_address(self) -> str:
         return f"udpin:127.0.0.1:{self.agent_port}"
 
-    @property
-    def payload_address(self) -> str:
-        return f"udpin:127.0.0.1:{self.payload_port}"
 
     def argv(self) -> list[str]:
         argv = [str(self.binary), "--model", "+", "--speedup", f"{self.speedup:g}", "-I", str(self.instance), "-w",
