@@ -236,7 +236,7 @@ def test_malformed_unsigned_and_forged_neighbour_messages_are_dropped_and_counte
         stranger.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton("127.0.0.1"))
         stranger.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 1)
         forged = NeighbourMessage(sysid=9, seq=0, boot="ab" * 8, t_s=1.0, pos_m=tuple(pos), served=400)
-        body = b'{"v": 1, "sysid": "nine"}'  # signed with the fleet's key but not a neighbour message
+        body = b'{"v": 2, "sysid": "nine"}'  # signed with the fleet's key but not a neighbour message
         signed_garbage = body + b"#" + hmac.new(bytes.fromhex("11" * 32), body, hashlib.sha256).hexdigest().encode()
         for payload in (b"\x00garbage{", encode(forged), encode(forged, b"\x22" * 32), b"{" * 5000, signed_garbage):
             for _ in range(3):
@@ -247,7 +247,7 @@ def test_malformed_unsigned_and_forged_neighbour_messages_are_dropped_and_counte
         time.sleep(1.5)
         for a in agents:
             b = a.summary()["bus"]
-            # With a key nothing is parsed before its signature checks out: garbage counts as unsigned.
+            # With a key nothing but the fleet is read before the signature checks out: garbage is unsigned.
             assert b["rx_unsigned"] >= 6 and b["rx_forged"] >= 3 and b["rx_malformed"] >= 3
             assert b["rx_oversized"] >= 3 and b["rx_accepted"] >= 3
             assert all(nb["sysid"] != 9 for row in a.decisions() for nb in row["neighbours"])
@@ -412,6 +412,55 @@ def test_sigint_with_on_exit_land_leaves_the_vehicle_landing_and_exits_0(tmp_pat
         _stop_all([agent], sim)
 
 
+def test_a_replay_of_an_earlier_runs_messages_silences_nobody(tmp_path, checkpoint):
+    """Item 2 of issue 15: datagrams captured from an earlier run (same key) and replayed into a new one."""
+    from uav_ctrl.bus import decode
+
+    key = tmp_path / "bus.key"
+    key.write_text("33" * 32)
+    bus = random_bus()
+    group, port = bus.removeprefix("udp://").split(":")
+    common = ("--bus", bus, "--bus-key", str(key), "--fleet", "replay-test", "--bus-max-age", "1")
+    sim = Sim("--speedup", SPEEDUP, n=2)
+    listener = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+    listener.bind((group, int(port)))
+    listener.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP,
+                        socket.inet_aton(group) + socket.inet_aton("127.0.0.1"))
+    listener.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton("127.0.0.1"))  # loopback only
+    listener.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 1)
+    listener.settimeout(5)
+    agents = []
+    try:
+        first = _fleet(tmp_path / "first", sim, checkpoint, *common, n=2)
+        agents += first
+        wait_until(lambda: all(len(a.decisions()) >= 3 for a in first), 90, "decisions of the first run", procs=first)
+        captured = []
+        while len(captured) < 4:  # sysid 1's signed messages of the first run
+            data = listener.recv(2048)
+            if decode(data, bytes.fromhex("33" * 32)).sysid == 1:
+                captured.append(data)
+        _stop_all(first)
+        second = _fleet(tmp_path / "second", sim, checkpoint, *common, "--take-over", n=2)
+        agents += second
+        wait_until(lambda: all(len(a.decisions()) >= 3 for a in second), 60, "decisions of the second run",
+                   procs=second)
+        for data in captured:  # more than --bus-max-age after they were sent
+            listener.sendto(data, (group, int(port)))
+        n = len(second[1].decisions())
+        wait_until(lambda: len(second[1].decisions()) >= n + 6, 30, "decisions after the replay", procs=second)
+        time.sleep(1.5)
+        b = second[1].summary()["bus"]
+        assert b["rx_expired"] == 4 and b["rx_replayed"] == 0 and b["rx_out_of_order"] == 0
+        after = second[1].decisions()[n + 2:]
+        assert after and all(any(nb["sysid"] == 1 for nb in d["neighbours"]) for d in after)  # still heard
+        assert all("neighbour bus is not signed" not in a.stderr() for a in agents)
+    finally:
+        listener.close()
+        _stop_all(agents, sim)
+
+
 def test_a_spec_2_policy_observes_its_neighbours_from_the_bus(tmp_path):
     """Neighbour slots: what the others broadcast (nearest first), through the training code's encoding."""
     from policies.mdp import encode_neighbour_observation
@@ -438,7 +487,9 @@ def test_a_spec_2_policy_observes_its_neighbours_from_the_bus(tmp_path):
             assert again == pytest.approx(r["obs"], abs=1e-4)  # the obs is exactly what the bus delivered
             assert all(n["sysid"] != r["sysid"] for n in seen)
             with_neighbours += bool(seen)
-            same_step += bool(seen) and all(abs(n["t_s"] - r["t_s"]) < 1e-6 for n in seen)
+            assert r["world_step"] is not None  # uav-sim tells the step (NAMED_VALUE_INT STEP)
+            same_step += bool(seen) and all(n["step"] == r["world_step"] for n in seen)
     assert with_neighbours > 0  # the slots were filled, not only empty
+    assert all(a.stderr().count("neighbour bus is not signed") == 1 for a in agents)  # no --bus-key: said once
     # As in the training environment, the neighbours' state is this step's: each agent waited for their messages.
     assert same_step >= 0.8 * with_neighbours

@@ -20,6 +20,7 @@ from uav_ctrl.bus import (
     NeighbourMessage,
     NeighbourTable,
     UdpMulticastBus,
+    WorldLimits,
     decode,
     encode,
     new_boot,
@@ -33,15 +34,23 @@ GROUP = "239.255.76.68"
 BOOT_A, BOOT_B = "0123456789abcdef", "fedcba9876543210"
 
 
-def msg(sysid=2, seq=0, boot=BOOT_A, pos_m=(0.0, 0.0, 100.0), served=3, t_s=1.5) -> NeighbourMessage:
-    return NeighbourMessage(sysid=sysid, seq=seq, boot=boot, t_s=t_s, pos_m=pos_m, served=served)
+SENT_S = 1_800_000_000.0  # a fixed Unix time for messages built at collection (xdist workers must agree)
+DROP = object()
+
+
+def msg(sysid=2, seq=0, boot=BOOT_A, pos_m=(0.0, 0.0, 100.0), served=3, t_s=1.5, step=4, fleet="default",
+        sent_s=None) -> NeighbourMessage:
+    """A message; ``sent_s`` None: now, as a publishing agent makes it."""
+    extra = {} if sent_s is None else {"sent_s": sent_s}
+    return NeighbourMessage(sysid=sysid, seq=seq, boot=boot, t_s=t_s, pos_m=pos_m, served=served, step=step,
+                            fleet=fleet, **extra)
 
 
 class Clock:
     """Injected table clock: tests set the time of receipt."""
 
-    def __init__(self):
-        self.now_s = 100.0
+    def __init__(self, now_s: float = 100.0):
+        self.now_s = now_s
 
     def __call__(self) -> float:
         return self.now_s
@@ -94,19 +103,22 @@ def test_message_round_trips_unsigned_and_signed():
 
 @pytest.mark.parametrize(("field", "value"), [
     ("sysid", 0), ("sysid", 256), ("sysid", True), ("sysid", 2.0), ("seq", -1), ("boot", "0123456789ABCDEF"),
-    ("boot", "0123"), ("t_s", float("nan")), ("pos_m", (1.0, 2.0)), ("pos_m", (0.0, float("inf"), 1.0)),
-    ("served", -1), ("served", "3"),
+    ("boot", "0123"), ("t_s", float("nan")), ("t_s", -1.0), ("t_s", 1e308), ("t_s", -1e308), ("t_s", 10**310),
+    ("pos_m", (1.0, 2.0)), ("pos_m", (0.0, float("inf"), 1.0)), ("served", -1), ("served", "3"),
+    ("step", -1), ("step", 2**31), ("step", 1.5), ("fleet", ""), ("fleet", "a/b"), ("fleet", "x" * 33),
+    ("fleet", 7), ("sent_s", float("nan")), ("sent_s", "1"),
 ])
 def test_message_refuses_bad_fields_naming_them(field, value):
-    fields = {"sysid": 2, "seq": 0, "boot": BOOT_A, "t_s": 0.0, "pos_m": (0.0, 0.0, 0.0), "served": 0}
+    fields = {"sysid": 2, "seq": 0, "boot": BOOT_A, "t_s": 0.0, "pos_m": (0.0, 0.0, 0.0), "served": 0, "step": None,
+              "fleet": "f1", "sent_s": SENT_S}
     with pytest.raises(ValueError, match=field):
         NeighbourMessage(**{**fields, field: value})
 
 
 def _json(**changes) -> bytes:
-    obj = json.loads(encode(msg()))
+    obj = json.loads(encode(msg(sent_s=SENT_S)))
     obj.update(changes)
-    return json.dumps({k: v for k, v in obj.items() if v is not None}).encode()
+    return json.dumps({k: v for k, v in obj.items() if v is not DROP}).encode()
 
 
 @pytest.mark.parametrize(("data", "reason"), [
@@ -114,14 +126,17 @@ def _json(**changes) -> bytes:
     (b"not json", "malformed"),
     (b"\xff\xfe{}", "malformed"),
     (b"[1, 2]", "malformed"),
-    (_json(v=None), "malformed"),
-    (_json(served=None), "malformed"),
+    (_json(v=DROP), "malformed"),
+    (_json(served=DROP), "malformed"),
+    (_json(step=DROP), "malformed"),
+    (_json(t_s=1e308), "malformed"),
+    (_json(t_s=10**310), "malformed"),  # float() of it overflows: still malformed, not an internal error
     (_json(extra=1), "malformed"),
     (_json(seq=1.5), "malformed"),
     (_json(pos_m=[1, 2]), "malformed"),
     (_json(boot="nothex!!nothex!!"), "malformed"),
-    (_json(v=2), "version"),
-    (_json(v="1"), "version"),
+    (_json(v=1), "version"),
+    (_json(v="2"), "version"),
 ])
 def test_decode_refuses_bad_datagrams_with_the_reason(data, reason):
     with pytest.raises(BusMessageError) as err:
@@ -164,27 +179,88 @@ def test_table_returns_fresh_neighbours_within_3d_range_only():
 
 
 def test_table_drops_replays_and_old_seqs_and_accepts_a_restarted_sender():
-    clock = Clock()
-    table = NeighbourTable(own_sysid=1, clock=clock)
+    clock, wall = Clock(), Clock(SENT_S)
+    table = NeighbourTable(own_sysid=1, clock=clock, wall_clock=wall)
     offer = lambda m: table.offer(encode(m))
-    assert offer(msg(seq=0)) and offer(msg(seq=1)) and offer(msg(seq=5))  # gaps are fine (lost datagrams)
-    assert offer(msg(seq=5)) is None  # repeated
-    assert offer(msg(seq=3)) is None  # older
-    assert offer(msg(seq=0, boot=BOOT_B, pos_m=(9, 9, 9))) is not None  # restarted agent: new boot, seq from 0
+    sent = lambda: wall.now_s
+    assert offer(msg(seq=0, sent_s=sent())) and offer(msg(seq=1, sent_s=sent()))
+    assert offer(msg(seq=5, sent_s=sent()))  # gaps are fine (lost datagrams)
+    assert offer(msg(seq=5, sent_s=sent())) is None  # repeated
+    assert offer(msg(seq=3, sent_s=sent())) is None  # older
+    wall.now_s += 1.0
+    assert offer(msg(seq=0, boot=BOOT_B, pos_m=(9, 9, 9), sent_s=sent())) is not None  # restarted: a new boot
     assert table.all_fresh()[0].pos_m == (9.0, 9.0, 9.0)
-    assert offer(msg(seq=6)) is None  # the old boot was superseded: a replay
-    assert offer(msg(sysid=1, seq=0)) is None  # our own
+    assert offer(msg(seq=6, sent_s=sent())) is None  # the old boot was superseded: a replay
+    assert offer(msg(sysid=1, seq=0, sent_s=sent())) is None  # our own
     clock.now_s += 10  # the entry goes stale, its history stays
+    wall.now_s += 1.0
     assert table.all_fresh() == []
-    assert offer(msg(seq=0, boot=BOOT_B)) is None
-    assert offer(msg(seq=1, boot=BOOT_B)) is not None
+    assert offer(msg(seq=0, boot=BOOT_B, sent_s=sent())) is None
+    assert offer(msg(seq=1, boot=BOOT_B, sent_s=sent())) is not None
     c = table.counters
     assert (c["accepted"], c["replayed"], c["out_of_order"], c["own"], c["stale_dropped"]) == (5, 3, 1, 1, 1)
 
 
+def test_a_replayed_boot_the_receiver_never_saw_cannot_displace_the_live_sender():
+    """Item 2 of issue 15: four datagrams of an earlier run silenced every agent for the rest of the run."""
+    clock, wall = Clock(), Clock(SENT_S)
+    table = NeighbourTable(own_sysid=1, key=KEY, clock=clock, wall_clock=wall)
+    offer = lambda m: table.offer(encode(m, KEY))
+    earlier_run = [msg(seq=k, boot=BOOT_B, sent_s=SENT_S - 600 + k) for k in range(4)]  # captured 10 min ago
+    recent = msg(seq=90, boot=BOOT_B, sent_s=SENT_S - 2.0)  # an agent of this sysid that stopped 2 s ago
+    for k in range(50):
+        wall.now_s += 0.1
+        assert offer(msg(seq=k, boot=BOOT_A, sent_s=wall.now_s)) is not None, f"live message {k} refused"
+        if k < 4:
+            assert offer(earlier_run[k]) is None
+        if k == 10:
+            assert offer(recent) is None  # within the freshness window, but older than the live boot's messages
+    c = table.counters
+    assert (c["accepted"], c["expired"], c["replayed"]) == (50, 4, 1)
+    assert table.all_fresh()[0].boot == BOOT_A
+    wall.now_s += 0.5
+    assert offer(msg(seq=0, boot=BOOT_B, sent_s=wall.now_s)) is not None  # a restart now: it takes over
+
+
+def test_messages_outside_the_freshness_window_are_expired_either_way():
+    wall = Clock(SENT_S)
+    table = NeighbourTable(own_sysid=1, wall_clock=wall, max_age_s=5.0)
+    assert table.offer(encode(msg(sysid=2, sent_s=SENT_S - 5.5))) is None
+    assert table.offer(encode(msg(sysid=3, sent_s=SENT_S + 5.5))) is None  # from the future: a forged clock
+    assert table.offer(encode(msg(sysid=4, sent_s=SENT_S - 4.5))) is not None
+    assert table.counters["expired"] == 2
+
+
+def test_another_fleets_messages_are_dropped_and_counted_not_taken_for_forgeries():
+    table = NeighbourTable(own_sysid=1, key=KEY, fleet="run-a")
+    assert table.offer(encode(msg(sysid=2, fleet="run-b"), OTHER_KEY)) is None
+    assert table.offer(encode(msg(sysid=3, fleet="run-b"))) is None
+    assert table.offer(encode(msg(sysid=4, fleet="run-a"), KEY)) is not None
+    c = table.counters
+    assert (c["other_fleet"], c["forged"], c["unsigned"], c["accepted"]) == (2, 0, 0, 1)
+
+
+@pytest.mark.parametrize(("changes", "why"), [
+    ({"pos_m": (1e300, 0.0, 100.0)}, "outside the area"),
+    ({"pos_m": (-600.0, 0.0, 100.0)}, "outside the area"),
+    ({"pos_m": (500.0, 500.0, 1000.0)}, "outside the area"),
+    ({"served": 2**31 - 1}, "serves 2147483647 users"),
+    ({"served": 401}, "serves 401 users"),
+    ({"step": 2**31 - 1}, "world step"),
+])
+def test_implausible_neighbours_are_refused_naming_the_field(changes, why, caplog):
+    limits = WorldLimits(size_x_m=1000.0, size_y_m=1000.0, max_altitude_m=400.0, max_served=400)
+    table = NeighbourTable(own_sysid=1, limits=limits)
+    table.own_step = 40
+    assert table.offer(encode(msg(sysid=2, pos_m=(1400.0, -450.0, 0.0), served=400, step=120))) is not None
+    with caplog.at_level(logging.WARNING, logger="uav_ctrl.bus.table"):
+        assert table.offer(encode(msg(sysid=3, **changes))) is None
+    assert table.counters["implausible"] == 1 and why in caplog.text
+
+
 @pytest.mark.parametrize(("data", "reason"), [
     (b"", "malformed"), (b"\x00" * 600, "oversized"), (None, "malformed"), ("a str", "malformed"),
-    (b'{"v":1}', "malformed"), (_json(v=7), "version"),
+    (b'{"v":2}', "malformed"), (b'{"v":1}', "version"), (_json(v=7), "version"),
 ])
 def test_table_offer_counts_bad_input_and_never_raises(data, reason):
     table = NeighbourTable(own_sysid=1)
@@ -244,11 +320,11 @@ def test_open_bus_parses_urls():
     assert isinstance(udp, UdpMulticastBus) and (udp.group, udp.port, udp.iface) == (GROUP, 14499, "127.0.0.1")
     udp = open_bus("udp://239.1.2.3:5000?iface=127.0.0.1", own_sysid=3, stale_s=4.0)
     assert (udp.group, udp.port, udp.table.stale_s) == ("239.1.2.3", 5000, 4.0)
-    mq = open_bus("mqtt://agent:p%40ss@broker.local:1884?topic=fleet/a", own_sysid=3)
+    mq = open_bus("mqtt://agent:p%40ss@broker.local:1884?topic=fleet/a", own_sysid=3, fleet="run-7")
     assert isinstance(mq, MqttBus) and (mq.host, mq.port, mq._password) == ("broker.local", 1884, "p@ss")
-    assert (mq.topic, mq.subscription) == ("fleet/a/3", "fleet/a/+")
+    assert (mq.topic, mq.subscription) == ("fleet/a/run-7/3", "fleet/a/run-7/+")  # a fleet hears only its own
     mq = open_bus("mqtt://127.0.0.1", own_sysid=4, username="u", password="p")
-    assert (mq.port, mq.topic, mq._username) == (1883, "mad-ddqn/neighbours/4", "u")
+    assert (mq.port, mq.topic, mq._username) == (1883, "mad-ddqn/neighbours/default/4", "u")
 
 
 @pytest.mark.parametrize(("url", "complaint"), [
@@ -324,7 +400,7 @@ def test_udp_with_key_drops_strangers_forgeries_and_replays():
                 for data in [encode(msg(sysid=7)), b"\x00garbage", b"{" * (MAX_MESSAGE_BYTES + 10),
                              encode(msg(sysid=7, seq=1), OTHER_KEY), captured]:
                     stranger.sendto(data, (GROUP, port))
-                # garbage counts as unsigned: with a key, nothing is parsed before its signature checks out
+                # garbage counts as unsigned: with a key, nothing but the fleet is read before the signature checks
                 expected = {"forged": 2, "unsigned": 2, "malformed": 0, "oversized": 1, "replayed": 1}
                 got = lambda: {k: a.table.counters[k] for k in expected}
                 await until(lambda: got() == expected, f"a to count the strangers' datagrams {expected}")
@@ -444,3 +520,63 @@ def test_mqtt_buses_reconnect_and_resubscribe_after_broker_restart(mosquitto):  
             assert a.counters["disconnects"] == 1 and a.table.counters["replayed"] == 0
 
     run(main(), timeout_s=25)
+
+
+def test_two_fleets_on_one_group_and_port_never_take_each_others_messages():
+    """Item 1 of issue 15: fleets that share a multicast group count each other as other_fleet, refuse nothing of
+    their own, and never list a stranger as a neighbour."""
+    port = free_udp_port()
+    url = f"udp://{GROUP}:{port}"
+
+    async def main():
+        fleets = {"run-a": [1, 2], "run-b": [1, 2, 3]}  # the same sysids in both, as two `uav-fleet up` give them
+        buses = {(f, s): open_bus(url, own_sysid=s, key=KEY, fleet=f) for f, sysids in fleets.items() for s in sysids}
+        boots = {k: new_boot() for k in buses}
+        seq = 0
+
+        async def step():
+            nonlocal seq
+            for (f, s), bus in buses.items():
+                await bus.publish(msg(sysid=s, seq=seq, boot=boots[f, s], fleet=f))
+            seq += 1
+
+        async with all_open(list(buses.values())):
+            heard = lambda: all(len(b.table.all_fresh()) == len(fleets[f]) - 1 for (f, _), b in buses.items())
+            await until(heard, "every bus to hear the rest of its fleet", step=step)
+            for _ in range(5):
+                await step()
+            await asyncio.sleep(0.1)
+            for (f, s), bus in buses.items():
+                c = bus.table.counters
+                assert sorted(n.sysid for n in bus.table.all_fresh()) == [x for x in fleets[f] if x != s]
+                assert all(n.boot in boots.values() and (f, n.sysid) in boots and boots[f, n.sysid] == n.boot
+                           for n in bus.table.all_fresh())
+                strangers = sum(len(v) for k, v in fleets.items() if k != f)
+                assert c["other_fleet"] >= strangers * 5, f"{f}/{s}: {dict(c)}"
+                refused = {k: c[k] for k in ("forged", "unsigned", "replayed", "out_of_order", "expired", "malformed")}
+                assert not any(refused.values()), f"{f}/{s} refused genuine messages: {refused}"
+
+    run(main())
+
+
+def test_two_fleets_on_one_broker_do_not_even_receive_each_other(mosquitto):  # noqa: F811
+    async def main():
+        a1, a2 = (open_bus(_mqtt_url(mosquitto), own_sysid=s, fleet="run-a") for s in (1, 2))
+        b1 = open_bus(_mqtt_url(mosquitto), own_sysid=1, fleet="run-b")
+        async with all_open([a1, a2, b1]):
+            for bus in (a1, a2, b1):
+                assert await bus.wait_connected(5)
+
+            async def step():
+                await b1.publish(msg(sysid=1, seq=b1.counters["sent"], boot=BOOT_B, fleet="run-b"))
+                await a1.publish(msg(sysid=1, seq=a1.counters["sent"], boot=BOOT_A, fleet="run-a"))
+
+            await until(lambda: [n.sysid for n in a2.table.all_fresh()] == [1], "a2 to hear a1", step=step)
+            for _ in range(5):
+                await step()
+            await asyncio.sleep(0.2)
+            assert a2.table.all_fresh()[0].boot == BOOT_A
+            assert a2.table.counters["other_fleet"] == 0  # not delivered at all: another topic
+            assert b1.table.counters["accepted"] == 0 and b1.table.counters["own"] >= 1
+
+    run(main())

@@ -173,23 +173,47 @@ def test_fleet_up_flies_three_agents_and_writes_the_run_folder_then_leaves_no_pr
             s.bind(("127.0.0.1", base + 10 * i))
 
 
-def test_fleet_up_with_bus_mqtt_runs_a_private_password_protected_broker_and_stops_it(tmp_path):
+def _command_lines() -> list[str]:
+    """Every process's command line on this host, as `ps` shows them to any user."""
+    lines = []
+    for entry in Path("/proc").iterdir():
+        try:
+            lines.append((entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace"))
+        except OSError:
+            continue
+    return lines
+
+
+def test_fleet_up_with_bus_mqtt_runs_a_private_broker_whose_password_no_command_line_shows(tmp_path):
     out = tmp_path / "run"
-    done = subprocess.run(_fleet_cmd(out, "--uavs", "2", "--duration", "10", "--speedup", "20", "--base-port",
-                                     str(free_base_port(2)), bus="mqtt"),
-                          capture_output=True, text=True, timeout=120, cwd=REPO, env=ENV)
-    assert done.returncode == 0, done.stderr
+    proc = subprocess.Popen(_fleet_cmd(out, "--uavs", "2", "--duration", "10", "--speedup", "20", "--base-port",
+                                       str(free_base_port(2)), bus="mqtt"),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO, env=ENV)
+    try:
+        _wait_for_decision(proc, out / "agents" / "agent-2.jsonl")
+        password = (out / "broker" / "agent.password").read_text().strip()
+        key = (out / "bus.key").read_text().strip()
+        shown = [line for line in _command_lines() if password in line or key in line]
+        stdout, stderr = proc.communicate(timeout=90)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, stderr
+    assert len(password) >= 16 and len(key) == 64 and shown == []  # ps shows neither the password nor the key
+    for secret in (out / "broker" / "agent.password", out / "bus.key"):
+        assert secret.stat().st_mode & 0o777 == 0o600, f"{secret} is readable by others"
     summary = json.loads((out / "summary.json").read_text())
     assert summary["run"]["exit_codes"]["mosquitto"] == 0
-    assert summary["run"]["bus"].startswith("mqtt://fleet:***@127.0.0.1:")
+    assert summary["run"]["bus"].startswith("mqtt://fleet@127.0.0.1:")
     for agent in summary["agents"]:
         assert agent["decisions"] >= 1
         assert agent["bus"]["connects"] >= 1 and agent["bus"]["rx_accepted"] >= 1  # they heard each other
+        assert agent["bus"]["rx_unsigned"] == 0 and agent["fleet"] == summary["run"]["fleet"]
     config = (out / "broker" / "mosquitto.conf").read_text()
     assert "allow_anonymous false" in config and "listener" in config and "127.0.0.1" in config
-    argv = next(p["argv"] for p in summary["run"]["processes"] if p["name"] == "agent-1")
-    password = argv[argv.index("--bus") + 1].split(":")[2].split("@")[0]
-    assert password == "***"  # the run folder keeps no password
+    for name in ("summary.json", "logs/agent-1.log", "logs/mosquitto.log", "logs/agent-2.log"):
+        assert password not in (out / name).read_text(), f"{name} holds the password"
     assert processes_mentioning(str(out)) == []
 
 
@@ -212,6 +236,89 @@ def test_fleet_up_flies_vehicles_that_are_already_running_and_lists_what_it_lack
     for name in ("trajectories_top.png", "trajectories_3d.png"):  # drawn from the agents' own positions
         _assert_png(out / "plots" / name)
     assert summary["run"]["vehicles"] == vehicles.split(",")
+    assert processes_mentioning(str(out)) == []
+
+
+def test_two_fleets_started_at_once_on_one_host_never_hear_each_other(tmp_path):
+    """Item 1 of issue 15: `uav-fleet up --uavs 2` and `--uavs 3` at once, on the default bus."""
+    runs = {2: tmp_path / "two", 3: tmp_path / "three"}
+    policy3 = _policy_for(3, tmp_path / "n3.safetensors")
+    procs = {}
+    for n, out in runs.items():
+        extra = ["--policy", str(policy3)] if n == 3 else []
+        procs[n] = subprocess.Popen(_fleet_cmd(out, "--uavs", str(n), "--duration", "20", "--speedup", "20",
+                                               "--base-port", str(free_base_port(n)), *extra,
+                                               bus="udp"),
+                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO, env=ENV)
+    try:
+        results = {n: proc.communicate(timeout=180) for n, proc in procs.items()}
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
+    summaries = {n: json.loads((out / "summary.json").read_text()) for n, out in runs.items()}
+    assert summaries[2]["run"]["fleet"] != summaries[3]["run"]["fleet"]
+    assert summaries[2]["run"]["bus"] != summaries[3]["run"]["bus"]  # a multicast group of its own
+    for n, summary in summaries.items():
+        assert procs[n].returncode == 0, results[n][1]
+        assert summary["run"]["outcome"] == "completed"
+        for agent in summary["agents"]:
+            bus = agent["bus"]
+            refused = {k: bus[f"rx_{k}"] for k in ("replayed", "forged", "unsigned", "expired", "out_of_order",
+                                                   "malformed", "implausible", "other_fleet")}
+            assert not any(refused.values()), f"fleet of {n}, agent {agent['sysid']} refused {refused}"
+            assert bus["rx_accepted"] >= 10
+            heard = {nb["sysid"] for d in read_jsonl(runs[n] / agent["files"]["decision_log"])[0]
+                     if d.get("type") == "decision" for nb in d["neighbours"]}
+            assert heard <= set(range(1, n + 1)) - {agent["sysid"]}
+    for out in runs.values():
+        assert processes_mentioning(str(out)) == []
+
+
+def test_a_vehicle_taken_from_its_agent_ends_the_run_degraded_saying_which_and_why(tmp_path):
+    """Item 5 of issue 15: a ground station switches vehicle 2 to BRAKE mid-episode; the run must not say
+    "completed"."""
+    out = tmp_path / "run"
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    gcs.settimeout(0.5)
+    proc = subprocess.Popen(_fleet_cmd(out, "--uavs", "2", "--duration", "40", "--speedup", "10", "--base-port",
+                                       str(free_base_port(2)), "--gcs", f"udp:127.0.0.1:{gcs.getsockname()[1]}"),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO, env=ENV)
+    try:
+        record = out / "record.jsonl"
+        deadline = time.monotonic() + 90
+        while not (record.is_file() and any(r.get("step", 0) >= 5 for r in read_jsonl(record)[0])):
+            assert proc.poll() is None and time.monotonic() < deadline, "the episode did not reach step 5"
+            time.sleep(0.2)
+        mav = mavutil.mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+        vehicle2 = None
+        while vehicle2 is None:  # vehicle 2's stream to the ground station: answer where it comes from
+            data, addr = gcs.recvfrom(4096)
+            if any(m.get_srcSystem() == 2 for m in mav.parse_buffer(data) or []):
+                vehicle2 = addr
+        brake = mavutil.mavlink.MAVLink_command_long_message(
+            2, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 0, mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 17,
+            0, 0, 0, 0, 0)
+        for _ in range(3):
+            gcs.sendto(brake.pack(mav), vehicle2)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        gcs.close()
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 3, stderr  # degraded (README: exit status)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["run"]["outcome"] == "degraded"
+    [gap] = summary["not_commanded"]
+    assert gap["sysid"] == 2 and gap["final_mode"] == "BRAKE" and 20 <= gap["steps_not_commanded"] <= 35
+    assert any("BRAKE" in why for why in gap["why"]), gap
+    assert "vehicle 2 (agent 2) was not commanded" in stdout and "degraded" in stdout
+    by_sysid = {a["sysid"]: a for a in summary["agents"]}
+    assert by_sysid[1]["steps_not_commanded"] == 0 and by_sysid[2]["steps_not_commanded"] > 0
+    assert isinstance(summary["fleet"]["late_targets"], int)
     assert processes_mentioning(str(out)) == []
 
 

@@ -34,7 +34,8 @@ from typing import IO, Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from .bus import open_bus
+from .bus import DEFAULT_FLEET, WorldLimits, open_bus
+from .bus.table import DEFAULT_MAX_AGE_S
 from .policy import AgentPolicy, CheckpointError, PolicyFile, load_agent_policy
 from .steps import StepLoop
 from .vehicle import CommandRefused, CommandTimeout, Vehicle, result_name
@@ -58,6 +59,8 @@ class AgentOptions:
     bus_url: str = "udp"
     bus_key: bytes | None = None
     bus_stale_s: float = 2.0
+    fleet: str = DEFAULT_FLEET  # the fleet on the bus: other fleets' messages are dropped
+    bus_max_age_s: float = DEFAULT_MAX_AGE_S  # wall s a neighbour message may be old (or ahead) and still count
     bus_username: str | None = None
     bus_password: str | None = None
     signing_key: bytes | None = None
@@ -124,9 +127,14 @@ class Agent:
             self._load_initial_policy()
             gc.freeze()  # what start-up made lives as long as the agent: keep it out of every later collection
             t = self.vehicle.t
+            if self.opts.bus_key is None:
+                log.warning("the neighbour bus is not signed (no --bus-key): any process that reaches %s can "
+                            "pose as a neighbour and steer this agent; uav-fleet up signs its bus with a key per run",
+                            self.opts.bus_url.split("@")[-1])
             async with open_bus(self.opts.bus_url, own_sysid=t.sysid, key=self.opts.bus_key,
                                 stale_s=self.opts.bus_stale_s, username=self.opts.bus_username,
-                                password=self.opts.bus_password) as bus:
+                                password=self.opts.bus_password, fleet=self.opts.fleet,
+                                max_age_s=self.opts.bus_max_age_s, limits=world_limits(self.policy.scenario)) as bus:
                 self.steps.bus = bus
                 bus.table.on_accept = self.steps.on_neighbour
                 loops = [asyncio.create_task(self._supervise(), name="supervise"),
@@ -232,7 +240,8 @@ class Agent:
         v = self.vehicle
         if time.monotonic() - v.t.last_rx_wall_s > self.opts.silence_s:
             if self.steps.commanding or not self.needs_startup:
-                log.warning("telemetry silent for %.1f s: stop commanding, reconnect", self.opts.silence_s)
+                self._event("silent", f"telemetry silent for {self.opts.silence_s:.1f} s: stop commanding, reconnect",
+                            level=logging.WARNING)
             self.steps.stop()
             self.counters["reconnects"] += 1
             v.close()
@@ -450,7 +459,8 @@ class Agent:
         return {
             "sysid": self.vehicle.t.sysid, "agent_index": getattr(self, "agent_index", None),
             "policy": str(self.policy.path if self.policy else self.opts.policy_path),
-            "decisions": c["decisions"], "missed": c["missed"], "late": c["late"],
+            "decisions": c["decisions"], "missed": c["missed"], "slow_decisions": c["slow_decisions"],
+            "mode": self.vehicle.t.mode, "fleet": self.opts.fleet,
             "hover_fallbacks": c["hover_fallbacks"], "reconnects": c["reconnects"], "startups": c["startups"],
             "reboots": c["reboots"], "guest_periods": c["guest_periods"], "swaps": c["swaps"],
             "swaps_refused": c["swaps_refused"], "keepalive_targets": c["keepalive_targets"],
@@ -472,6 +482,19 @@ class Agent:
         tmp = path.with_suffix(path.suffix + ".tmp")
         tmp.write_text(json.dumps(self.summary(), indent=2) + "\n")
         tmp.replace(path)
+
+
+def world_limits(scenario: dict[str, Any]) -> WorldLimits | None:
+    """What a neighbour in the policy's world can report (None for a scenario that does not say: no checks)."""
+    try:
+        users = scenario["users"]
+        return WorldLimits(size_x_m=float(scenario["area"]["size_x_m"]), size_y_m=float(scenario["area"]["size_y_m"]),
+                           max_altitude_m=float(scenario["uav"]["h_max_m"]),
+                           max_served=int(users["static_count"]) + int(users["mobile_count"]))
+    except (KeyError, TypeError, ValueError):
+        log.warning("the policy's scenario lacks the area, altitude or user counts: neighbour messages are not "
+                    "checked against the world")
+        return None
 
 
 def _fmt(pos: Any) -> str:

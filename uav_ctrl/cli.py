@@ -8,14 +8,18 @@ import logging
 import re
 import sys
 from pathlib import Path
+from urllib.parse import urlsplit
 
 from mavlink_common.link import LinkError, parse_address, read_signing_key
 
 from .agent import Agent, AgentOptions
-from .bus import open_bus, read_bus_key
+from .bus import DEFAULT_FLEET, check_fleet, open_bus, read_bus_key
+from .bus.table import DEFAULT_MAX_AGE_S
 from .policy import CheckpointError, resolve_policy_path
 
 __all__ = ["main", "options_from_args", "parse_args"]
+
+log = logging.getLogger("uav-agent")
 
 
 def _origin(text: str) -> tuple[float, float]:
@@ -71,7 +75,14 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--bus", default="udp", metavar="URL",
                    help="neighbour bus: udp (multicast 239.255.76.68:14499 on loopback), udp://GROUP:PORT[?iface=IP]"
                         " or mqtt://[USER:PASSWORD@]HOST:PORT [udp]")
-    p.add_argument("--bus-key", type=Path, help="file with the key that signs neighbour messages (HMAC-SHA256)")
+    p.add_argument("--fleet", default=DEFAULT_FLEET, metavar="NAME",
+                   help="the fleet this agent belongs to on the bus: messages of other fleets are dropped (and "
+                        "counted); uav-fleet up gives every run its own [default]")
+    p.add_argument("--bus-key", type=Path, help="file with the key that signs neighbour messages (HMAC-SHA256); "
+                   "without it the bus is open to any local process (a warning says so)")
+    p.add_argument("--bus-max-age", type=_positive, default=DEFAULT_MAX_AGE_S, metavar="SECONDS",
+                   help="neighbour messages sent longer ago (or further ahead, by the senders' clocks) are refused "
+                        f"as expired: replays; hosts need synchronised clocks [{DEFAULT_MAX_AGE_S:g}]")
     p.add_argument("--bus-user", help="MQTT user name (or in the URL)")
     p.add_argument("--bus-password-file", type=Path, help="MQTT password, read from this file (or in the URL)")
     p.add_argument("--neighbour-timeout", type=_positive, default=2.0,
@@ -110,10 +121,18 @@ def options_from_args(args: argparse.Namespace) -> AgentOptions:
     policy = resolve_policy_path(args.policy, args.fleet_size)
     if not policy.is_file():
         raise CheckpointError(f"--policy {policy}: no such file")
+    try:
+        check_fleet(args.fleet)
+    except ValueError as exc:
+        raise ValueError(f"--fleet {args.fleet!r}: {exc}") from None
     password = args.bus_password_file.read_text().strip() if args.bus_password_file is not None else None
     open_bus(args.bus, own_sysid=1, username=args.bus_user, password=password)  # refuses a bad URL now
+    if urlsplit(args.bus).password is not None:
+        log.warning("--bus carries a password, which every user of this host can read (ps); give it with "
+                    "--bus-password-file FILE (mode 0600) instead")
     return AgentOptions(
         connect=args.connect, policy_path=policy, agent_index=args.agent_index, sysid=args.sysid, bus_url=args.bus,
+        fleet=args.fleet, bus_max_age_s=args.bus_max_age,
         bus_key=read_bus_key(args.bus_key) if args.bus_key else None, bus_stale_s=args.neighbour_timeout,
         bus_username=args.bus_user, bus_password=password,
         signing_key=read_signing_key(args.signing_key) if args.signing_key else None, origin_deg=args.origin,

@@ -7,7 +7,9 @@ physics ticks later (its own tick, by system id, so that a fleet's bus messages 
 boundary) it publishes its neighbour message and computes and logs the step's reward with the training code's
 functions. A spec-2 policy observes its neighbours' state of the same step, as the training environment does: its
 own message goes out at ``SERVED`` and the decision waits for every neighbour heard lately (at most
-``neighbour_wait_s``, and never past the vehicle's next physics tick). Without a radio payload
+``neighbour_wait_s``, and never past the vehicle's next physics tick). Which step a message describes is the
+world's step index (NAMED_VALUE_INT ``STEP``, sent before ``SERVED`` by uav-sim and the payload world): the
+fleet's autopilots may each keep a clock of their own. Without a radio payload
 (``decide_on="time"``) the first position report of a new step closes it. Non-finite observations or Q-values mean
 hover. Between steps the last target is repeated (every 1.5 steps) so the vehicle stays controlled.
 """
@@ -49,6 +51,7 @@ class _Step:
     """A decision made: what its bookkeeping after the target went out needs."""
 
     t_s: float
+    world_step: int | None  # the world's step index (STEP), if the vehicle tells it
     pos_m: np.ndarray
     served: int
     energy_j: float
@@ -89,7 +92,7 @@ class StepLoop:
         self._prev: tuple[int, float, float] | None = None  # (served, neighbourhood, energy) of the last step
         self._served_of: dict[int, int] = {}  # users served each neighbour reported at the last step (by sysid)
         self._pending: _Step | None = None  # the decision whose bus message, reward and log are still to come
-        self._waiting: tuple | None = None  # spec 2: (t_s, rx_ns, sysids still to tell, deadline timer)
+        self._waiting: tuple | None = None  # spec 2: (t_s, rx_ns, sysids still to tell, deadline timer, step)
         self._clock: tuple[float, float] | None = None  # (wall, vehicle) of the last step, for the clock rate
 
     def begin(self, hold_m: np.ndarray) -> None:
@@ -103,7 +106,7 @@ class StepLoop:
         """Tell the neighbours where we hold, before the steps begin (their tables know us at the first step)."""
         t = self.vehicle.t
         if self.bus is not None and t.pos_m is not None and math.isfinite(t.time_boot_s):
-            self._publish(t.time_boot_s, t.pos_m, int(t.served or 0))
+            self._publish(t.time_boot_s, None, t.pos_m, int(t.served or 0))
 
     def stop(self) -> None:
         if self._waiting is not None:
@@ -123,6 +126,9 @@ class StepLoop:
     def on_served(self, t_s: float, rx_ns: int) -> None:
         if self.decide_on != "served":
             return
+        step = self._step_of(t_s)
+        if self.bus is not None and step is not None:
+            self.bus.table.own_step = step
         p = self.policy
         if p is None or not getattr(p.spec, "neighbour_slots", 0) or not self.commanding:
             self._decide(t_s, rx_ns)
@@ -133,19 +139,18 @@ class StepLoop:
         pos, served = self.vehicle.t.pos_m, int(self.vehicle.t.served or 0)
         if pos is None:
             return
-        self._publish(t_s, pos, served)
-        step_t = self._bus_time(t_s)
-        waiting = {n.sysid for n in self.bus.table.all_fresh() if abs(n.t_s - step_t) > 1e-6}
+        self._publish(t_s, step, pos, served)
+        waiting = {n.sysid for n in self.bus.table.all_fresh() if not _same_step(n, t_s, step)}
         if not waiting:
             self._decide(t_s, rx_ns)
             return
         # At most until the vehicle's next physics tick (a later target would miss it) or neighbour_wait_s.
         timer = asyncio.get_running_loop().call_later(self.neighbour_wait_s, self._decide_waiting, True)
-        self._waiting = (t_s, rx_ns, waiting, timer)
+        self._waiting = (t_s, rx_ns, waiting, timer, step)
 
     def on_neighbour(self, n: Any) -> None:
         w = self._waiting
-        if w is not None and abs(n.t_s - self._bus_time(w[0])) <= 1e-6:
+        if w is not None and _same_step(n, w[0], w[4]):
             w[2].discard(n.sysid)
             if not w[2]:
                 self._decide_waiting(False)
@@ -159,18 +164,16 @@ class StepLoop:
             self.counters["neighbour_waits_timed_out"] += 1
         self._decide(w[0], w[1], published=True)
 
-    def _bus_time(self, t_s: float) -> float:
-        """The step's time as the fleet compares it on the bus: the vehicle's time of the step where the fleet
-        shares one clock (uav-sim), or the world's step index x dt where the payload tells it (STEP): autopilots
-        that keep their own clocks (SITL, drones) then still agree on which step a message describes."""
+    def _step_of(self, t_s: float) -> int | None:
+        """The world's step index of the step closed at vehicle time ``t_s`` (its STEP came just before SERVED),
+        or None from a vehicle that does not tell it."""
         t = self.vehicle.t
-        if t.step_index is not None and abs(t.step_t_s - t_s) <= 1e-6 and self.policy is not None:
-            return t.step_index * self.policy.dt_s
-        return t_s
+        return t.step_index if t.step_index is not None and abs(t.step_t_s - t_s) <= 1e-6 else None
 
-    def _publish(self, t_s: float, pos_m: Any, served: int) -> None:
-        self.bus.publish_nowait(NeighbourMessage(self.vehicle.t.sysid, self.seq, self.boot, self._bus_time(t_s),
-                                                 tuple(float(x) for x in pos_m), served))
+    def _publish(self, t_s: float, step: int | None, pos_m: Any, served: int) -> None:
+        bus = self.bus
+        bus.publish_nowait(NeighbourMessage(self.vehicle.t.sysid, self.seq, self.boot, t_s,
+                                            tuple(float(x) for x in pos_m), served, step=step, fleet=bus.table.fleet))
         self.seq += 1
 
     def on_position(self, t_s: float, rx_ns: int) -> None:
@@ -245,8 +248,8 @@ class StepLoop:
         # The rest (bus message, reward, log) waits for a later position report of this step: at a step boundary
         # every agent of the fleet decides at once, and N agents' bus messages (N^2 receptions) would compete
         # with the decisions still to come. Each agent takes its own physics tick (by system id) to spread them.
-        self._pending = _Step(t_s, pos, served, energy_j, obs, q, action, target, (sent_ns - rx_ns) / 1e6,
-                              contiguous, t.mode, observed, fresh, published)
+        self._pending = _Step(t_s, self._step_of(t_s), pos, served, energy_j, obs, q, action, target,
+                              (sent_ns - rx_ns) / 1e6, contiguous, t.mode, observed, fresh, published)
 
     def _finish_step(self) -> None:
         step, self._pending = self._pending, None
@@ -261,11 +264,13 @@ class StepLoop:
             rate = (step.t_s - self._clock[1]) / (wall - self._clock[0])
             self.clock_rate = 0.8 * self.clock_rate + 0.2 * rate if self.counters["decisions"] > 2 else rate
         self._clock = (wall, step.t_s)
+        # The agent's own view: a decision slower than one physics tick of vehicle time. Whether a target came
+        # late is the vehicle's to say (uav-sim's record: target_late).
         if step.latency_ms / 1000 * self.clock_rate > 1.0 / p.physics_rate_hz:
-            self.counters["late"] += 1
+            self.counters["slow_decisions"] += 1
         pos, served = step.pos_m, step.served
         if not step.published:
-            self._publish(step.t_s, pos, served)
+            self._publish(step.t_s, step.world_step, pos, served)
         spec = p.spec
         k = spec.neighbourhood_nearest
         # The reward of policies.mdp as this UAV can compute it from what it heard (logged, never acted on).
@@ -290,6 +295,7 @@ class StepLoop:
         if self.write_log is not None:
             self.write_log({
                 "type": "decision", "t_s": round(step.t_s, 3), "step": self.counters["decisions"] - 1,
+                "world_step": step.world_step,
                 "sysid": t.sysid, "mode": step.mode, "pos_m": _round(pos), "served": served,
                 "energy_j": round(step.energy_j, 3), "power_w": round(t.power_w, 2), "obs": _round(step.obs, 6),
                 "q": _round(step.q, 6), "action": step.action, "action_name": ACTION_NAMES[step.action],
@@ -300,8 +306,15 @@ class StepLoop:
                 "latency_ms": round(step.latency_ms, 4)})
 
 
+def _same_step(n: Any, t_s: float, step: int | None) -> bool:
+    """Whether neighbour entry ``n`` describes our step: by the world's step index where we know it, else (a
+    fleet on one clock without STEP) by the vehicle time."""
+    return n.step == step if step is not None else abs(n.t_s - t_s) <= 1e-6
+
+
 def _neighbour(n: Any) -> dict[str, Any]:
-    return {"sysid": n.sysid, "t_s": n.t_s, "pos_m": [float(x) for x in n.pos_m], "served": n.served}
+    return {"sysid": n.sysid, "t_s": n.t_s, "step": n.step, "pos_m": [float(x) for x in n.pos_m],
+            "served": n.served}
 
 
 def _round(values: Any, digits: int = 3) -> list[float]:

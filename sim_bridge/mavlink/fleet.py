@@ -4,8 +4,9 @@ Episode. With ``vehicle.episode_start: deployed`` the world is held (no user mov
 until the fleet stands where the training environment starts it (:mod:`.episode`); that tick is step 0: the radio
 is evaluated with the vehicles where they are, SERVED and a record row follow. From then on a world step comes
 every ``episode.dt_s`` of vehicle time counted from that tick: the mobile users move, the radio is evaluated with
-the airborne vehicles, each vehicle sends its served users as NAMED_VALUE_INT ``SERVED`` (``time_boot_ms`` = the
-step's time) and the record gets one JSON line. With ``boot`` the steps run from boot (the first at ``dt_s``).
+the airborne vehicles, each vehicle sends the step's index as NAMED_VALUE_INT ``STEP`` and its served users as
+``SERVED`` (``time_boot_ms`` = the step's time) and the record gets one JSON line. With ``boot`` the steps run
+from boot (the first at ``dt_s``).
 
 Order within a physics tick: physics of every vehicle, then each vehicle's telemetry of that tick, then (at a
 step) SERVED, which closes the step: an agent that integrates SYS_STATUS voltage x current over the ticks up to
@@ -39,11 +40,9 @@ from .episode import EpisodeStart, Release
 from .link import VehicleLink
 from .record import StepRecord, copter_entries, step_row
 from .signing import RecentSignatures
-from .telemetry import MESSAGE_IDS
 
 __all__ = ["FleetError", "SimFleet", "plan_ports"]
 
-MSG_NAMED_VALUE_INT = MESSAGE_IDS["NAMED_VALUE_INT"]
 
 log = logging.getLogger(__name__)
 
@@ -282,7 +281,7 @@ class SimFleet:
         for copter, served, vlink in zip(self.copters, link.served_count[0], self.links, strict=True):
             copter.served_users = int(served)
             copter.energy_step_j = 0.0
-            vlink.broadcast([copter.one_message(MSG_NAMED_VALUE_INT, vlink.mav, self.vehicle_s)])
+            vlink.broadcast(copter.out.step_messages(vlink.mav, self.vehicle_s, self.steps))
         if self._record is not None:
             self._record.write(step_row(self.vehicle_s, self.steps, metrics, copter_entries(self.copters, energy, late),
                                         w.user_xy_m[0].T))

@@ -217,3 +217,8 @@ class Telemetry:
 
     def _served(self, mav: mavlink.MAVLink, now_s: float) -> Any:
         return mav.named_value_int_encode(self._t_ms(now_s), b"SERVED", int(self.copter.served_users))
+
+    def step_messages(self, mav: mavlink.MAVLink, now_s: float, step: int) -> list[Any]:
+        """A world step's messages, as the payload world sends them: NAMED_VALUE_INT ``STEP`` (the world's step
+        index, which the agents compare on their bus), then ``SERVED``, which closes the step."""
+        return [mav.named_value_int_encode(self._t_ms(now_s), b"STEP", int(step)), self._served(mav, now_s)]

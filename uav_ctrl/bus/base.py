@@ -45,4 +45,6 @@ class NeighbourBus(abc.ABC):
             raise TypeError(f"publish takes a NeighbourMessage, got {type(msg).__name__}")
         if msg.sysid != self.table.own_sysid:
             raise ValueError(f"this bus belongs to sysid {self.table.own_sysid}; cannot publish for sysid {msg.sysid}")
+        if msg.fleet != self.table.fleet:
+            raise ValueError(f"this bus belongs to fleet {self.table.fleet!r}; cannot publish for fleet {msg.fleet!r}")
         self.table.own_boot = msg.boot

@@ -1,10 +1,17 @@
 """The neighbour message: what each agent tells the others once per decision step, and its wire format.
 
-Wire format (version 1): compact UTF-8 JSON with fixed keys, e.g.
-``{"v":1,"sysid":3,"seq":7,"boot":"9f0c...","t_s":12.5,"pos_m":[100.0,250.0,60.0],"served":12}``.
+Wire format (version 2): compact UTF-8 JSON with fixed keys, e.g.
+``{"v":2,"fleet":"a1b2c3d4","sysid":3,"seq":7,"boot":"9f0c...","sent_s":1797500000.25,"t_s":12.5,"step":4,
+"pos_m":[100.0,250.0,60.0],"served":12}``.
 With a key, ``#`` and the 64 lowercase hex digits of HMAC-SHA256(key, json) follow the JSON. A JSON object ends
 with ``}``, so the two forms cannot be confused. A receiver without a key ignores a signature it cannot check (it
 accepts unsigned messages anyway); a receiver with a key refuses unsigned and wrongly signed messages.
+
+``fleet`` names the fleet the message belongs to: a receiver drops another fleet's messages (``other_fleet``)
+before it checks the signature, so that two fleets that share a transport count each other as strangers, not as
+forgers. ``sent_s`` (the sender's Unix time) lets the receiver refuse what is not fresh and order an agent's boots
+(:mod:`.table`); ``t_s`` is the sender's vehicle time of the step, ``step`` the world's step index (None before
+the world is released, or from a vehicle without a radio payload).
 """
 
 from __future__ import annotations
@@ -16,14 +23,19 @@ import math
 import operator
 import os
 import re
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, field
 
-BUS_VERSION = 1
+BUS_VERSION = 2
 MAX_MESSAGE_BYTES = 512  # larger datagrams/payloads are dropped ("oversized")
 MIN_KEY_BYTES = 16
+DEFAULT_FLEET = "default"  # a standalone agent's fleet; uav-fleet up gives every run its own
+MAX_VEHICLE_TIME_S = 0xFFFFFFFF / 1000  # time_boot_ms is a uint32
+MAX_STEP = 2**31 - 1
 
-REASONS = frozenset({"oversized", "malformed", "version", "unsigned", "forged"})
-_FIELDS = ("v", "sysid", "seq", "boot", "t_s", "pos_m", "served")
+REASONS = frozenset({"oversized", "malformed", "version", "unsigned", "forged", "other_fleet"})
+_FIELDS = ("v", "fleet", "sysid", "seq", "boot", "sent_s", "t_s", "step", "pos_m", "served")
+_FLEET_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,31}")
 _SIG_SEP = b"#"
 _SIG_HEX_LEN = 2 * hashlib.sha256().digest_size
 _BOOT_RE = re.compile(r"[0-9a-f]{16}")
@@ -49,10 +61,24 @@ def _int_field(name: str, value, lo: int, hi: int) -> int:
     try:
         number = operator.index(value)  # ints and numpy ints; refuses 3.0 and "3"
     except TypeError:
-        raise ValueError(f"{name} must be an integer in {lo}..{hi}, got {value!r}") from None
+        raise ValueError(f"{name} must be an integer in {lo}..{hi}, got {_short(value)}") from None
     if not lo <= number <= hi:
-        raise ValueError(f"{name} must be in {lo}..{hi}, got {number}")
+        raise ValueError(f"{name} must be in {lo}..{hi}, got {_short(number)}")
     return number
+
+
+def _short(value, limit: int = 40) -> str:
+    """``repr(value)``, cut: a 310-digit number in a log line helps nobody."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
+
+
+def check_fleet(fleet: str) -> str:
+    """``fleet`` itself if it is a fleet name (1-32 of A-Z a-z 0-9 _ . -, starting with a letter or digit)."""
+    if not isinstance(fleet, str) or not _FLEET_RE.fullmatch(fleet):
+        raise ValueError(f"fleet must be 1-32 characters of A-Z, a-z, 0-9, '_', '.', '-' starting with a letter or "
+                         f"digit, got {_short(fleet)}")
+    return fleet
 
 
 def _finite_field(name: str, value) -> float:
@@ -60,8 +86,8 @@ def _finite_field(name: str, value) -> float:
         raise ValueError(f"{name} must be a finite number, got {value!r}")
     try:
         number = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a finite number, got {value!r}") from None
+    except (TypeError, ValueError, OverflowError):  # OverflowError: a 310-digit integer
+        raise ValueError(f"{name} must be a finite number, got {_short(value)}") from None
     if not math.isfinite(number):
         raise ValueError(f"{name} must be a finite number, got {number}")
     return number
@@ -74,22 +100,30 @@ class NeighbourMessage:
     sysid: int  # MAVLink system id of the sender's vehicle, 1..255
     seq: int  # 0, 1, 2, ... per boot of the sending agent
     boot: str  # 16 lowercase hex chars, random per agent start, so a restarted agent is not taken for a replay
-    t_s: float  # time of the step it describes: the vehicle's (time_boot_ms / 1000) where the fleet shares one
-    # clock (uav-sim); the world's step index x dt where the payload world tells the index (autopilots' own clocks)
+    t_s: float  # the sender's vehicle time (time_boot_ms / 1000) of the step it describes
     pos_m: tuple[float, float, float]  # x north, y east, h up, in the area frame (metres)
     served: int  # ground users it serves
+    step: int | None = None  # the world's step index (NAMED_VALUE_INT STEP); None before the release
+    fleet: str = DEFAULT_FLEET
+    sent_s: float = field(default_factory=time.time)  # the sender's Unix time (s) when it made the message
 
     def __post_init__(self):
         set_ = object.__setattr__  # frozen: coerce once here
+        set_(self, "fleet", check_fleet(self.fleet))
         set_(self, "sysid", _int_field("sysid", self.sysid, 1, 255))
         set_(self, "seq", _int_field("seq", self.seq, 0, _MAX_SEQ))
         if not isinstance(self.boot, str) or not _BOOT_RE.fullmatch(self.boot):
-            raise ValueError(f"boot must be 16 lowercase hex characters, got {self.boot!r}")
+            raise ValueError(f"boot must be 16 lowercase hex characters, got {_short(self.boot)}")
+        set_(self, "sent_s", _finite_field("sent_s", self.sent_s))
         set_(self, "t_s", _finite_field("t_s", self.t_s))
+        if not 0.0 <= self.t_s <= MAX_VEHICLE_TIME_S:
+            raise ValueError(f"t_s must be a vehicle time in 0..{MAX_VEHICLE_TIME_S:.3f} s, got {self.t_s}")
+        if self.step is not None:
+            set_(self, "step", _int_field("step", self.step, 0, MAX_STEP))
         try:
             coords = tuple(self.pos_m)
         except TypeError:
-            raise ValueError(f"pos_m must be 3 finite numbers (x, y, h), got {self.pos_m!r}") from None
+            raise ValueError(f"pos_m must be 3 finite numbers (x, y, h), got {_short(self.pos_m)}") from None
         if len(coords) != 3:
             raise ValueError(f"pos_m must be 3 finite numbers (x, y, h), got {len(coords)}")
         set_(self, "pos_m", tuple(_finite_field(f"pos_m[{i}]", c) for i, c in enumerate(coords)))
@@ -119,8 +153,8 @@ def _tag(key: bytes, body: bytes) -> bytes:
 def encode(msg: NeighbourMessage, key: bytes | None = None) -> bytes:
     """The datagram/payload for ``msg``; signed when a key is given."""
     body = json.dumps(
-        {"v": BUS_VERSION, "sysid": msg.sysid, "seq": msg.seq, "boot": msg.boot, "t_s": msg.t_s,
-         "pos_m": list(msg.pos_m), "served": msg.served},
+        {"v": BUS_VERSION, "fleet": msg.fleet, "sysid": msg.sysid, "seq": msg.seq, "boot": msg.boot,
+         "sent_s": msg.sent_s, "t_s": msg.t_s, "step": msg.step, "pos_m": list(msg.pos_m), "served": msg.served},
         separators=(",", ":"), allow_nan=False,
     ).encode("utf-8")
     data = body if key is None else body + _SIG_SEP + _tag(key, body)
@@ -137,35 +171,39 @@ def _split_signature(data: bytes) -> tuple[bytes, bytes | None]:
     return data, None
 
 
-def decode(data: bytes, key: bytes | None = None) -> NeighbourMessage:
-    """The message in ``data``; BusMessageError(reason, text) if it is refused."""
+def decode(data: bytes, key: bytes | None = None, fleet: str | None = None) -> NeighbourMessage:
+    """The message in ``data``; BusMessageError(reason, text) if it is refused. With ``fleet``, a message of another
+    fleet is refused as ``other_fleet`` before its signature is checked (it was signed with another fleet's key)."""
     if not isinstance(data, bytes | bytearray | memoryview):
         raise BusMessageError("malformed", f"expected bytes, got {type(data).__name__}")
     data = bytes(data)
     if len(data) > MAX_MESSAGE_BYTES:
         raise BusMessageError("oversized", f"{len(data)} bytes, more than {MAX_MESSAGE_BYTES}")
     body, tag = _split_signature(data)
+    try:
+        obj = json.loads(body.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError) as exc:
+        obj, error = None, f"not UTF-8 JSON: {exc}"
+    else:
+        error = None if isinstance(obj, dict) else f"expected a JSON object, got {type(obj).__name__}"
+    if error is None and fleet is not None and "fleet" in obj and obj["fleet"] != fleet:
+        raise BusMessageError("other_fleet", f"a message of fleet {_short(obj['fleet'])}; this is fleet {fleet!r}")
     if key is not None:
         if tag is None:
             raise BusMessageError("unsigned", "no HMAC-SHA256 signature, and this bus requires one")
         if not hmac.compare_digest(tag, _tag(key, body)):
             raise BusMessageError("forged", "HMAC-SHA256 signature does not match the bus key")
-    try:
-        obj = json.loads(body.decode("utf-8"))
-    except (UnicodeDecodeError, ValueError) as exc:
-        raise BusMessageError("malformed", f"not UTF-8 JSON: {exc}") from None
-    if not isinstance(obj, dict):
-        raise BusMessageError("malformed", f"expected a JSON object, got {type(obj).__name__}")
+    if error is not None:
+        raise BusMessageError("malformed", error)
     if "v" not in obj:
         raise BusMessageError("malformed", "no version field 'v'")
     if type(obj["v"]) is not int or obj["v"] != BUS_VERSION:
-        raise BusMessageError("version", f"version {obj['v']!r}; this bus speaks version {BUS_VERSION}")
+        raise BusMessageError("version", f"version {_short(obj['v'])}; this bus speaks version {BUS_VERSION}")
     if set(obj) != set(_FIELDS):
         missing, unknown = sorted(set(_FIELDS) - set(obj)), sorted(set(obj) - set(_FIELDS))
-        raise BusMessageError("malformed", f"missing fields {missing}, unknown fields {unknown}; "
+        raise BusMessageError("malformed", f"missing fields {missing}, unknown fields {_short(unknown)}; "
                                            f"version {BUS_VERSION} has {list(_FIELDS)}")
     try:
-        return NeighbourMessage(sysid=obj["sysid"], seq=obj["seq"], boot=obj["boot"], t_s=obj["t_s"],
-                                pos_m=obj["pos_m"], served=obj["served"])
+        return NeighbourMessage(**{name: obj[name] for name in _FIELDS if name != "v"})
     except ValueError as exc:
         raise BusMessageError("malformed", str(exc)) from None

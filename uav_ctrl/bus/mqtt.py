@@ -1,6 +1,7 @@
 """The neighbour bus through an MQTT broker (aiomqtt), for fleets whose agents share no multicast link.
 
-Each agent publishes on ``{prefix}/{sysid}`` at QoS 0 and subscribes to ``{prefix}/+``. A background task owns the
+Each agent publishes on ``{prefix}/{fleet}/{sysid}`` at QoS 0 and subscribes to ``{prefix}/{fleet}/+``: fleets
+that share a broker do not even receive each other's messages. A background task owns the
 connection: on loss it reconnects with full-jitter exponential backoff and subscribes again after every connect
 (a restarted broker has forgotten the subscriptions). Publishing while disconnected is dropped and counted:
 a position of a few seconds ago is of no use to the neighbours.
@@ -13,7 +14,7 @@ import logging
 import os
 import random
 import time
-from typing import Self
+from typing import Any, Self
 
 import aiomqtt
 from paho.mqtt.client import MQTT_ERR_NO_CONN
@@ -67,18 +68,19 @@ class MqttBus(NeighbourBus):
                  stale_s: float = 2.0, username: str | None = None, password: str | None = None,
                  topic_prefix: str = DEFAULT_TOPIC_PREFIX, backoff_initial_s: float = 0.1,
                  backoff_max_s: float = 5.0, keepalive_s: int = 10, timeout_s: float = 5.0,
-                 publish_timeout_s: float = 0.5):
+                 publish_timeout_s: float = 0.5, **table: Any):
         if not isinstance(host, str) or not host:
             raise ValueError(f"MQTT host must be a non-empty host name or address, got {host!r}")
         if isinstance(port, bool) or not isinstance(port, int) or not 1 <= port <= 65535:
             raise ValueError(f"MQTT port must be an integer in 1..65535, got {port!r}")
         if password is not None and username is None:
             raise ValueError("an MQTT password needs a user name")
-        super().__init__(NeighbourTable(own_sysid, key=key, stale_s=stale_s))
+        super().__init__(NeighbourTable(own_sysid, key=key, stale_s=stale_s, **table))
         self.host, self.port = host, port
         self.where = f"mqtt://{host}:{port}" + (f" as {username!r}" if username else "")
-        self.topic = f"{check_topic_prefix(topic_prefix)}/{own_sysid}"
-        self.subscription = f"{topic_prefix}/+"
+        fleet_topic = f"{check_topic_prefix(topic_prefix)}/{self.table.fleet}"
+        self.topic = f"{fleet_topic}/{own_sysid}"
+        self.subscription = f"{fleet_topic}/+"
         self.counters.update(dict.fromkeys(("connects", "reconnects", "connect_failures", "disconnects",
                                             "publish_dropped", "retained_ignored"), 0))
         self._key = key

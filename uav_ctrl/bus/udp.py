@@ -13,7 +13,7 @@ import ipaddress
 import logging
 import socket
 import struct
-from typing import Self
+from typing import Any, Self
 
 from .base import NeighbourBus
 from .message import NeighbourMessage, encode
@@ -73,14 +73,14 @@ class _Protocol(asyncio.DatagramProtocol):
 
 class UdpMulticastBus(NeighbourBus):
     def __init__(self, *, own_sysid: int, key: bytes | None = None, stale_s: float = 2.0,
-                 group: str = DEFAULT_GROUP, port: int = DEFAULT_PORT, iface: str = DEFAULT_IFACE):
+                 group: str = DEFAULT_GROUP, port: int = DEFAULT_PORT, iface: str = DEFAULT_IFACE, **table: Any):
         if not _is_ipv4(group) or not ipaddress.IPv4Address(group).is_multicast:
             raise ValueError(f"multicast group must be an IPv4 address in 224.0.0.0/4, got {group!r}")
         if not _is_ipv4(iface):
             raise ValueError(f"iface must be the IPv4 address of a local interface (e.g. 127.0.0.1), got {iface!r}")
         if isinstance(port, bool) or not isinstance(port, int) or not 1 <= port <= 65535:
             raise ValueError(f"port must be an integer in 1..65535, got {port!r}")
-        super().__init__(NeighbourTable(own_sysid, key=key, stale_s=stale_s))
+        super().__init__(NeighbourTable(own_sysid, key=key, stale_s=stale_s, **table))
         self.group, self.port, self.iface = group, port, iface
         self.where = f"udp://{group}:{port}?iface={iface}"
         self._key = key

@@ -15,14 +15,14 @@ from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
 from typing import Any
-from urllib.parse import urlsplit
 
 from mavlink_common.link import LinkError, parse_address, read_signing_key
 from policies.checkpoint import CheckpointError, load_policy, shipped_policy_path
 
-from ..bus import open_bus, read_bus_key
+from ..bus import check_fleet, open_bus, read_bus_key
+from .identity import new_fleet_name
 
-__all__ = ["DEFAULT_BASE_PORT", "PORT_STRIDE", "FleetPlan", "OptionError", "make_plan", "parser", "redact_url",
+__all__ = ["DEFAULT_BASE_PORT", "PORT_STRIDE", "FleetPlan", "OptionError", "make_plan", "parser",
            "udp_port_free"]
 
 DEFAULT_UAVS = 6
@@ -61,6 +61,7 @@ class FleetPlan:
     sitl_defaults: tuple[Path, ...] = ()  # SITL parameter files applied before the payload world's
     payload: list[str] | None = None  # with --vehicles: the payload world's link to each vehicle (--payload)
     take_over: bool = False
+    fleet: str = "default"        # the fleet's name on the bus (--fleet, or a new one per run)
 
     @property
     def builtin(self) -> bool:
@@ -99,7 +100,12 @@ def parser() -> argparse.ArgumentParser:
     up.add_argument("--bus", default="udp", metavar="URL",
                     help="neighbour bus: udp (multicast on loopback), udp://GROUP:PORT, mqtt (a private mosquitto), "
                     "mqtt://[USER:PASS@]HOST:PORT [udp]")
-    up.add_argument("--bus-key", type=Path, metavar="FILE", help="sign neighbour messages (HMAC-SHA256) with this key")
+    up.add_argument("--bus-key", type=Path, metavar="FILE",
+                    help="sign neighbour messages (HMAC-SHA256) with this key [a new key per run, bus.key in the run "
+                         "folder]")
+    up.add_argument("--fleet", metavar="NAME",
+                    help="the fleet's name on the bus: its agents drop every other fleet's messages [a new name per "
+                         "run, run-XXXXXXXX]")
     up.add_argument("--signing-key", type=Path, metavar="FILE", help="MAVLink 2 signing key of every link")
     up.add_argument("--policy", type=Path, metavar="FILE", help="checkpoint to fly [the shipped one for --uavs]")
     up.add_argument("--seed", type=int, metavar="S", help="seed of the simulated world [0]")
@@ -267,6 +273,11 @@ def make_plan(args: argparse.Namespace) -> FleetPlan:
     duration_s = _positive("--duration", args.duration)
     speedup = _positive("--speedup", DEFAULT_SPEEDUP if args.speedup is None else args.speedup)
     bus = _check_bus(args.bus, _check_keys(args.bus_key, args.signing_key))
+    fleet = new_fleet_name() if args.fleet is None else args.fleet
+    try:
+        check_fleet(fleet)
+    except ValueError as exc:
+        raise OptionError(f"--fleet {fleet!r}: {exc}") from None
 
     if args.policy is not None:
         try:
@@ -307,7 +318,7 @@ def make_plan(args: argparse.Namespace) -> FleetPlan:
                      policy=policy_path, scenario=scenario, seed=0 if args.seed is None else args.seed, out=out,
                      base_port=base_port, vehicles=vehicles, status=args.status, notes=notes,
                      gcs=[_check_gcs(text) for text in args.gcs], sitl=sitl, sitl_defaults=sitl_defaults,
-                     payload=payload, take_over=args.take_over)
+                     payload=payload, take_over=args.take_over, fleet=fleet)
 
 
 def _check_gcs(text: str) -> str:
@@ -315,10 +326,3 @@ def _check_gcs(text: str) -> str:
     if not sep or not port.isdigit() or not 0 < int(port) < 65536:
         raise OptionError(f"--gcs {text!r}: allowed udp:HOST:PORT (e.g. udp:127.0.0.1:14550 for QGroundControl)")
     return f"udp:{host or '127.0.0.1'}:{int(port)}"
-
-
-def redact_url(url: str) -> str:
-    parts = urlsplit(url)
-    if parts.password:
-        return url.replace(f":{parts.password}@", ":***@")
-    return url

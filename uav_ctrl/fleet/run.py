@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import secrets
 import signal
 import sys
 import time
@@ -29,12 +30,22 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
 
+from ..bus.url import redact_url
 from .broker import BrokerError, LocalBroker
 from .children import Child, describe_exit, stop_in_order
+from .identity import fleet_udp_url, split_password, write_secret
 from .jsonl import JsonlTail, read_jsonl
-from .plan import PORT_STRIDE, FleetPlan, OptionError, make_plan, parser, redact_url
+from .plan import PORT_STRIDE, FleetPlan, OptionError, make_plan, parser
 from .sitl import SitlInstance, first_free_instance, payload_address
-from .summary import FLEET_FIGURES, agent_entry, decision_rows, episode_rows, fleet_figures
+from .summary import (
+    FLEET_FIGURES,
+    agent_entry,
+    command_report,
+    decision_rows,
+    episode_rows,
+    fleet_figures,
+    late_targets,
+)
 
 __all__ = ["main", "FleetRun", "RunFailure"]
 
@@ -51,6 +62,10 @@ POLL_S = 0.05                   # wall s between reads of the run's files (stop 
 REFRESH_S = 0.25                # wall s between status table refreshes
 PLAIN_EVERY_S = 5.0             # wall s between plain status lines when stdout is not a terminal
 SUMMARY_EVERY_S = 1.0           # wall s between reads of the agents' own summaries
+
+
+# Exit status of `uav-fleet up` by outcome (2: options refused; 128 + N: interrupted by signal N).
+EXIT_STATUS = {"completed": 0, "failed": 1, "degraded": 3}
 
 
 class RunFailure(RuntimeError):
@@ -87,7 +102,9 @@ class FleetRun:
         self.payload: Child | None = None
         self.sitl: list[Child] = []
         self.agents: list[Child] = []
-        self.bus_url = plan.bus
+        self.bus_url = plan.bus  # as the agents get it: never with a password
+        self.bus_key = plan.bus_key  # --bus-key, or the run's own (written at start)
+        self.bus_password_file: Path | None = None
         self.addresses: list[str] = list(plan.vehicles or [])
         self.signal: int | None = None
 
@@ -136,9 +153,10 @@ class FleetRun:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
         self._report(summary)
-        if outcome == "failed":
-            return 1
-        return 128 + self.signal if outcome == "interrupted" and self.signal else 0
+        outcome = summary["run"]["outcome"]
+        if outcome == "interrupted" and self.signal:
+            return 128 + self.signal
+        return EXIT_STATUS.get(outcome, 1)
 
     def _on_signal(self, signum: int, frame: Any) -> None:
         if self.signal is None:
@@ -153,11 +171,7 @@ class FleetRun:
         plan = self.plan
         for folder in (self.root, self.logs, self.root / "agents"):
             folder.mkdir(parents=True, exist_ok=True)
-        if plan.bus == "mqtt":
-            self.broker = LocalBroker(self.root / "broker", self.logs / "mosquitto.log", env=self.env)
-            self.broker.start(BROKER_START_TIMEOUT_S)
-            self.bus_url = self.broker.url
-            log.info("private mosquitto on 127.0.0.1:%d (user and password generated for this run)", self.broker.port)
+        self._set_up_bus()
         self._check_signal()
         if plan.builtin:
             self._start_sim()
@@ -172,8 +186,9 @@ class FleetRun:
         for j, address in enumerate(self.addresses):
             argv = [sys.executable, "-m", "uav_ctrl", "--connect", address, "--policy", str(plan.policy),
                     "--fleet-size", str(plan.uavs), "--agent-index", str(j), "--bus", self.bus_url,
+                    "--fleet", plan.fleet, "--bus-key", str(self.bus_key),
                     "--log", str(self.decision_log(j)), "--summary", str(self.agent_summary(j))]
-            argv += ["--bus-key", str(plan.bus_key)] if plan.bus_key else []
+            argv += ["--bus-password-file", str(self.bus_password_file)] if self.bus_password_file else []
             argv += ["--signing-key", str(plan.signing_key)] if plan.signing_key else []
             argv += ["--take-over"] if plan.take_over else []
             argv += ["-v"] if self.verbose else []
@@ -181,6 +196,27 @@ class FleetRun:
             child.start()
             self.agents.append(child)
         log.info("%d agents flying %s (bus %s)", len(self.agents), plan.policy.name, redact_url(self.bus_url))
+
+    def _set_up_bus(self) -> None:
+        """The fleet's own bus: a multicast group of its own (or the private broker), its key, and any password in
+        a 0600 file (a command line is readable by every user of the host)."""
+        plan = self.plan
+        if plan.bus == "udp":
+            self.bus_url = fleet_udp_url(plan.fleet)
+        elif plan.bus == "mqtt":
+            self.broker = LocalBroker(self.root / "broker", self.logs / "mosquitto.log", env=self.env)
+            self.broker.start(BROKER_START_TIMEOUT_S)
+            self.bus_url, password = split_password(self.broker.url)
+            self.bus_password_file = write_secret(self.root / "broker" / "agent.password", password or "")
+            log.info("private mosquitto on 127.0.0.1:%d (user and password generated for this run)", self.broker.port)
+        else:
+            self.bus_url, password = split_password(plan.bus)
+            if password is not None:
+                self.bus_password_file = write_secret(self.root / "bus.password", password)
+        if self.bus_key is None:
+            self.bus_key = write_secret(self.root / "bus.key", secrets.token_hex(32))
+        log.info("fleet %s on the bus %s, signed with %s", plan.fleet, self.bus_url,
+                 "a key of its own (bus.key)" if plan.bus_key is None else plan.bus_key)
 
     def _scenario_args(self) -> list[str]:
         """``--scenario FILE`` of the world the policy was trained in (written to the run folder), or nothing."""
@@ -381,7 +417,11 @@ class FleetRun:
             missing += [f"fleet.{k}" for k in FLEET_FIGURES]
             missing += [f"plots/{PLOT_FILES['ee_outage']}", f"users in plots/{PLOT_FILES['top']}"]
         logs = [read_jsonl(self.decision_log(j))[0] for j in range(plan.uavs)]
-        agents = []
+        late = late_targets(rows, plan.target_steps) if plan.has_record else None
+        fleet["late_targets"] = None if late is None else sum(late.values())
+        if late is None:
+            missing.append("fleet.late_targets (only uav-sim sees when a target arrives; an autopilot does not say)")
+        agents, commands = [], []
         for j in range(plan.uavs):
             child = self.agents[j] if j < len(self.agents) else None
             decisions = [line for line in logs[j] if line.get("type") == "decision"]
@@ -389,8 +429,17 @@ class FleetRun:
             files = {"decision_log": str(self.decision_log(j).relative_to(self.root)),
                      "summary": str(self.agent_summary(j).relative_to(self.root)),
                      "log": str((self.logs / f"agent-{j + 1}.log").relative_to(self.root))}
-            agents.append(agent_entry(j, sysid, _read_json(self.agent_summary(j)), len(decisions),
-                                      child.exit_code if child else None, files))
+            own = _read_json(self.agent_summary(j))
+            entry = agent_entry(j, sysid, own, len(decisions), child.exit_code if child else None, files)
+            entry["late_targets"] = None if late is None else late.get(sysid, 0)
+            report = command_report(j, sysid, logs[j], plan.target_steps, rows, own)
+            entry["steps_not_commanded"] = report["steps_not_commanded"]
+            agents.append(entry)
+            commands.append(report)
+        # Completed means every agent commanded its vehicle through the whole episode; anything less is degraded.
+        degraded = [c for c in commands if c["steps_not_commanded"]]
+        if outcome == "completed" and degraded:
+            outcome = "degraded"
         plots: list[str] = []
         plot_rows = rows if plan.has_record else decision_rows(logs)
         if plot_rows:
@@ -409,8 +458,10 @@ class FleetRun:
                 "uavs": plan.uavs, "duration_s": plan.duration_s, "dt_s": plan.dt_s, "steps": plan.target_steps,
                 "speedup": plan.speedup if plan.vehicles is None else None,
                 "lockstep": plan.lockstep if plan.vehicles is None else None,
+                "fleet": plan.fleet,
                 "bus": redact_url(self.bus_url) + (" (private mosquitto)" if self.broker else ""),
-                "bus_key": str(plan.bus_key) if plan.bus_key else None,
+                "bus_key": str(plan.bus_key) if plan.bus_key else ("bus.key (generated for this run)"
+                                                                   if self.bus_key else None),
                 "signing_key": str(plan.signing_key) if plan.signing_key else None,
                 "policy": str(plan.policy), "seed": plan.seed if plan.has_record else None,
                 "sitl": str(plan.sitl) if plan.sitl else None,
@@ -423,6 +474,7 @@ class FleetRun:
                                "log": str(c.log_path.relative_to(self.root))} for c in self.children],
                 "notes": plan.notes,
             },
+            "not_commanded": degraded,
             "record": ({"file": self.record_path.name, "rows": total_rows, "unreadable_lines": bad_rows}
                        if plan.has_record else None),
             "plots": plots,
@@ -443,8 +495,15 @@ class FleetRun:
             figures = f"{fleet['steps']} steps, EE {ee}, outage {outage}, energy {fleet['energy_j'] / 1e3:.1f} kJ"
         else:
             figures = "no simulator record"
+        late = "" if fleet.get("late_targets") is None else f"; late targets {fleet['late_targets']}"
         print(f"uav-fleet: {run['outcome']} after {run['wall_s']:.0f} s: {figures}; decisions {decisions}; "
-              f"missed {missed}", flush=True)
+              f"missed {missed}{late}", flush=True)
+        for c in summary["not_commanded"]:
+            why = "; ".join(c.get("why", []))
+            print(f"uav-fleet: vehicle {c['sysid']} (agent {c['agent_index'] + 1}) was not commanded for "
+                  f"{c['steps_not_commanded']} of {self.plan.target_steps} steps"
+                  + (f" from step {c['first_not_commanded']}" if c["first_not_commanded"] is not None else "")
+                  + f", final mode {c['final_mode'] or '?'}: {why}", flush=True)
         print(f"uav-fleet: run folder {self.plan.out}", flush=True)
 
 

@@ -21,7 +21,7 @@ __all__ = ["FleetStatus"]
 # Columns: header, justification, minimum width (characters); the whole table fits an 80-column terminal.
 _COLUMNS = (("UAV", "right", 3), ("mode", "left", 9), ("x m", "right", 5), ("y m", "right", 5), ("h m", "right", 5),
             ("served", "right", 6), ("power W", "right", 7), ("decided", "right", 7), ("missed", "right", 6),
-            ("last event", "left", 10))
+            ("late", "right", 4), ("last event", "left", 10))
 
 
 @dataclass
@@ -38,6 +38,7 @@ class _Vehicle:
     pos_m: tuple[float, float, float] | None = None
     served: int | None = None
     power_w: float | None = None
+    late_targets: int | None = None  # as the vehicle saw them (uav-sim's target_late); None: not told
 
 
 @dataclass
@@ -74,9 +75,13 @@ class FleetStatus:
                 self.outage_sum += float(row.get("outage", 0.0))
                 self.counted_steps += 1
             for v in row.get("vehicles", []):
-                self.vehicles[int(v["sysid"])] = _Vehicle(
+                sysid = int(v["sysid"])
+                late = self.vehicles[sysid].late_targets if sysid in self.vehicles else None
+                if "target_late" in v:
+                    late = (late or 0) + (step >= 1 and bool(v["target_late"]))
+                self.vehicles[sysid] = _Vehicle(
                     mode=str(v.get("mode", "?")), pos_m=(v["x_m"], v["y_m"], v["h_m"]),
-                    served=v.get("served"), power_w=v.get("power_w"))
+                    served=v.get("served"), power_w=v.get("power_w"), late_targets=late)
 
     def add_agent_lines(self, index: int, lines: list[dict[str, Any]]) -> None:
         agent = self.agents[index]
@@ -124,7 +129,13 @@ class FleetStatus:
         """One plain line for logs and pipes."""
         decisions = ",".join(str(a.decisions) for a in self.agents)
         missed = ",".join("-" if a.missed is None else str(a.missed) for a in self.agents)
-        return f"{self.headline()} | decisions {decisions} | missed {missed}"
+        late = [self._vehicle(a).late_targets for a in self.agents]
+        shown = "" if all(n is None for n in late) else \
+            " | late " + ",".join("-" if n is None else str(n) for n in late)
+        return f"{self.headline()} | decisions {decisions} | missed {missed}{shown}"
+
+    def _vehicle(self, agent: _Agent) -> _Vehicle:
+        return self.vehicles.get(agent.sysid, _Vehicle()) if agent.sysid is not None else _Vehicle()
 
     def table(self) -> Group:
         """The rich renderable: a headline and one row per agent and its vehicle."""
@@ -132,10 +143,11 @@ class FleetStatus:
         for name, justify, width in _COLUMNS:
             table.add_column(name, justify=justify, min_width=width, no_wrap=True, overflow="ellipsis")
         for agent in self.agents:
-            v = self.vehicles.get(agent.sysid, _Vehicle()) if agent.sysid is not None else _Vehicle()
+            v = self._vehicle(agent)
             x, y, h = ("-", "-", "-") if v.pos_m is None else (f"{c:.1f}" for c in v.pos_m)
             table.add_row(
                 "?" if agent.sysid is None else str(agent.sysid), v.mode, x, y, h,
                 "-" if v.served is None else str(v.served), "-" if v.power_w is None else f"{v.power_w:.1f}",
-                str(agent.decisions), "-" if agent.missed is None else str(agent.missed), agent.last_event)
+                str(agent.decisions), "-" if agent.missed is None else str(agent.missed),
+                "-" if v.late_targets is None else str(v.late_targets), agent.last_event)
         return Group(Text(self.headline(), style="bold"), table)

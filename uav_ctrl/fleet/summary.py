@@ -7,10 +7,12 @@ propulsion joules of those rows (not a mean of per-step ratios) and outage the m
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Iterable, Sequence
 from typing import Any
 
-__all__ = ["FLEET_FIGURES", "episode_rows", "fleet_figures", "decision_rows", "agent_entry"]
+__all__ = ["FLEET_FIGURES", "episode_rows", "fleet_figures", "decision_rows", "agent_entry", "command_report",
+           "late_targets"]
 
 FLEET_FIGURES = ("ee_bpj", "outage", "energy_j", "steps", "bits")
 # Where a record's energy comes from: uav-sim flies SPEC's model; the payload world measures the autopilots'.
@@ -80,3 +82,67 @@ def agent_entry(index: int, sysid: int | None, summary: dict[str, Any] | None, d
     if summary is None:
         entry["missing"] = ["agent summary (the agent did not write it)"]
     return entry
+
+
+def late_targets(rows: Sequence[dict[str, Any]], max_step: int | None = None) -> dict[int, int] | None:
+    """Late position targets per sysid over the episode's steps, as the vehicle saw them: uav-sim's ``target_late``
+    (a controlled vehicle whose target for the step came after the step's first physics tick, or never came).
+    None for a record without it (the payload world does not see the targets: they go to the autopilot)."""
+    steps = [r for r in episode_rows(rows, max_step) if r["step"] >= 1]
+    entries = [v for r in steps for v in r.get("vehicles", []) if isinstance(v, dict)]
+    if not entries or not all("target_late" in v for v in entries):
+        return None
+    late: Counter[int] = Counter()
+    for v in entries:
+        late[int(v["sysid"])] += bool(v["target_late"])
+    return {sysid: late[sysid] for sysid in sorted({int(v["sysid"]) for v in entries})}
+
+
+_WHY_EVENTS = ("guest", "reboot", "silent", "swap_refused", "startup")
+
+
+def command_report(index: int, sysid: int | None, log_lines: Sequence[dict[str, Any]], target_steps: int,
+                   rows: Sequence[dict[str, Any]], summary: dict[str, Any] | None) -> dict[str, Any]:
+    """Whether agent ``index`` commanded its vehicle through the whole episode, and if not, what the run shows.
+
+    Commanded means a decision (one position target) at every world step 0 .. target_steps - 1: the target sent
+    at step k flies the vehicle through step k + 1. Decisions are matched to world steps by their ``world_step``
+    (NAMED_VALUE_INT STEP of uav-sim or the payload world); a vehicle that does not tell the step is judged by
+    the number of decisions. ``why``: the agent's events (guest, reboot, silent telemetry, ...) and the vehicle's
+    modes at the steps it was not commanded (from the record).
+    """
+    decisions = [d for d in log_lines if d.get("type") == "decision"]
+    steps = {d["world_step"] for d in decisions if isinstance(d.get("world_step"), int)}
+    if steps:
+        missing = sorted(set(range(target_steps)) - steps)
+        not_commanded, first = len(missing), (missing[0] if missing else None)
+    else:  # no world step known: count the decisions
+        not_commanded, first = max(0, target_steps - len(decisions)), None
+    modes = _modes_of(sysid, rows, target_steps)
+    final_mode = modes[-1][1] if modes else (summary or {}).get("mode")
+    report: dict[str, Any] = {"agent_index": index, "sysid": sysid, "steps_not_commanded": not_commanded,
+                              "first_not_commanded": first, "final_mode": final_mode}
+    if not_commanded:
+        why = []
+        missing_set = set(missing) if steps else set()
+        away = Counter(mode for step, mode in modes if step in missing_set and mode != "GUIDED")
+        why += [f"vehicle in {mode} at {n} of those steps" for mode, n in away.most_common()]
+        # Events once the agent had control (before it, start-up is as it should be), or all if it never had.
+        first_decision = next((i for i, d in enumerate(log_lines) if d.get("type") == "decision"), 0)
+        for line in log_lines[first_decision:]:
+            if line.get("type") == "event" and line.get("event") in _WHY_EVENTS and line.get("text") not in why:
+                why.append(str(line.get("text")))
+        if not why:
+            why.append("no decision logged for those steps, and no event saying why (see the agent's log)")
+        report["why"] = why[:8]
+    return report
+
+
+def _modes_of(sysid: int | None, rows: Sequence[dict[str, Any]], target_steps: int) -> list[tuple[int, str]]:
+    """``(step, mode)`` of vehicle ``sysid`` in the record's episode rows."""
+    out = []
+    for r in episode_rows(rows, target_steps):
+        for v in r.get("vehicles", []):
+            if isinstance(v, dict) and v.get("sysid") == sysid and isinstance(v.get("mode"), str):
+                out.append((r["step"], v["mode"]))
+    return out
