@@ -3,8 +3,13 @@
 Addresses are written as pymavlink writes them:
 
 - ``udpout:HOST:PORT`` send to a vehicle listening there (uav-sim, SITL's ``--out`` ports); it answers to our
-  source port, so we speak first (our heartbeat).
-- ``udpin:HOST:PORT`` (or ``udp:``) listen there; replies go to the last address we heard a vehicle from.
+  source port, so we speak first (our heartbeat). The socket is connected to HOST:PORT, so the kernel delivers
+  datagrams from that address only; until the vehicle is up, its ICMP port-unreachable replies are counted
+  (``unreachable``) and the link stays open.
+- ``udpin:HOST:PORT`` (or ``udp:``) listen there; the link locks onto the source of the first datagram holding an
+  autopilot's HEARTBEAT and answers there; datagrams from any other source are dropped unparsed
+  (``foreign_source``). :meth:`MavLink.close` then :meth:`MavLink.open`, or :meth:`MavLink.release_source`,
+  releases the lock (a restarted SITL's ``udpclient`` speaks from a new port).
 - ``tcp:HOST:PORT`` connect to a TCP server (ArduPilot SITL's 5760).
 
 A MAVLink frame never spans UDP datagrams, so each datagram is parsed on its own: a truncated or garbage datagram
@@ -21,7 +26,9 @@ from __future__ import annotations
 import asyncio
 import hashlib
 import hmac
+import ipaddress
 import logging
+import socket
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -37,6 +44,7 @@ log = logging.getLogger(__name__)
 _EPOCH_2015 = 1_420_070_400
 # A new signed stream may start at most this far behind our clock (MAVLink 2 signing spec: one minute).
 _NEW_STREAM_SLACK = 6_000_000
+_AUTOPILOT_COMPONENT = mavlink.MAV_COMP_ID_AUTOPILOT1
 
 
 class LinkError(ValueError):
@@ -126,7 +134,8 @@ class MavLink:
         # dropped from its header alone: vehicles stream far more than an agent reads.
         self.wanted: set[int] | None = None
         self._transport: asyncio.BaseTransport | None = None
-        self._peer: tuple[str, int] | None = None
+        # The only address datagrams are taken from: udpout's peer (the kernel filters too), udpin's locked source.
+        self._source: tuple[str, int] | None = None
         self._errors_logged = 0
 
     def _codec(self, source_system: int, source_component: int) -> _Codec:
@@ -157,11 +166,14 @@ class MavLink:
         if a.kind == "tcp":
             self._transport, _ = await loop.create_connection(lambda: _StreamProtocol(self), a.host, a.port)
         elif a.kind == "udpout":
-            self._peer = (a.host, a.port)
-            self._transport, _ = await loop.create_datagram_endpoint(lambda: _DatagramProtocol(self),
-                                                                     local_addr=("0.0.0.0", 0))
+            # Connected: the kernel drops datagrams from any other address, so a local process cannot inject
+            # telemetry into the agent's port. A loopback peer gets a loopback-only local address as well.
+            self._transport, _ = await loop.create_datagram_endpoint(
+                lambda: _DatagramProtocol(self), remote_addr=(a.host, a.port), family=socket.AF_INET,
+                local_addr=("127.0.0.1", 0) if _is_loopback(a.host) else None)
+            self._source = self._transport.get_extra_info("peername")  # as recvfrom reports it (0.0.0.0 is 127.0.0.1)
         else:
-            self._peer = None
+            self._source = None
             self._transport, _ = await loop.create_datagram_endpoint(lambda: _DatagramProtocol(self),
                                                                      local_addr=(a.host, a.port))
 
@@ -169,24 +181,48 @@ class MavLink:
         if self._transport is not None:
             self._transport.close()
         self._transport = None
+        self._source = None
+
+    @property
+    def source(self) -> tuple[str, int] | None:
+        """The address telemetry is taken from: udpout's peer, udpin's locked source (None: not locked yet)."""
+        return self._source
+
+    def release_source(self) -> None:
+        """udpin: forget the locked source, so that the next autopilot heard takes it (after a silence: a vehicle
+        restarted behind a new source port). A no-op on other links, whose peer is fixed."""
+        if self.address.kind == "udpin" and self._source is not None:
+            self.counters["source_released"] += 1
+            self._source = None
 
     # -- receiving -------------------------------------------------------------------------------------------
     def _datagram(self, data: bytes, addr: tuple[str, int], rx_ns: int) -> None:
         self.counters["datagrams"] += 1
-        if self.wanted is not None and _single_frame_id(data) not in self.wanted:
-            self.counters["skipped"] += 1  # a stream for other clients (ATTITUDE, VFR_HUD, ...): not decoded
+        if self._source is not None and addr != self._source:
+            self._foreign(addr)  # before parsing: nobody else's frames cost a decode or reach the handler
             return
+        locking = self._source is None and self.address.kind == "udpin"
+        if self.wanted is not None:
+            frame_id = _single_frame_id(data)
+            # While unlocked a HEARTBEAT is decoded whatever is wanted: it is what takes the lock.
+            if frame_id not in self.wanted and not (locking and frame_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT):
+                self.counters["skipped"] += 1  # a stream for other clients (ATTITUDE, VFR_HUD, ...): not decoded
+                return
         parser = self._parser
         parser.buf, parser.buf_index = bytearray(), 0  # a frame never spans datagrams
-        messages = self._parse(data, rx_ns)
-        if messages and self.address.kind == "udpin":
-            self._peer = addr  # answer where the vehicle speaks from
+        self._parse(data, rx_ns, addr if locking else None)
+
+    def _foreign(self, addr: tuple[str, int]) -> None:
+        n = self.counters["foreign_source"] = self.counters["foreign_source"] + 1
+        if str(n).rstrip("0") == "1":  # 1, 10, 100, ...: a flood costs a handful of lines
+            log.warning("%s: dropped %d datagram(s) from sources other than %s:%d (latest from %s:%d)", self.address,
+                        n, *self._source, *addr)
 
     def _stream(self, data: bytes, rx_ns: int) -> None:
         self.counters["segments"] += 1
         self._parse(data, rx_ns)
 
-    def _parse(self, data: bytes, rx_ns: int) -> int:
+    def _parse(self, data: bytes, rx_ns: int, lock_from: tuple[str, int] | None = None) -> int:
         try:
             messages = self._parser.parse_buffer(data) or []
         except Exception:  # pymavlink raises on some corrupt input even in robust mode
@@ -203,6 +239,15 @@ class MavLink:
             if kind.startswith("UNKNOWN"):
                 self.counters["unknown"] += 1
                 continue
+            # Locked on an autopilot's HEARTBEAT only (component 1, an autopilot type), before it is handled: that
+            # is what both owners (the agent's Vehicle, the payload's Autopilot) take as their vehicle, and they
+            # ignore everything until they have it. Locking on any frame would let a ground station's or a stray
+            # sender's first datagram deafen the link to the vehicle until it is reopened.
+            if lock_from is not None and kind == "HEARTBEAT" and msg.get_srcComponent() == _AUTOPILOT_COMPONENT \
+                    and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
+                self._source, lock_from = lock_from, None
+                self.counters["source_locks"] += 1
+                log.info("%s: vehicle heard from %s:%d; other sources are dropped", self.address, *self._source)
             self.counters["messages"] += 1
             used += 1
             try:
@@ -215,7 +260,9 @@ class MavLink:
         return used
 
     def _error(self, exc: Exception) -> None:
-        self.counters["socket_errors"] += 1
+        # ICMP port unreachable on the connected udpout socket: the vehicle is not up (yet, or again). Our next
+        # heartbeat gets through once it is, so this is counted, not fatal.
+        self.counters["unreachable" if isinstance(exc, ConnectionRefusedError) else "socket_errors"] += 1
 
     # -- sending ---------------------------------------------------------------------------------------------
     def send(self, msg: Any) -> int:
@@ -229,17 +276,27 @@ class MavLink:
         buf = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) % 256
         try:
-            if self.address.kind != "tcp":
-                if self._peer is None:
-                    self.counters["send_dropped"] += 1  # udpin: nobody heard yet
+            kind = self.address.kind
+            if kind == "udpout":
+                t.sendto(buf)  # type: ignore[attr-defined]  # connected: no address (asyncio refuses another)
+            elif kind == "udpin":
+                if self._source is None:
+                    self.counters["send_dropped"] += 1  # udpin: no vehicle heard yet
                 else:
-                    t.sendto(buf, self._peer)
+                    t.sendto(buf, self._source)  # type: ignore[attr-defined]
             else:
                 t.write(buf)  # type: ignore[attr-defined]
-        except OSError:
-            self.counters["socket_errors"] += 1
+        except OSError as exc:
+            self._error(exc)
         self.counters["sent"] += 1
         return time.perf_counter_ns()
+
+
+def _is_loopback(host: str) -> bool:
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return host == "localhost"
 
 
 def _single_frame_id(data: bytes) -> int | None:

@@ -3,11 +3,13 @@
 import hashlib
 import hmac
 import json
+import os
 import signal
 import socket
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -254,6 +256,55 @@ def test_malformed_unsigned_and_forged_neighbour_messages_are_dropped_and_counte
             assert a.proc.poll() is None
     finally:
         _stop_all(agents, sim)
+
+
+def _udp_ports_of(pid: int) -> set[int]:
+    """The local ports of the IPv4 UDP sockets process ``pid`` holds (its inodes in /proc/net/udp)."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            target = os.readlink(fd)
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    ports = set()
+    for line in Path("/proc/net/udp").read_text().splitlines()[1:]:
+        fields = line.split()
+        if fields[9] in inodes:
+            ports.add(int(fields[1].split(":")[1], 16))
+    return ports
+
+
+def test_telemetry_forged_from_another_local_socket_never_looks_like_a_reboot(tmp_path, checkpoint):
+    """Issue #15: frames from another socket on the agent's udpout port, whose time_boot_ms jumps back, made an
+    unsigned agent see a reboot per frame. Its socket is connected to the vehicle now: they never arrive."""
+    sim = Sim("--speedup", SPEEDUP, n=1)
+    bus = random_bus()
+    agent = AgentProc(tmp_path, sim.ports[1], checkpoint, "--bus", bus, sysid=1)
+    forger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        wait_until(lambda: len(agent.decisions()) >= 3, 90, "decisions", procs=[agent])
+        ports = _udp_ports_of(agent.proc.pid) - {int(bus.rsplit(":", 1)[1])}  # the MAVLink link's
+        assert ports
+        mav = M.MAVLink(None, srcSystem=1, srcComponent=1)  # the vehicle's own system and component
+        for i in range(60):
+            frames = [mav.local_position_ned_encode(500 + i, 0, 0, -1, 0, 0, 0).pack(mav),  # t = 0.5 s: back
+                      mav.heartbeat_encode(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 9, 0).pack(mav)]
+            for port in ports:
+                for frame in frames:
+                    forger.sendto(frame, ("127.0.0.1", port))
+            time.sleep(0.01)
+        n = len(agent.decisions())
+        wait_until(lambda: len(agent.decisions()) >= n + 5, 30, "decisions after the forgery", procs=[agent])
+        time.sleep(1.2)  # the summary is written once a second
+        summary = agent.summary()
+    finally:
+        forger.close()
+        _stop_all([agent], sim)
+    assert summary["reboots"] == 0 and summary["startups"] == 1, summary
+    assert "reboot" not in {e["event"] for e in agent.records("event")}
+    assert all(d["mode"] == "GUIDED" and d["pos_m"][2] > 100 for d in agent.decisions())  # no forged LAND, no 1 m
 
 
 def test_the_agent_is_a_guest_it_stops_commanding_outside_guided_and_resumes_in_guided(tmp_path, checkpoint):

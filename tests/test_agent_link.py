@@ -102,3 +102,153 @@ def test_a_tcp_stream_keeps_a_frame_split_across_segments():
 
     asyncio.run(run())
     assert [m.custom_mode for m in received] == [4, 5]
+
+
+def _system_time(mav: mavlink.MAVLink, boot_ms: int) -> bytes:
+    return mav.system_time_encode(1_700_000_000_000_000, boot_ms).pack(mav)
+
+
+def _what(msg) -> tuple[str, int]:
+    """A heartbeat's mode, a SYSTEM_TIME's clock: what tells the vehicle's frames from the forger's."""
+    return msg.get_type(), msg.custom_mode if msg.get_type() == "HEARTBEAT" else msg.time_boot_ms
+
+
+def _udp(bind_port: int = 0) -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", bind_port))
+    s.settimeout(2.0)
+    return s
+
+
+async def _settle(s: float = 0.05) -> None:
+    await asyncio.sleep(s)
+
+
+def test_udpout_hears_only_its_vehicle_a_forger_on_another_local_socket_reaches_nothing():
+    received = []
+    vehicle, forger = _udp(), _udp()
+
+    async def run():
+        link = MavLink(f"udpout:127.0.0.1:{vehicle.getsockname()[1]}", lambda msg, rx_ns: received.append(msg))
+        await link.open()
+        local = link._transport.get_extra_info("sockname")
+        try:
+            link.send(link.mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID,
+                                                0, 0, 0))
+            data, agent = vehicle.recvfrom(1024)  # the vehicle learns where we speak from, as uav-sim does
+            assert data[0] == 0xFD
+            mav, fake = _vehicle(), _vehicle()
+            vehicle.sendto(_heartbeat(mav, 4), agent)
+            vehicle.sendto(_system_time(mav, 100_000), agent)
+            await _settle()
+            for _ in range(5):  # the same system and component: only the source address tells them apart
+                forger.sendto(_heartbeat(fake, 9), agent)
+                forger.sendto(_system_time(fake, 5), agent)
+            await _settle()
+            vehicle.sendto(_system_time(mav, 100_020), agent)
+            await _settle(0.1)
+            # sends still go to the vehicle on the connected socket
+            link.send(link.mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID,
+                                                0, 0, 0))
+            assert vehicle.recvfrom(1024)[1] == agent
+        finally:
+            link.close()
+        return link, local
+
+    try:
+        link, local = asyncio.run(run())
+    finally:
+        vehicle.close()
+        forger.close()
+    assert [_what(m) for m in received] == [("HEARTBEAT", 4), ("SYSTEM_TIME", 100_000), ("SYSTEM_TIME", 100_020)]
+    assert link.counters["datagrams"] == 3  # the kernel dropped the forger's ten: they never arrived
+    assert local[0] == "127.0.0.1"  # a loopback peer: bound to loopback only
+
+
+def test_udpout_to_a_vehicle_not_up_yet_counts_the_refusals_and_works_once_it_is():
+    port = _free_udp_port()
+    received = []
+
+    async def run():
+        link = MavLink(f"udpout:127.0.0.1:{port}", lambda msg, rx_ns: received.append(msg))
+        await link.open()
+        hb = link.mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        try:
+            for _ in range(3):  # ICMP port unreachable: ConnectionRefusedError on the connected socket
+                link.send(hb)
+                await _settle()
+            assert link.counters["unreachable"] >= 1 and link.is_open
+            vehicle = _udp(port)  # the vehicle comes up; our next heartbeat reaches it
+            try:
+                link.send(hb)
+                _, agent = vehicle.recvfrom(1024)
+                vehicle.sendto(_heartbeat(_vehicle(), 4), agent)
+                await _settle(0.1)
+            finally:
+                vehicle.close()
+        finally:
+            link.close()
+        return link
+
+    link = asyncio.run(run())
+    assert [m.custom_mode for m in received] == [4]
+    assert link.counters["socket_errors"] == 0
+
+
+def test_udpin_locks_onto_the_first_autopilot_heard_drops_other_sources_and_a_reopen_releases_it():
+    port = _free_udp_port()
+    received = []
+    a, b, gcs = _udp(), _udp(), _udp()
+    to_link = ("127.0.0.1", port)
+
+    async def run():
+        link = MavLink(f"udpin:127.0.0.1:{port}", lambda msg, rx_ns: received.append((msg, rx_ns)))
+        await link.open()
+        hb = link.mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        try:
+            # A ground station's heartbeat (not an autopilot) is delivered but takes no lock.
+            g = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+            gcs.sendto(g.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0).pack(g),
+                       to_link)
+            await _settle()
+            first, second = _vehicle(), _vehicle()
+            a.sendto(_heartbeat(first, 4), to_link)
+            await _settle()
+            b.sendto(_heartbeat(second, 9), to_link)  # same system id: only the address tells them apart
+            b.sendto(_system_time(second, 5), to_link)
+            a.sendto(_system_time(first, 100_000), to_link)
+            await _settle()
+            seen = [(m.get_srcComponent(), *_what(m)) for m, _ in received]
+            assert seen == [(190, "HEARTBEAT", 0), (1, "HEARTBEAT", 4), (1, "SYSTEM_TIME", 100_000)]
+            assert link.counters["foreign_source"] == 2 and link.source == a.getsockname()
+            link.send(hb)
+            assert a.recvfrom(1024)[0][0] == 0xFD  # replies go to the locked source
+            gcs.sendto(b"\xfd anything", to_link)  # dropped before parsing: not even counted malformed
+            await _settle()
+            assert link.counters["foreign_source"] == 3 and link.counters["malformed"] == 0
+            # Closed and opened again (the agent does so after 3 s of silence): a new source is heard.
+            link.close()
+            await link.open()
+            assert link.source is None
+            received.clear()
+            b.sendto(_heartbeat(second, 9), to_link)
+            await _settle()
+            assert link.source == b.getsockname() and [m.custom_mode for m, _ in received] == [9]
+            a.sendto(_heartbeat(first, 4), to_link)
+            await _settle()
+            assert len(received) == 1 and link.counters["foreign_source"] == 4  # counters run for the link's life
+            # release_source (the payload world's, on a silent vehicle) without reopening: the same
+            link.release_source()
+            a.sendto(_heartbeat(first, 5), to_link)
+            await _settle()
+            assert link.source == a.getsockname() and received[-1][0].custom_mode == 5
+        finally:
+            link.close()
+        return link
+
+    try:
+        link = asyncio.run(run())
+    finally:
+        for s in (a, b, gcs):
+            s.close()
+    assert link.counters["source_locks"] == 3 and link.counters["source_released"] == 1

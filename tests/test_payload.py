@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 from agentfleet import wait_until
-from mavsim import REPO, Sim, guided_takeoff
+from mavsim import REPO, Sim, free_base_port, guided_takeoff
 
 from mavlink_common.geodesy import FlatEarth
 from policies.env import BatchedFleetEnv
@@ -91,3 +91,49 @@ def test_on_uav_sim_the_battery_energy_it_measures_is_the_rotary_wing_models(tmp
     assert np.median(np.abs(battery / model - 1)) < 0.01
     assert all(r["energy_source"] == "battery" for r in rows)
     assert sum(v["served"] for r in rows for v in r["vehicles"]) > 0
+
+
+def test_a_udpin_autopilot_is_heard_from_its_address_only_and_again_from_a_new_port_after_its_silence():
+    """SITL's udpclient sends to the payload world's udpin port; another source is dropped while the autopilot
+    talks, and a restarted SITL, back from another source port, is heard once the old one has been silent."""
+    import asyncio
+    import socket
+
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    from sim_bridge.payload.world import HOUSEKEEPING_S
+
+    port = free_base_port(1)
+    payload = PayloadWorld(load_scenario(None, {"uav.count": 1}), [f"udpin:127.0.0.1:{port}"], stale_s=0.3)
+    ap = payload.autopilots[0]
+    old, new = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+
+    def heartbeat(sock, mode):
+        sock.sendto(mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, mode,
+                                         0).pack(mav), ("127.0.0.1", port))
+
+    async def run():
+        await payload.start()
+        task = asyncio.create_task(payload.run())
+        try:
+            heartbeat(old, 4)
+            await asyncio.sleep(0.1)
+            assert ap.heard and ap.mode == "GUIDED"
+            heartbeat(new, 9)  # while the autopilot talks: dropped
+            await asyncio.sleep(0.1)
+            assert ap.mode == "GUIDED" and ap.link.counters["foreign_source"] == 1
+            await asyncio.sleep(HOUSEKEEPING_S + 0.5)  # silent past stale_s: the housekeeping lets its address go
+            heartbeat(new, 9)
+            await asyncio.sleep(0.1)
+            assert ap.mode == "LAND" and ap.link.source == ("127.0.0.1", new.getsockname()[1])
+        finally:
+            payload.stop()
+            await task
+            payload.close()
+
+    try:
+        asyncio.run(run())
+    finally:
+        old.close()
+        new.close()

@@ -148,8 +148,9 @@ class Agent:
         return 0
 
     async def _open_link(self) -> bool:
-        """Open the link; a TCP vehicle that is not listening yet (SITL boots after us as often as not) is tried
-        again every ``connect_retry_s`` with one log line per try. A UDP address that cannot be bound is final."""
+        """Open the link; a TCP vehicle that is not listening yet (SITL boots after us as often as not), or a
+        udpout one without a route yet (its socket is connected), is tried again every ``connect_retry_s`` with one
+        log line per try. A udpin address that cannot be bound is final."""
         tries = 0
         while not self.stopping.is_set():
             try:
@@ -159,7 +160,7 @@ class Agent:
                 return True
             except OSError as exc:
                 self.vehicle.close()
-                if self.vehicle.link.address.kind != "tcp":
+                if self.vehicle.link.address.kind == "udpin":
                     raise AgentExit(f"cannot open {self.opts.connect}: {exc.strerror or exc}") from None
                 tries += 1
                 self.counters["connect_refused"] += 1

@@ -48,7 +48,7 @@ __all__ = ["PayloadError", "PayloadWorld"]
 log = logging.getLogger(__name__)
 
 HOUSEKEEPING_S = 0.5  # wall s between heartbeats and stream requests
-TCP_RETRY_S = 2.0  # wall s between two tries to open a refused or dropped TCP link
+TCP_RETRY_S = 2.0  # wall s between two tries to open a refused or dropped TCP link (or a udpout one, unrouted)
 SETTLED_SPEED_MPS = 0.3  # a vehicle slower than this, horizontally and vertically, stands still
 SETTLE_STEPS = 2  # steps of standing still at its start before a vehicle counts as deployed
 
@@ -102,13 +102,14 @@ class PayloadWorld:
     async def start(self) -> None:
         for ap in self.autopilots:
             if not await self._open(ap):
-                if ap.link.address.kind != "tcp":
+                if ap.link.address.kind == "udpin":  # an address we cannot bind: final
                     self.close()
                     raise PayloadError(f"vehicle {ap.index + 1}: cannot open {ap.address}")
 
     async def _open(self, ap: Autopilot) -> bool:
-        """Open one link; a TCP autopilot that is not listening (yet, or again after a restart) is tried again
-        every ``TCP_RETRY_S`` by :meth:`run`, one log line per try."""
+        """Open one link; a TCP autopilot that is not listening (yet, or again after a restart), or a udpout one
+        without a route yet (its socket is connected), is tried again every ``TCP_RETRY_S`` by :meth:`run`, one log
+        line per try."""
         try:
             await ap.open()
             return True
@@ -116,7 +117,7 @@ class PayloadWorld:
             ap.close()
             self.counters["connect_refused"] += 1
             log.warning("vehicle %d: cannot open %s: %s%s", ap.index + 1, ap.address, exc.strerror or exc,
-                        f"; trying again in {TCP_RETRY_S:g} s" if ap.link.address.kind == "tcp" else "")
+                        f"; trying again in {TCP_RETRY_S:g} s" if ap.link.address.kind != "udpin" else "")
             return False
 
     def stop(self) -> None:
@@ -137,11 +138,15 @@ class PayloadWorld:
         retry_at = [0.0] * len(self.autopilots)
         while not self._stop.is_set():
             for ap in self.autopilots:
-                if not ap.link.is_open:  # a TCP link refused or dropped
+                if not ap.link.is_open:  # a TCP link refused or dropped, a udpout one without a route
                     if time.monotonic() >= retry_at[ap.index]:
                         retry_at[ap.index] = time.monotonic() + TCP_RETRY_S
                         await self._open(ap)
                     continue
+                if not ap.fresh(self.stale_s):
+                    # udpin locks onto its autopilot's source address; a restarted SITL's udpclient comes back from
+                    # another port, so a silent vehicle's lock is let go (the agent reopens its link for the same).
+                    ap.link.release_source()
                 ap.housekeeping()
                 if ap.heard and ap.index not in told:
                     told.add(ap.index)
