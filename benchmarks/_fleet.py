@@ -90,7 +90,7 @@ def analyse(out: Path) -> dict[str, Any]:
         "vehicle_speed_x": None if speed is None else round(speed, 3),
         "decisions": decisions,
         "missed": [a.get("missed") for a in agents],
-        "late": [a.get("late") for a in agents],
+        "slow_decisions": [a.get("slow_decisions") for a in agents],  # the agents' view: over one physics tick
         "decisions_on_time": all(d >= steps for d in decisions) and all(a.get("missed") == 0 for a in agents),
         "latency_ms": {"p50": _pct(latencies, 50), "p99": _pct(latencies, 99), "n": len(latencies)},
     }

@@ -27,7 +27,7 @@ from _fleet import find_sitl, fly  # noqa: E402
 
 
 def late_fraction(result: dict) -> float:
-    return sum(x or 0 for x in result["late"]) / max(1, sum(result["decisions"]))
+    return sum(x or 0 for x in result["slow_decisions"]) / max(1, sum(result["decisions"]))
 
 
 def kept_pace(result: dict, speedup: float) -> bool:
@@ -64,7 +64,8 @@ def main() -> int:
                 print(f"speed-up {speedup:g}, {n} UAVs: {'on time' if kept else 'NOT on time'} (pace "
                       f"{'kept' if result['kept_pace'] else 'NOT kept'}, {result['late_fraction']:.1%} late); clock "
                       f"{result['vehicle_speed_x']}x, decisions {result['decisions']} of {result['steps'] + 1}, "
-                      f"missed {result['missed']}, late {result['late']}, latency p50 {result['latency_ms']['p50']} "
+                      f"missed {result['missed']}, slow decisions {result['slow_decisions']}, "
+                      f"latency p50 {result['latency_ms']['p50']} "
                       f"p99 {result['latency_ms']['p99']} ms, EE {result['ee_mbpj']} Mbit/J ({result['wall_s']} s)",
                       flush=True)
                 if kept:

@@ -174,8 +174,8 @@ def table(figures: dict) -> str:
         e = r["energy_per_step_j"]
         model = f"{e['model_hover']} / {e['model_moving']}" if e["model_hover"] is not None else "(the same)"
         ee = f"{r['ee_mbpj']:.2f}" + (f" (model {r['model_ee_mbpj']:.2f})" if r["model_ee_mbpj"] else "")
-        decided = f"{min(r['decisions'])} of {r['steps'] + 1}, missed {max(m or 0 for m in r['missed'])}, late " \
-                  f"{sum(x or 0 for x in r['late'])}"
+        decided = f"{min(r['decisions'])} of {r['steps'] + 1}, missed {max(m or 0 for m in r['missed'])}, slow " \
+                  f"{sum(x or 0 for x in r['slow_decisions'])}"
         t = reach.get(kind)
         lines.append(f"| {n} UAVs | {'SITL (battery)' if kind == 'sitl' else 'uav-sim (model)'} | {ee} | "
                      f"{r['outage']:.1%} | {e['hover']} ({e['hover_steps']}) | {e['moving']} ({e['moving_steps']}) | "

@@ -263,6 +263,8 @@ def test_two_fleets_started_at_once_on_one_host_never_hear_each_other(tmp_path):
     for n, summary in summaries.items():
         assert procs[n].returncode == 0, results[n][1]
         assert summary["run"]["outcome"] == "completed"
+        assert summary["run"]["bus_key"].startswith("bus.key")  # signed by default, with a key of the run's own
+        assert (runs[n] / "bus.key").stat().st_mode & 0o777 == 0o600
         for agent in summary["agents"]:
             bus = agent["bus"]
             refused = {k: bus[f"rx_{k}"] for k in ("replayed", "forged", "unsigned", "expired", "out_of_order",
