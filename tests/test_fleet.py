@@ -456,6 +456,27 @@ def test_a_busy_default_port_block_is_replaced_by_a_free_one_and_said(tmp_path):
     assert any(f"--base-port {plan.base_port}" in note for note in plan.notes)
 
 
+def test_a_port_block_taken_between_the_plan_and_uav_sims_bind_is_left_for_the_next_free_one(tmp_path):
+    """Two `uav-fleet up` started at once both found the default block free; the second's uav-sim then failed."""
+    from uav_ctrl.fleet.run import FleetRun
+
+    out = tmp_path / "run"
+    plan = make_plan(parser().parse_args(["up", "--uavs", "2", "--duration", "5", "--speedup", "20", "--no-status",
+                                          "--bus", f"udp://239.255.76.68:{random.randrange(20000, 60000)}",
+                                          "--out", str(out)]))
+    assert plan.base_port_auto
+    thief = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # the other launcher's uav-sim, a moment earlier
+    thief.bind(("127.0.0.1", plan.base_port + 10))
+    try:
+        assert FleetRun(plan).run() == 0
+    finally:
+        thief.close()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["run"]["outcome"] == "completed" and summary["run"]["base_port"] > plan.base_port
+    assert (out / "logs" / "uav-sim.attempt-1.log").is_file()  # the failed start's log is kept beside
+    assert processes_mentioning(str(out)) == []
+
+
 def test_a_long_take_off_is_not_taken_for_a_stall():
     """At speed-up 1 a real climb to 210 m takes longer than the stall limit: the release is progress."""
     from uav_ctrl.fleet.run import _Watchdog

@@ -22,7 +22,7 @@ from policies.checkpoint import CheckpointError, load_policy, shipped_policy_pat
 from ..bus import check_fleet, open_bus, read_bus_key
 from .identity import new_fleet_name
 
-__all__ = ["DEFAULT_BASE_PORT", "PORT_STRIDE", "FleetPlan", "OptionError", "make_plan", "parser",
+__all__ = ["DEFAULT_BASE_PORT", "PORT_STRIDE", "FleetPlan", "OptionError", "free_port_block", "make_plan", "parser",
            "udp_port_free"]
 
 DEFAULT_UAVS = 6
@@ -62,6 +62,7 @@ class FleetPlan:
     payload: list[str] | None = None  # with --vehicles: the payload world's link to each vehicle (--payload)
     take_over: bool = False
     fleet: str = "default"        # the fleet's name on the bus (--fleet, or a new one per run)
+    base_port_auto: bool = False  # base_port was picked here (not --base-port): the launcher may move on from it
 
     @property
     def builtin(self) -> bool:
@@ -232,15 +233,22 @@ def _pick_base_port(explicit: int | None, n: int, notes: list[str], offsets: tup
             raise OptionError(f"--base-port {explicit}: UDP port {busy} on 127.0.0.1 is in use (another uav-sim or "
                               f"SITL?); choose another --base-port or leave it out to take a free block")
         return explicit
-    block = n * PORT_STRIDE
-    for base in range(DEFAULT_BASE_PORT, 65535 - span, block):
-        busy = _busy_udp_port(base, n, offsets)
-        if busy is None:
-            if base != DEFAULT_BASE_PORT:
-                notes.append(f"UDP ports from {DEFAULT_BASE_PORT} are in use: the vehicles listen on {base}, "
-                             f"+{PORT_STRIDE} each (--base-port {base})")
+    base = free_port_block(n, DEFAULT_BASE_PORT, offsets)
+    if base is None:
+        raise OptionError("no free block of UDP ports for the vehicles on 127.0.0.1; pass --base-port")
+    if base != DEFAULT_BASE_PORT:
+        notes.append(f"UDP ports from {DEFAULT_BASE_PORT} are in use: the vehicles listen on {base}, "
+                     f"+{PORT_STRIDE} each (--base-port {base})")
+    return base
+
+
+def free_port_block(n: int, start: int, offsets: tuple[int, ...] = (0,)) -> int | None:
+    """The first base port from ``start`` (in blocks of ``n`` vehicles) whose fleet ports are all free, or None."""
+    span = (n - 1) * PORT_STRIDE + max(offsets)
+    for base in range(start, 65535 - span, n * PORT_STRIDE):
+        if _busy_udp_port(base, n, offsets) is None:
             return base
-    raise OptionError("no free block of UDP ports for the vehicles on 127.0.0.1; pass --base-port")
+    return None
 
 
 def _default_out() -> Path:
@@ -318,7 +326,8 @@ def make_plan(args: argparse.Namespace) -> FleetPlan:
                      policy=policy_path, scenario=scenario, seed=0 if args.seed is None else args.seed, out=out,
                      base_port=base_port, vehicles=vehicles, status=args.status, notes=notes,
                      gcs=[_check_gcs(text) for text in args.gcs], sitl=sitl, sitl_defaults=sitl_defaults,
-                     payload=payload, take_over=args.take_over, fleet=fleet)
+                     payload=payload, take_over=args.take_over, fleet=fleet,
+                     base_port_auto=args.base_port is None and base_port is not None)
 
 
 def _check_gcs(text: str) -> str:

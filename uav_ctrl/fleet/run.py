@@ -35,7 +35,7 @@ from .broker import BrokerError, LocalBroker
 from .children import Child, describe_exit, stop_in_order
 from .identity import fleet_udp_url, split_password, write_secret
 from .jsonl import JsonlTail, read_jsonl
-from .plan import PORT_STRIDE, FleetPlan, OptionError, make_plan, parser
+from .plan import PORT_STRIDE, FleetPlan, OptionError, free_port_block, make_plan, parser
 from .sitl import SitlInstance, first_free_instance, payload_address
 from .summary import (
     FLEET_FIGURES,
@@ -51,6 +51,7 @@ __all__ = ["main", "FleetRun", "RunFailure"]
 
 log = logging.getLogger("uav-fleet")
 
+PORT_RETRIES = 3                # uav-sim starts on a free block taken meanwhile by another launcher
 STOP_TIMEOUT_S = 10.0           # wall s a child gets after SIGTERM before SIGKILL
 SIM_START_TIMEOUT_S = 30.0      # wall s for uav-sim (or the payload world) to bind its ports
 SITL_READY_TIMEOUT_S = 60.0     # wall s for every SITL instance to be heard by the payload world
@@ -105,6 +106,7 @@ class FleetRun:
         self.bus_url = plan.bus  # as the agents get it: never with a password
         self.bus_key = plan.bus_key  # --bus-key, or the run's own (written at start)
         self.bus_password_file: Path | None = None
+        self.base_port = plan.base_port  # where the vehicles listen (uav-sim may move on from a block taken meanwhile)
         self.addresses: list[str] = list(plan.vehicles or [])
         self.signal: int | None = None
 
@@ -311,8 +313,32 @@ class FleetRun:
                  plan.uavs, plan.sitl.name, plan.speedup, ports[0], PORT_STRIDE)
 
     def _start_sim(self) -> None:
+        """uav-sim on the planned ports; if another launcher took that free block between our look and uav-sim's
+        bind (two `uav-fleet up` started at once), on the next free block, a few times."""
         plan = self.plan
-        argv = [sys.executable, "-m", "sim_bridge", "--uavs", str(plan.uavs), "--base-port", str(plan.base_port),
+        base = plan.base_port
+        assert base is not None
+        for attempt in range(1, PORT_RETRIES + 1):
+            try:
+                self._start_sim_on(base)
+                return
+            except RunFailure:
+                assert self.sim is not None
+                lost_race = "Address already in use" in "\n".join(self.sim.last_lines())
+                if not (plan.base_port_auto and lost_race and attempt < PORT_RETRIES):
+                    raise
+                moved = free_port_block(plan.uavs, base + plan.uavs * PORT_STRIDE)
+                if moved is None:
+                    raise
+                log.warning("UDP ports from %d were taken while uav-sim started (another fleet?): moving to %d",
+                            base, moved)
+                base = moved
+                self.sim.log_path.rename(self.sim.log_path.with_suffix(f".attempt-{attempt}.log"))
+
+    def _start_sim_on(self, base_port: int) -> None:
+        plan = self.plan
+        self.base_port = base_port
+        argv = [sys.executable, "-m", "sim_bridge", "--uavs", str(plan.uavs), "--base-port", str(base_port),
                 "--port-stride", str(PORT_STRIDE), "--speedup", f"{plan.speedup:g}", "--record",
                 str(self.record_path), "--seed", str(plan.seed), *self._scenario_args()]
         argv += ["--lockstep"] if plan.lockstep else []
@@ -326,7 +352,7 @@ class FleetRun:
         lines = self._wait_lines(self.sim, out, None, SIM_START_TIMEOUT_S, "uav-sim did not bind its ports")
         ports = {s: int(words[0].rsplit(":", 1)[1]) for s, words in lines.items()}  # vehicle S udp:HOST:PORT
         self.addresses = [f"udpout:127.0.0.1:{ports[s]}" for s in sorted(ports)]
-        log.info("uav-sim: %d vehicles on udp:127.0.0.1:%d.. (+%d), speed-up %g%s", plan.uavs, plan.base_port,
+        log.info("uav-sim: %d vehicles on udp:127.0.0.1:%d.. (+%d), speed-up %g%s", plan.uavs, base_port,
                  PORT_STRIDE, plan.speedup, ", lockstep" if plan.lockstep else "")
 
     @staticmethod
@@ -440,6 +466,8 @@ class FleetRun:
         degraded = [c for c in commands if c["steps_not_commanded"]]
         if outcome == "completed" and degraded:
             outcome = "degraded"
+        if outcome != "degraded":
+            degraded = []  # a failed or interrupted run says why on its own
         plots: list[str] = []
         plot_rows = rows if plan.has_record else decision_rows(logs)
         if plot_rows:
@@ -467,7 +495,7 @@ class FleetRun:
                 "sitl": str(plan.sitl) if plan.sitl else None,
                 "sitl_defaults": [str(p) for p in plan.sitl_defaults] if plan.sitl else None,
                 "payload": plan.payload,
-                "vehicles": self.addresses, "base_port": plan.base_port,
+                "vehicles": self.addresses, "base_port": self.base_port,
                 "started": started, "wall_s": round(wall_s, 3), "outcome": outcome, "failure": failure,
                 "exit_codes": {c.name: c.exit_code for c in self.children},
                 "processes": [{"name": c.name, "pid": c.pid, "exit_code": c.exit_code, "argv": c.shown_argv(),
