@@ -238,12 +238,15 @@ def test_lockstep_advances_one_world_step_per_round_of_targets_and_records_it(tm
         time.sleep(0.5)
         while conn.recv_match(blocking=True, timeout=0.3) is not None:  # drain what came before
             pass
-        served = []
+        served, steps = [], []
         for _ in range(30):
             target()
-            served.append(wait_for(conn, "NAMED_VALUE_INT", cond=lambda m: m.name == "SERVED"))
+            steps.append(wait_for(conn, "NAMED_VALUE_INT", cond=lambda m: m.name == "STEP"))  # the world's index,
+            served.append(wait_for(conn, "NAMED_VALUE_INT", cond=lambda m: m.name == "SERVED"))  # then SERVED
         times = [m.time_boot_ms for m in served]
         assert all(b - a == 1000 for a, b in zip(times, times[1:], strict=False)), times  # one step per round
+        assert [m.time_boot_ms for m in steps] == times
+        assert [m.value for m in steps] == list(range(steps[0].value, steps[0].value + 30))
         time.sleep(1.0)
         assert conn.recv_match(type="NAMED_VALUE_INT", blocking=True, timeout=0.5) is None  # no target, no step
     finally:
