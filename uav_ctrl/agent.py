@@ -467,6 +467,8 @@ class Agent:
             "swaps_refused": c["swaps_refused"], "keepalive_targets": c["keepalive_targets"],
             "energy_estimated": c["energy_estimated"], "clock_rate": round(self.steps.clock_rate, 3),
             "neighbour_waits_timed_out": c["neighbour_waits_timed_out"], "connect_refused": c["connect_refused"],
+            "control": self.control_state(), "vehicle": self._vehicle_view(),
+            "neighbours": len(self.bus.table.all_fresh()) if self.bus is not None else None,
             "latency_ms": None if lat is None else {
                 "p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)), "max": float(lat.max()),
                 "n": int(lat.size)},
@@ -474,6 +476,28 @@ class Agent:
             if self.bus is not None else {},
             "link": dict(self.vehicle.link.counters),
         }
+
+    def control_state(self) -> str:
+        """What the agent is doing with its vehicle, in one word: connecting, start-up, taking-off, holding (airborne,
+        before the first world step), commanding, guest (the vehicle is in another mode) or silent (no telemetry)."""
+        t = self.vehicle.t
+        if t.heartbeats == 0:
+            return "connecting"
+        if time.monotonic() - t.last_rx_wall_s > self.opts.silence_s:
+            return "silent"
+        if self.guest:
+            return "guest"
+        if self.needs_startup:
+            return "taking-off" if t.armed and not t.on_ground else "start-up"
+        if self.steps.commanding:
+            return "commanding" if math.isfinite(self.steps.last_step_t_s) else "holding"
+        return "idle"
+
+    def _vehicle_view(self) -> dict[str, Any]:
+        t = self.vehicle.t
+        return {"mode": t.mode, "armed": t.armed,
+                "pos_m": None if t.pos_m is None else [round(float(x), 2) for x in t.pos_m],
+                "battery_pct": t.battery_pct, "power_w": round(t.power_w, 2)}
 
     def write_summary(self) -> None:
         path = self.opts.summary_path

@@ -96,6 +96,7 @@ class Telemetry:
     step_index: int | None = None
     step_t_s: float = -math.inf
     power_w: float = 0.0
+    battery_pct: int | None = None  # SYS_STATUS battery_remaining, where the autopilot tells it
     last_rx_wall_s: float = -math.inf  # time.monotonic() of the last message from the vehicle
     statustext: deque[tuple[float, str]] = field(default_factory=lambda: deque(maxlen=16))
 
@@ -286,6 +287,7 @@ class Vehicle:
             if msg.voltage_battery not in (0, 65535) and msg.current_battery >= 0:
                 t.power_w = msg.voltage_battery / 1000.0 * msg.current_battery / 100.0
                 self.energy.add(t.time_boot_s, t.power_w)
+            t.battery_pct = msg.battery_remaining if 0 <= msg.battery_remaining <= 100 else None  # -1: unknown
         elif kind == "NAMED_VALUE_INT":
             name = _text(msg.name)
             if name == "STEP":
