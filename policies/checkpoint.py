@@ -26,7 +26,7 @@ from safetensors.numpy import load_file, save_file
 from .mdp import N_ACTIONS, SPEC_VERSION, SPEC_VERSIONS, AgentSpec
 
 __all__ = ["CheckpointError", "NumpyPolicy", "load_policy", "read_metadata", "read_stacked", "save_policy",
-           "shipped_policy_path", "stacked_layers", "write_stacked", "FORMAT"]
+           "network_sizes", "shipped_policy_path", "stacked_layers", "write_stacked", "FORMAT"]
 
 FORMAT = "mad-ddqn-policy"
 FORMAT_VERSION = 1
@@ -109,12 +109,36 @@ def read_metadata(path: Path) -> dict[str, Any]:
             if not 0 < length <= path.stat().st_size - 8:  # garbage would ask for exabytes
                 raise ValueError(f"header length {length} does not fit the file")
             header = json.loads(fh.read(length))
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, RecursionError) as exc:  # RecursionError: "[[[[..." nested past the parser
         raise CheckpointError(f"{path} is not a safetensors policy file: {exc}") from exc
-    raw = header.get("__metadata__", {}).get(_META_KEY) if isinstance(header, dict) else None
+    table = header.get("__metadata__", {}) if isinstance(header, dict) else {}
+    if not isinstance(table, dict):
+        raise CheckpointError(f"{path}: the header's __metadata__ is a JSON {_json_kind(table)}, not an object of "
+                              "strings")
+    raw = table.get(_META_KEY)
     if raw is None:
         raise CheckpointError(f"{path} has no MAD-DDQN metadata (not written by this project's save_policy)")
-    return json.loads(raw)
+    if not isinstance(raw, str):
+        raise CheckpointError(f"{path}: metadata {_META_KEY!r} is a JSON {_json_kind(raw)}, not a string holding "
+                              "a JSON object")
+    try:
+        meta = json.loads(raw)
+    except (ValueError, RecursionError) as exc:
+        raise CheckpointError(f"{path}: metadata {_META_KEY!r} is not JSON: {exc}") from exc
+    if not isinstance(meta, dict):
+        raise CheckpointError(f"{path}: metadata {_META_KEY!r} is a JSON {_json_kind(meta)}, not an object")
+    return meta
+
+
+def network_sizes(path: Path, meta: dict[str, Any]) -> tuple[int, list[int]]:
+    """``meta``'s fleet size and layer sizes, checked: the shapes every tensor is judged by."""
+    n, sizes = meta.get("n_agents"), meta.get("layer_sizes")
+    if not _is_positive_int(n):
+        raise CheckpointError(f"{path}: metadata n_agents {_wrong(meta, 'n_agents', 'must be a positive integer')}")
+    if not isinstance(sizes, list) or len(sizes) < 2 or not all(map(_is_positive_int, sizes)):
+        rule = "must be a list of two or more positive integers"
+        raise CheckpointError(f"{path}: metadata layer_sizes {_wrong(meta, 'layer_sizes', rule)}")
+    return n, sizes
 
 
 def read_stacked(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
@@ -130,7 +154,7 @@ def stacked_layers(path: Path, tensors: dict[str, np.ndarray], meta: dict[str, A
                    n_agents: int | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
     """The ``(weight [N, in, out], bias [N, out])`` pairs that ``meta["layer_sizes"]`` announces, every weight
     finite, nothing else in the file; ``n_agents``, if given, must be the fleet's N."""
-    sizes, n = meta["layer_sizes"], meta["n_agents"]
+    n, sizes = network_sizes(path, meta)
     layers = []
     for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
         w, b = tensors.get(f"layer{i}.weight"), tensors.get(f"layer{i}.bias")
@@ -165,7 +189,7 @@ def load_policy(path: str | Path, n_agents: int | None = None) -> NumpyPolicy:
         spec = AgentSpec.from_dict(meta["agent_spec"])
     except (KeyError, ValueError, TypeError) as exc:
         raise CheckpointError(f"{path}: bad agent spec in metadata: {exc}") from exc
-    sizes = meta["layer_sizes"]
+    _, sizes = network_sizes(path, meta)
     if sizes[0] != spec.obs_dim or sizes[-1] != N_ACTIONS:
         raise CheckpointError(
             f"{path}: network maps {sizes[0]} -> {sizes[-1]}, the spec needs {spec.obs_dim} -> {N_ACTIONS}")
@@ -187,6 +211,24 @@ def shipped_policy_path(n_uavs: int, prefix: str = "mad_ddqn") -> Path:
         have = sorted(int(p.stem.rsplit("_n", 1)[-1]) for p in folder.glob(f"{prefix}_n*.safetensors"))
         raise CheckpointError(f"no shipped {prefix} policy for {n_uavs} UAVs; shipped fleet sizes: {have or 'none'}")
     return path
+
+
+def _is_positive_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value > 0
+
+
+def _wrong(meta: dict[str, Any], key: str, rule: str) -> str:
+    """``is missing``, or ``RULE, got VALUE`` as JSON (a long value cut short: the message stays one line)."""
+    if key not in meta:
+        return "is missing"
+    text = json.dumps(meta[key])
+    return f"{rule}, got {text if len(text) <= 60 else text[:57] + '...'}"
+
+
+def _json_kind(value: Any) -> str:
+    """The JSON name of a decoded value's type, as a person reading the header sees it."""
+    names = {dict: "object", list: "array", str: "string", bool: "boolean", type(None): "null"}
+    return names.get(type(value), "number")
 
 
 def _json_default(value: Any) -> Any:

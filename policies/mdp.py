@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
+import numbers
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -90,6 +92,7 @@ class AgentSpec:
     version: int = SPEC_VERSION
 
     def __post_init__(self) -> None:
+        self._check_types()
         if self.neighbour_slots < 0 or (self.version == 1 and self.neighbour_slots):
             raise ValueError(f"neighbour_slots must be a non-negative integer (0 in spec version 1), got "
                              f"{self.neighbour_slots} in version {self.version}")
@@ -101,6 +104,16 @@ class AgentSpec:
         if self.version < 3 and (self.coop_tie, self.neighbourhood_nearest) != (-1.0, 0):
             raise ValueError(f"spec version {self.version} knows only the letter's reward (coop_tie -1, "
                              f"neighbourhood_nearest 0); version 3 carries other values")
+
+    def _check_types(self) -> None:
+        """Every field a finite number (counts integers): a damaged checkpoint is refused when it is loaded, not
+        on the agent's first decision."""
+        for f in dataclasses.fields(self):
+            value, wants_int = getattr(self, f.name), f.type == "int"
+            kind = numbers.Integral if wants_int else numbers.Real
+            if isinstance(value, bool) or not isinstance(value, kind) or not math.isfinite(value):
+                raise ValueError(f"agent spec {f.name} must be a finite {'integer' if wants_int else 'number'}, "
+                                 f"got {value!r}")
 
     @property
     def obs_dim(self) -> int:

@@ -166,3 +166,75 @@ def test_every_spec_version_loads_and_a_network_that_does_not_fit_its_neighbour_
     assert (old.metadata["spec_version"], old.spec.neighbour_slots) == (1, 0)
     with pytest.raises(CheckpointError, match="network maps 5 -> 7, the spec needs 20 -> 7"):
         load_policy(save_policy(tmp_path / "bad.safetensors", narrow, {"agent_spec": v2.to_dict()}))
+
+
+# -- damaged metadata: one CheckpointError naming the file and what is wrong, never another exception -------------
+def _with_metadata(policy_file, tmp_path, text):
+    """The policy's tensors with ``text`` as the header's MAD-DDQN metadata string."""
+    from safetensors.numpy import load_file
+
+    path = tmp_path / "damaged.safetensors"
+    save_file(load_file(str(policy_file)), str(path), metadata={"mad_ddqn": text})
+    return path
+
+
+def _with_header(policy_file, tmp_path, edit):
+    """The policy file with its JSON header edited by ``edit(header)``: 8-byte little-endian length, then JSON."""
+    raw = policy_file.read_bytes()
+    length = int.from_bytes(raw[:8], "little")
+    header = json.loads(raw[8:8 + length])
+    edit(header)
+    body = json.dumps(header).encode()
+    body += b" " * (-len(body) % 8)  # safetensors pads its header to 8 bytes
+    path = tmp_path / "damaged.safetensors"
+    path.write_bytes(len(body).to_bytes(8, "little") + body + raw[8 + length:])
+    return path
+
+
+def _meta_without(policy_file, *keys):
+    meta = json.loads(policy_file.with_suffix(".json").read_text())
+    for key in keys:
+        meta.pop(key)
+    return json.dumps(meta)
+
+
+def _meta_with(policy_file, **fields):
+    return json.dumps({**json.loads(policy_file.with_suffix(".json").read_text()), **fields})
+
+
+DAMAGED_METADATA = {
+    "not JSON": (lambda f, d: _with_metadata(f, d, "{not json"), "metadata 'mad_ddqn' is not JSON"),
+    "a JSON list": (lambda f, d: _with_metadata(f, d, "[1, 2]"), "is a JSON array, not an object"),
+    "a JSON string": (lambda f, d: _with_metadata(f, d, '"policy"'), "is a JSON string, not an object"),
+    "no layer_sizes": (lambda f, d: _with_metadata(f, d, _meta_without(f, "layer_sizes")), "layer_sizes is missing"),
+    "no n_agents": (lambda f, d: _with_metadata(f, d, _meta_without(f, "n_agents")), "n_agents is missing"),
+    "layer_sizes a number": (lambda f, d: _with_metadata(f, d, _meta_with(f, layer_sizes=5)),
+                             "layer_sizes must be a list of two or more positive integers, got 5"),
+    "layer_sizes empty": (lambda f, d: _with_metadata(f, d, _meta_with(f, layer_sizes=[])),
+                          "layer_sizes must be a list of two or more positive integers, got []"),
+    "layer_sizes of strings": (lambda f, d: _with_metadata(f, d, _meta_with(f, layer_sizes=["5", "128", "64", "7"])),
+                               "layer_sizes must be a list of two or more positive integers"),
+    "n_agents a string": (lambda f, d: _with_metadata(f, d, _meta_with(f, n_agents="4")),
+                          'n_agents must be a positive integer, got "4"'),
+    "agent_spec a number": (lambda f, d: _with_metadata(f, d, _meta_with(f, agent_spec=3)), "bad agent spec"),
+    "agent_spec field a string": (lambda f, d: _with_metadata(f, d, _meta_with(
+        f, agent_spec={**json.loads(f.with_suffix(".json").read_text())["agent_spec"], "x_max_m": "far"})),
+        "x_max_m must be a finite number, got 'far'"),
+    "__metadata__ an integer": (lambda f, d: _with_header(f, d, lambda h: h.__setitem__("__metadata__", 5)),
+                                "__metadata__ is a JSON number, not an object"),
+    "__metadata__ a list": (lambda f, d: _with_header(f, d, lambda h: h.__setitem__("__metadata__", ["a"])),
+                            "__metadata__ is a JSON array, not an object"),
+    "mad_ddqn an integer": (lambda f, d: _with_header(f, d, lambda h: h["__metadata__"].__setitem__("mad_ddqn", 7)),
+                            "metadata 'mad_ddqn' is a JSON number, not a string"),
+    "header a list": (lambda f, d: _with_header(f, d, lambda h: h.clear()), "no MAD-DDQN metadata"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(DAMAGED_METADATA))
+def test_damaged_metadata_is_refused_with_one_line_naming_the_file(policy_file, tmp_path, case):
+    make, expected = DAMAGED_METADATA[case]
+    path = make(policy_file, tmp_path)
+    with pytest.raises(CheckpointError) as refused:
+        load_policy(path)
+    text = str(refused.value)
+    assert str(path) in text and expected in text and "\n" not in text

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from ..checkpoint import CheckpointError, read_metadata, read_stacked, stacked_layers, write_stacked
+from ..checkpoint import CheckpointError, network_sizes, read_metadata, read_stacked, stacked_layers, write_stacked
 from ..mdp import AgentSpec
 
 __all__ = ["KIND", "MaddpgPolicy", "actor_forward", "load_maddpg", "policy_kind", "save_maddpg", "step_moves"]
@@ -105,8 +105,9 @@ def load_maddpg(path: str | Path, n_agents: int | None = None) -> MaddpgPolicy:
     if meta.get("kind") != KIND or meta.get("format_version") != FORMAT_VERSION:
         raise CheckpointError(f"{path}: kind {meta.get('kind', meta.get('format'))!r} version "
                               f"{meta.get('format_version')!r}; this loader reads {KIND!r} version {FORMAT_VERSION}")
-    if meta["layer_sizes"][-1] != 2:
-        raise CheckpointError(f"{path}: an actor ends in 2 outputs (dx, dy), this one in {meta['layer_sizes'][-1]}")
+    _, sizes = network_sizes(path, meta)
+    if sizes[-1] != 2:
+        raise CheckpointError(f"{path}: an actor ends in 2 outputs (dx, dy), this one in {sizes[-1]}")
     layers = stacked_layers(path, tensors, meta, n_agents)
     try:
         return MaddpgPolicy(layers, meta)
