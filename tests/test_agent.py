@@ -204,20 +204,111 @@ def test_a_bad_checkpoint_swapped_in_flight_is_refused_and_a_good_one_is_taken(t
         agent.proc.send_signal(signal.SIGHUP)
         wait_until(lambda: sum(e["event"] == "swap_refused" for e in agent.records("event")) >= 2, 10,
                    "the second refusal", procs=[agent])
+        # A policy for another fleet size (4 UAVs: index 0 exists in it too), and one whose metadata is not JSON:
+        # refused, and the policy flying before goes on deciding.
+        from policies.checkpoint import load_policy
+        flying = load_policy(checkpoint).agent(0)
+        for k, bad in enumerate([write_checkpoint(tmp_path / "n4.safetensors", load_scenario(), 4, seed=7),
+                                 _metadata_not_json(checkpoint, tmp_path / "not-json.safetensors")], start=3):
+            live.write_bytes(bad.read_bytes())
+            wait_until(lambda k=k: sum(e["event"] == "swap_refused" for e in agent.records("event")) >= k, 10,
+                       f"refusal {k}", procs=[agent])
+        n = len(agent.decisions())
+        wait_until(lambda: len(agent.decisions()) >= n + 3, 30, "decisions after the refusals", procs=[agent])
+        row = agent.decisions()[-1]
+        assert np.array(row["q"]) == pytest.approx(
+            flying.q_values(np.array(row["obs"], dtype=np.float32)[None, None])[0, 0], abs=1e-4)
+        refusals = [line for line in agent.stderr().splitlines() if "swap refused" in line]
+        assert "a policy for 4 UAVs" in refusals[2] and "3" in refusals[2]
+        assert "metadata 'mad_ddqn' is not JSON" in refusals[3] and "Traceback" not in agent.stderr()
         # A good checkpoint of another seed is taken between two decisions and flies from then on.
         other = write_checkpoint(tmp_path / "other.safetensors", load_scenario(), 3, seed=7)
         live.write_bytes(other.read_bytes())
         wait_until(lambda: any(e["event"] == "swap" for e in agent.records("event")), 10, "the swap", procs=[agent])
         n = len(agent.decisions())
         wait_until(lambda: len(agent.decisions()) >= n + 3, 30, "decisions after the swap", procs=[agent])
-        from policies.checkpoint import load_policy
         new = load_policy(other).agent(0)
         row = agent.decisions()[-1]
         assert np.array(row["q"]) == pytest.approx(new.q_values(np.array(row["obs"], dtype=np.float32)[None, None])
                                                    [0, 0], abs=1e-4)
-        assert agent.summary()["swaps"] == 1 and agent.summary()["swaps_refused"] == 2
+        assert agent.summary()["swaps"] == 1 and agent.summary()["swaps_refused"] == 4
     finally:
         _stop_all([agent], sim)
+
+
+def _write_meta_text(policy, path, text):
+    """``policy``'s tensors under a header whose MAD-DDQN metadata string is ``text``."""
+    from safetensors.numpy import load_file, save_file
+
+    save_file(load_file(str(policy)), str(path), metadata={"mad_ddqn": text})
+    return path
+
+
+def _metadata_not_json(policy, path):
+    return _write_meta_text(policy, path, "{not json")
+
+
+def _swap_agent(live):
+    """An agent flying ``live``'s network 0, without a vehicle: what a swap decides needs none."""
+    from uav_ctrl.agent import Agent, AgentOptions
+    from uav_ctrl.policy import load_agent_policy
+
+    agent = Agent(AgentOptions(connect="udpout:127.0.0.1:9", policy_path=live))
+    agent.policy, agent.agent_index = load_agent_policy(live, 0), 0
+    return agent
+
+
+def _header_metadata_integer(policy, path):
+    """``policy`` with the safetensors header's ``__metadata__`` an integer (8-byte length, then the JSON)."""
+    raw = policy.read_bytes()
+    length = int.from_bytes(raw[:8], "little")
+    header = {**json.loads(raw[8:8 + length]), "__metadata__": 5}
+    body = json.dumps(header).encode()
+    body += b" " * (-len(body) % 8)
+    path.write_bytes(len(body).to_bytes(8, "little") + body + raw[8 + length:])
+    return path
+
+
+def _meta_edited(policy, path, edit):
+    meta = json.loads(policy.with_suffix(".json").read_text())
+    edit(meta)
+    return _write_meta_text(policy, path, json.dumps(meta))
+
+
+SWAP_REFUSALS = {
+    "metadata not JSON": (lambda c, d: _metadata_not_json(c, d / "x.safetensors"), "is not JSON"),
+    "metadata a list": (lambda c, d: _write_meta_text(c, d / "x.safetensors", "[1, 2]"), "JSON array, not an object"),
+    "no layer_sizes": (lambda c, d: _meta_edited(c, d / "x.safetensors", lambda m: m.pop("layer_sizes")),
+                       "layer_sizes is missing"),
+    "__metadata__ an integer": (lambda c, d: _header_metadata_integer(c, d / "x.safetensors"),
+                                "__metadata__ is a JSON number"),
+    "scenario a list": (lambda c, d: _meta_edited(c, d / "x.safetensors", lambda m: m.update(scenario=[])),
+                        "stored scenario lacks"),
+    "4 UAVs": (lambda c, d: write_checkpoint(d / "x.safetensors", load_scenario(), 4), "a policy for 4 UAVs"),
+    "12 UAVs": (lambda c, d: write_checkpoint(d / "x.safetensors", load_scenario(), 12), "a policy for 12 UAVs"),
+    "2 UAVs": (lambda c, d: write_checkpoint(d / "x.safetensors", load_scenario(), 2), "a policy for 2 UAVs"),
+    "another step length": (lambda c, d: write_checkpoint(d / "x.safetensors",
+                                                          load_scenario(None, {"episode.dt_s": 2.0}), 3),
+                            "step length dt_s 2 s"),
+    "another physics rate": (lambda c, d: write_checkpoint(
+        d / "x.safetensors", load_scenario(None, {"kinematics.physics_rate_hz": 20.0}), 3), "physics rate 20 Hz"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(SWAP_REFUSALS))
+def test_a_swap_is_refused_in_one_line_counted_and_the_old_policy_flies_on(tmp_path, checkpoint, case, caplog):
+    live = tmp_path / "live.safetensors"
+    live.write_bytes(checkpoint.read_bytes())
+    agent = _swap_agent(live)
+    flying = agent.policy
+    make, expected = SWAP_REFUSALS[case]
+    live.write_bytes(make(checkpoint, tmp_path).read_bytes())
+    assert agent.swap_policy() is False
+    assert agent.policy is flying and agent.counters["swaps_refused"] == 1 and agent.counters["swaps"] == 0
+    refusal = next(r.getMessage() for r in caplog.records if "swap refused" in r.getMessage())
+    assert expected in refusal and str(live) in refusal and "\n" not in refusal
+    live.write_bytes(write_checkpoint(tmp_path / "good.safetensors", load_scenario(), 3, seed=9).read_bytes())
+    assert agent.swap_policy() is True and agent.counters["swaps"] == 1  # the same fleet and clock: taken
 
 
 def test_malformed_unsigned_and_forged_neighbour_messages_are_dropped_and_counted(tmp_path, checkpoint):

@@ -13,7 +13,8 @@ Life of the agent (one asyncio task supervises, decisions run on the receive pat
 4. Guest: out of GUIDED (pilot, ground station, failsafe) it stops commanding and says so; back in GUIDED it
    resumes. Telemetry silent for ``silence_s``: stop commanding, reconnect. A reboot (``time_boot_ms`` jumps back)
    gets the start-up again. SIGHUP or a changed checkpoint file
-   swaps the policy between two decisions after validating it; a bad file is refused and the old one flies on.
+   swaps the policy between two decisions after validating it; a bad file, or one for another fleet size, step
+   length or physics rate, is refused and the old one flies on.
    SIGTERM/SIGINT leave the vehicle in BRAKE (or LAND) and end the run.
 """
 
@@ -35,7 +36,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .bus import open_bus
-from .policy import AgentPolicy, CheckpointError, PolicyFile, load_agent_policy
+from .policy import AgentPolicy, CheckpointError, PolicyFile, check_swap, load_agent_policy
 from .steps import StepLoop
 from .vehicle import CommandRefused, CommandTimeout, Vehicle, result_name
 
@@ -405,10 +406,13 @@ class Agent:
         self._reload = True
 
     def swap_policy(self) -> bool:
-        """Load, validate and swap the checkpoint (between two decisions: we run on the event loop)."""
+        """Load, validate and swap the checkpoint (between two decisions: we run on the event loop); a policy for
+        another fleet size, step length or physics rate than the one flying is refused too."""
         old = self.policy
         try:
             new = load_agent_policy(self.opts.policy_path, self.agent_index)
+            if old is not None:
+                check_swap(old, new)
         except CheckpointError as exc:
             self.counters["swaps_refused"] += 1
             self._event("swap_refused", f"policy swap refused: {exc}; still flying {old.describe() if old else '-'}",

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import functools
 import logging
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,7 +21,7 @@ import numpy as np
 from policies.checkpoint import CheckpointError, NumpyPolicy, load_policy, shipped_policy_path
 from policies.mdp import AgentSpec
 
-__all__ = ["AgentPolicy", "CheckpointError", "PolicyFile", "load_agent_policy", "resolve_policy_path"]
+__all__ = ["AgentPolicy", "CheckpointError", "PolicyFile", "check_swap", "load_agent_policy", "resolve_policy_path"]
 
 log = logging.getLogger(__name__)
 
@@ -103,6 +104,20 @@ def load_agent_policy(path: str | Path, agent_index: int) -> AgentPolicy:
         raise CheckpointError(f"{path}: the stored scenario lacks a usable start altitude, step or physics rate "
                               f"({exc})") from exc
     return AgentPolicy(path, agent_index, fleet.n_agents, fleet.agent(agent_index), meta)
+
+
+def check_swap(flying: AgentPolicy, new: AgentPolicy) -> None:
+    """Refuse, saying why, a policy that cannot replace ``flying`` in flight: one for another fleet size (the
+    agent's index and neighbours are the fleet's), or another step length or physics rate (the step loop and the
+    streams asked for at start-up are timed by them)."""
+    if new.n_agents != flying.n_agents:
+        raise CheckpointError(f"{new.path} is a policy for {new.n_agents} UAVs, but this agent flies in a fleet of "
+                              f"{flying.n_agents}: restart the fleet to change its size")
+    for name, unit, old_value, new_value in (("step length dt_s", "s", flying.dt_s, new.dt_s),
+                                             ("physics rate", "Hz", flying.physics_rate_hz, new.physics_rate_hz)):
+        if not math.isclose(old_value, new_value, rel_tol=1e-9):
+            raise CheckpointError(f"{new.path}: {name} {new_value:g} {unit}, but this agent flies with "
+                                  f"{old_value:g} {unit}: restart the agent to change it")
 
 
 class PolicyFile:
