@@ -10,10 +10,12 @@ import sys
 from pathlib import Path
 
 from mavlink_common.link import LinkError, parse_address, read_signing_key
+from mavlink_common.outputs import check_output_file
 
 from .agent import Agent, AgentOptions
 from .bus import open_bus, read_bus_key
-from .policy import CheckpointError, resolve_policy_path
+from .checks import OptionError, check_bus_opens, check_udpin, naming
+from .policy import CheckpointError, load_agent_policy, resolve_policy_path
 
 __all__ = ["main", "options_from_args", "parse_args"]
 
@@ -101,25 +103,46 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def options_from_args(args: argparse.Namespace) -> AgentOptions:
-    """Check everything that can be checked before the network: addresses, keys, the checkpoint file."""
-    parse_address(args.connect)
+    """Check everything that can be checked before the network, naming the option at fault: the address (a udpin
+    one bound), the policy as the agent will fly it, keys, the bus (its multicast socket opened), output files."""
+    with naming("--connect"):
+        check_udpin(parse_address(args.connect))
     if args.agent_index is not None and args.agent_index < 0:
-        raise ValueError(f"--agent-index must be 0 or more, got {args.agent_index}")
+        raise OptionError(f"--agent-index must be 0 or more, got {args.agent_index}")
     if args.sysid is not None and not 1 <= args.sysid <= 255:
-        raise ValueError(f"--sysid must lie in 1..255, got {args.sysid}")
-    policy = resolve_policy_path(args.policy, args.fleet_size)
-    if not policy.is_file():
-        raise CheckpointError(f"--policy {policy}: no such file")
-    password = args.bus_password_file.read_text().strip() if args.bus_password_file is not None else None
-    open_bus(args.bus, own_sysid=1, username=args.bus_user, password=password)  # refuses a bad URL now
+        raise OptionError(f"--sysid must lie in 1..255, got {args.sysid}")
+    policy = _checked_policy(args)
+    with naming("--bus-password-file"):
+        password = args.bus_password_file.read_text().strip() if args.bus_password_file is not None else None
+    with naming("--bus-key"):
+        bus_key = read_bus_key(args.bus_key) if args.bus_key else None
+    with naming("--bus"):
+        check_bus_opens(open_bus(args.bus, own_sysid=1, username=args.bus_user, password=password))
+    with naming("--signing-key"):
+        signing_key = read_signing_key(args.signing_key) if args.signing_key else None
+    for option, path in (("--log", args.log), ("--summary", args.summary)):
+        if path is not None:
+            check_output_file(path, option)
     return AgentOptions(
         connect=args.connect, policy_path=policy, agent_index=args.agent_index, sysid=args.sysid, bus_url=args.bus,
-        bus_key=read_bus_key(args.bus_key) if args.bus_key else None, bus_stale_s=args.neighbour_timeout,
-        bus_username=args.bus_user, bus_password=password,
-        signing_key=read_signing_key(args.signing_key) if args.signing_key else None, origin_deg=args.origin,
-        on_exit=args.on_exit, decide_on=args.decide_on, log_path=args.log, summary_path=args.summary,
-        heartbeat_timeout_s=args.heartbeat_timeout, connect_tries=args.connect_tries,
-        neighbour_wait_s=args.neighbour_wait, take_over=args.take_over)
+        bus_key=bus_key, bus_stale_s=args.neighbour_timeout, bus_username=args.bus_user, bus_password=password,
+        signing_key=signing_key, origin_deg=args.origin, on_exit=args.on_exit, decide_on=args.decide_on,
+        log_path=args.log, summary_path=args.summary, heartbeat_timeout_s=args.heartbeat_timeout,
+        connect_tries=args.connect_tries, neighbour_wait_s=args.neighbour_wait, take_over=args.take_over)
+
+
+def _checked_policy(args: argparse.Namespace) -> Path:
+    """The policy file, loaded as the agent will fly it (network 0; --agent-index checked against its fleet): a
+    damaged one is refused now, not after the vehicle's heartbeat."""
+    with naming("--policy" if args.policy is not None else f"--fleet-size {args.fleet_size}"):
+        policy = resolve_policy_path(args.policy, args.fleet_size)
+        if not policy.is_file():
+            raise CheckpointError(f"{policy}: no such file")
+        n = load_agent_policy(policy, 0).n_agents
+    if args.agent_index is not None and args.agent_index >= n:
+        raise OptionError(f"--agent-index {args.agent_index}: agent index {args.agent_index} is outside this "
+                          f"{n}-agent policy {policy} (allowed 0..{n - 1})")
+    return policy
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
