@@ -1,8 +1,10 @@
 """The options of ``uav-fleet up``, checked and turned into a :class:`FleetPlan` before any process starts.
 
 Everything that can be refused is refused here, naming the option and what is allowed: fleet sizes without a
-shipped checkpoint, a policy for another fleet size, busy vehicle ports, unknown bus URLs, vehicle addresses that
-are not MAVLink addresses, options that only apply to the built-in vehicles, a run folder that is not empty.
+shipped checkpoint, a policy for another fleet size or one the agents would refuse, busy vehicle ports, unknown
+bus URLs or a bus whose multicast socket does not open, vehicle addresses that are not MAVLink addresses (or udpin
+ones that cannot be bound), options that only apply to the built-in vehicles, a seed the world does not take, a run
+folder that is not empty or cannot be created (the last check: the folder exists once the plan is made).
 """
 
 from __future__ import annotations
@@ -18,9 +20,12 @@ from typing import Any
 from urllib.parse import urlsplit
 
 from mavlink_common.link import LinkError, parse_address, read_signing_key
-from policies.checkpoint import CheckpointError, load_policy, shipped_policy_path
+from mavlink_common.outputs import OutputError, check_output_folder
+from policies.checkpoint import CheckpointError, shipped_policy_path
 
 from ..bus import open_bus, read_bus_key
+from ..checks import check_bus_opens, check_udpin
+from ..policy import AgentPolicy, load_agent_policy
 
 __all__ = ["DEFAULT_BASE_PORT", "PORT_STRIDE", "FleetPlan", "OptionError", "make_plan", "parser", "redact_url",
            "udp_port_free"]
@@ -138,9 +143,13 @@ def _check_bus(text: str, key: bytes | None) -> str:
     if text == "mqtt":
         return text
     try:
-        open_bus(text, own_sysid=1, key=key)  # builds, does not open: checks the URL only
+        bus = open_bus(text, own_sysid=1, key=key)  # builds, does not open: checks the URL only
     except ValueError as exc:
         raise OptionError(f"--bus {text}: {exc}; or 'mqtt' (a private mosquitto started for this run)") from None
+    try:
+        check_bus_opens(bus)  # a UDP bus's multicast socket, opened and closed: the interface is this host's
+    except OSError as exc:
+        raise OptionError(f"--bus {text}: {exc.strerror or exc}") from None
     return text
 
 
@@ -148,13 +157,19 @@ def _check_vehicles(text: str, option: str = "--vehicles") -> list[str]:
     addresses = [a.strip() for a in text.split(",") if a.strip()]
     if not addresses:
         raise OptionError(f"{option} needs at least one address (udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT)")
+    parsed = []
     for address in addresses:
         try:
-            parse_address(address)  # the agent's parser: what it accepts, and nothing else
+            parsed.append(parse_address(address))  # the agent's parser: what it accepts, and nothing else
         except LinkError as exc:
             raise OptionError(f"{option}: {exc}") from None
     if len(set(addresses)) != len(addresses):
         raise OptionError(f"{option} names a vehicle twice: {text}; each needs its own link")
+    for address in parsed:
+        try:
+            check_udpin(address)  # bound and closed, as the agent (or the payload world) will bind it
+        except OSError as exc:
+            raise OptionError(f"{option}: {exc.strerror or exc}") from None
     return addresses
 
 
@@ -190,7 +205,9 @@ def _check_keys(bus_key: Path | None, signing_key: Path | None) -> bytes | None:
     if signing_key is not None:
         try:
             read_signing_key(signing_key)
-        except (LinkError, OSError) as exc:
+        except OSError as exc:
+            raise OptionError(f"--signing-key {signing_key}: {exc.strerror or exc}") from None
+        except LinkError as exc:
             raise OptionError(f"--signing-key {signing_key}: {exc}") from None
     return key
 
@@ -247,7 +264,8 @@ def _default_out() -> Path:
 
 
 def make_plan(args: argparse.Namespace) -> FleetPlan:
-    """Check every option and decide everything; raises :class:`OptionError` naming the option. Starts nothing."""
+    """Check every option and decide everything; raises :class:`OptionError` naming the option. Starts nothing;
+    the run folder is created last, once everything else passed."""
     notes: list[str] = []
     sitl, sitl_defaults = _check_sitl(args) if args.sitl is not None else (None, ())
     vehicles = _check_vehicles(args.vehicles) if args.vehicles is not None else None
@@ -268,11 +286,14 @@ def make_plan(args: argparse.Namespace) -> FleetPlan:
     speedup = _positive("--speedup", DEFAULT_SPEEDUP if args.speedup is None else args.speedup)
     bus = _check_bus(args.bus, _check_keys(args.bus_key, args.signing_key))
 
+    if args.seed is not None and args.seed < 0:
+        raise OptionError(f"--seed {args.seed}: allowed a non-negative integer (the simulated world's seed)")
+
     if args.policy is not None:
         try:
-            policy = load_policy(args.policy)
-        except CheckpointError as exc:
-            raise OptionError(f"--policy {args.policy}: {exc}") from None
+            policy = _agents_policy(args.policy)
+        except CheckpointError as exc:  # it names the file
+            raise OptionError(f"--policy: {exc}") from None
         n = policy.n_agents
         if args.uavs is not None and args.uavs != n:
             raise OptionError(f"--uavs {args.uavs} does not match --policy {args.policy}, a policy for {n} UAVs; "
@@ -282,7 +303,9 @@ def make_plan(args: argparse.Namespace) -> FleetPlan:
         n = args.uavs or (len(vehicles) if vehicles else DEFAULT_UAVS)
         try:
             policy_path = shipped_policy_path(n)
-            policy = load_policy(policy_path, n)
+            policy = _agents_policy(policy_path)
+            if policy.n_agents != n:
+                raise CheckpointError(f"{policy_path} is a policy for {policy.n_agents} UAVs, not {n}")
         except CheckpointError as exc:
             raise OptionError(f"--uavs {n}: {exc}; or pass --policy FILE") from None
     if vehicles is not None and len(vehicles) != n:
@@ -291,9 +314,8 @@ def make_plan(args: argparse.Namespace) -> FleetPlan:
     if payload is not None and len(payload) != n:
         raise OptionError(f"--payload names {len(payload)} links but the fleet has {n} UAVs; name one per vehicle")
 
-    scenario = policy.metadata.get("scenario")
-    scenario = dict(scenario) if isinstance(scenario, dict) else None
-    dt_s = float(((scenario or {}).get("episode") or {}).get("dt_s", 1.0))
+    scenario = dict(policy.scenario)  # the agents' loader checked it: a mapping with what they need
+    dt_s = policy.dt_s
     if duration_s < dt_s:
         raise OptionError(f"--duration {duration_s:g}: shorter than one decision step ({dt_s:g} s)")
 
@@ -302,12 +324,28 @@ def make_plan(args: argparse.Namespace) -> FleetPlan:
         raise OptionError(f"--out {out}: exists and is not an empty folder; choose a new one")
     offsets = (0, 1) if sitl is not None else (0,)  # SITL: the agent's port, then the payload world's
     base_port = None if vehicles is not None else _pick_base_port(args.base_port, n, notes, offsets)
+    gcs = [_check_gcs(text) for text in args.gcs]
+    _make_out(out)
     return FleetPlan(uavs=n, duration_s=duration_s, dt_s=dt_s, speedup=speedup if vehicles is None else 1.0,
                      lockstep=bool(args.lockstep), bus=bus, bus_key=args.bus_key, signing_key=args.signing_key,
                      policy=policy_path, scenario=scenario, seed=0 if args.seed is None else args.seed, out=out,
                      base_port=base_port, vehicles=vehicles, status=args.status, notes=notes,
-                     gcs=[_check_gcs(text) for text in args.gcs], sitl=sitl, sitl_defaults=sitl_defaults,
+                     gcs=gcs, sitl=sitl, sitl_defaults=sitl_defaults,
                      payload=payload, take_over=args.take_over)
+
+
+def _agents_policy(path: Path) -> AgentPolicy:
+    """The policy as each agent will load it (network 0 stands for all: the index is checked against the fleet
+    size, which the plan makes right): whatever an agent would refuse at its start is refused here."""
+    return load_agent_policy(path, 0)
+
+
+def _make_out(out: Path) -> None:
+    """Create the run folder: the last check, so that a plan refused for another reason leaves nothing behind."""
+    try:
+        check_output_folder(out, "--out")
+    except OutputError as exc:
+        raise OptionError(str(exc)) from None
 
 
 def _check_gcs(text: str) -> str:
