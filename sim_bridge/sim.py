@@ -10,8 +10,10 @@ import signal
 import sys
 from pathlib import Path
 
+from mavlink_common.outputs import check_output_file
 from sim_bridge.mavlink import FleetError, SimFleet
-from sim_bridge.world import ScenarioError, add_scenario_arguments, scenario_from_args
+from sim_bridge.mavlink.fleet import check_sysids
+from sim_bridge.world import ScenarioError, add_scenario_arguments, positive_seconds, scenario_from_args, world_seed
 
 __all__ = ["main"]
 
@@ -36,6 +38,12 @@ def _speedup(text: str) -> float:
     return value
 
 
+def _stride(text: str) -> int:
+    if not text.isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: allowed an integer of at least 1 (ports between vehicles)")
+    return int(text)
+
+
 def _sysids(text: str) -> list[int]:
     ids = []
     for part in text.split(","):
@@ -52,7 +60,7 @@ def _parser() -> argparse.ArgumentParser:
     add_scenario_arguments(p, "number of vehicles")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on [127.0.0.1]")
     p.add_argument("--base-port", type=int, default=14560, help="UDP port of the first vehicle [14560]")
-    p.add_argument("--port-stride", type=int, default=10, help="port step between vehicles, as SITL [10]")
+    p.add_argument("--port-stride", type=_stride, default=10, help="port step between vehicles, as SITL [10]")
     p.add_argument("--sysid-base", type=int, default=1, help="system id of the first vehicle [1]")
     p.add_argument("--sysids", type=_sysids, help="explicit comma-separated system ids, one per vehicle")
     p.add_argument("--out", action="append", type=_udp, default=[], metavar="udp:HOST:PORT",
@@ -62,8 +70,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="advance one world step when every controller has sent its target (or on timeout)")
     p.add_argument("--signing-key", type=Path, help="file holding the 32-byte MAVLink 2 signing key (raw, or hex)")
     p.add_argument("--record", type=Path, help="write one JSON line per world step to this file")
-    p.add_argument("--duration", type=float, help="stop after this many seconds of vehicle time")
-    p.add_argument("--seed", type=int, default=0, help="seed of the world (start positions, users)")
+    p.add_argument("--duration", type=positive_seconds, help="stop after this many seconds of vehicle time")
+    p.add_argument("--seed", type=world_seed, default=0, help="seed of the world (start positions, users) [0]")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -81,6 +89,31 @@ def read_signing_key(path: Path) -> bytes:
         raise ValueError(f"signing key in {path} must be 32 raw bytes or 64 hex digits, got {len(raw)} bytes that "
                          "are neither")
     return key
+
+
+def _checked_sysids(args: argparse.Namespace, n: int) -> list[int]:
+    """The vehicles' system ids, refused naming --sysids or --sysid-base."""
+    if args.sysids is not None:
+        try:
+            return check_sysids(n, args.sysids)
+        except FleetError as exc:
+            raise FleetError(f"--sysids {','.join(map(str, args.sysids))}: {exc}") from None
+    ids = list(range(args.sysid_base, args.sysid_base + n))
+    if not (ids[0] >= 1 and ids[-1] <= 255):
+        raise FleetError(f"--sysid-base {args.sysid_base}: {n} vehicles need system ids {ids[0]}..{ids[-1]}; allowed "
+                         f"--sysid-base 1..{256 - n}")
+    return ids
+
+
+def _signing_key(path: Path | None) -> bytes | None:
+    if path is None:
+        return None
+    try:
+        return read_signing_key(path)
+    except OSError as exc:
+        raise ValueError(f"--signing-key {path}: {exc.strerror or exc}") from None
+    except ValueError as exc:
+        raise ValueError(f"--signing-key: {exc}") from None
 
 
 async def _serve(fleet: SimFleet, duration: float | None) -> None:
@@ -117,8 +150,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         scenario = scenario_from_args(args)
         n = scenario.uav.count
-        sysids = args.sysids or list(range(args.sysid_base, args.sysid_base + n))
-        key = read_signing_key(args.signing_key) if args.signing_key else None
+        sysids = _checked_sysids(args, n)
+        key = _signing_key(args.signing_key)
+        if args.record is not None:
+            check_output_file(args.record, "--record")
         fleet = SimFleet(scenario, host=args.host, base_port=args.base_port, port_stride=args.port_stride,
                          sysids=sysids, speedup=args.speedup, lockstep=args.lockstep, outs=args.out,
                          signing_key=key, record=args.record, seed=args.seed)

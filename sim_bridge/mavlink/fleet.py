@@ -52,9 +52,8 @@ class FleetError(ValueError):
     """A fleet that cannot start as asked (port or system id collisions, bad options)."""
 
 
-def plan_ports(n: int, base_port: int, stride: int, sysids: list[int], outs: list[tuple[str, int]],
-               host: str) -> list[int]:
-    """The listening port of each vehicle; refuses overlaps, out-of-range ports and duplicated system ids."""
+def check_sysids(n: int, sysids: list[int]) -> list[int]:
+    """``sysids``, one per vehicle, each in 1..255 and none twice; refuses, saying which, anything else."""
     if len(sysids) != n:
         raise FleetError(f"{n} vehicles need {n} system ids, got {len(sysids)}")
     bad = [s for s in sysids if not 1 <= s <= 255]
@@ -63,6 +62,13 @@ def plan_ports(n: int, base_port: int, stride: int, sysids: list[int], outs: lis
     dup = sorted({s for s in sysids if sysids.count(s) > 1})
     if dup:
         raise FleetError(f"system id {dup[0]} is used by more than one vehicle: each vehicle needs its own")
+    return sysids
+
+
+def plan_ports(n: int, base_port: int, stride: int, sysids: list[int], outs: list[tuple[str, int]],
+               host: str) -> list[int]:
+    """The listening port of each vehicle; refuses overlaps, out-of-range ports and duplicated system ids."""
+    check_sysids(n, sysids)
     if stride < 1:
         raise FleetError(f"port stride must be at least 1, got {stride}")
     ports = [base_port + i * stride for i in range(n)]

@@ -20,7 +20,8 @@ from collections import Counter
 from pathlib import Path
 
 from mavlink_common.link import LinkError, parse_address, read_signing_key
-from sim_bridge.world import ScenarioError, add_scenario_arguments, scenario_from_args
+from mavlink_common.outputs import check_output_file
+from sim_bridge.world import ScenarioError, add_scenario_arguments, positive_seconds, scenario_from_args, world_seed
 
 from .sitl import write_sitl_parameters
 from .world import PayloadError, PayloadWorld
@@ -37,9 +38,10 @@ def _parser() -> argparse.ArgumentParser:
     add_scenario_arguments(p, "number of vehicles")
     p.add_argument("--vehicles", required=True, metavar="ADDRESS,...",
                    help="one MAVLink address per UAV: udpin:HOST:PORT, udpout:HOST:PORT or tcp:HOST:PORT")
-    p.add_argument("--seed", type=int, default=0, help="seed of the world (start positions, users) [0]")
+    p.add_argument("--seed", type=world_seed, default=0, help="seed of the world (start positions, users) [0]")
     p.add_argument("--record", type=Path, help="write one JSON line per world step to this file")
-    p.add_argument("--duration", type=float, help="stop after this many seconds of vehicle time from the release")
+    p.add_argument("--duration", type=positive_seconds,
+                   help="stop after this many seconds of vehicle time from the release")
     p.add_argument("--signing-key", type=Path, help="MAVLink 2 signing key file (32 bytes raw, or 64 hex digits)")
     p.add_argument("--anywhere", action="store_true",
                    help="the vehicles' homes are not the environment's starts: the episode starts when all are "
@@ -48,6 +50,33 @@ def _parser() -> argparse.ArgumentParser:
                    help="write the ArduCopter parameters that make SITL fly this scenario's kinematics, and go on")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
+
+
+def _vehicle_addresses(text: str) -> list[str]:
+    """The --vehicles addresses, each a MAVLink address and none twice."""
+    addresses = [a.strip() for a in text.split(",") if a.strip()]
+    if not addresses:
+        raise LinkError("--vehicles needs at least one address (udpin:HOST:PORT, udpout:HOST:PORT or tcp:HOST:PORT)")
+    for address in addresses:
+        try:
+            parse_address(address)
+        except LinkError as exc:
+            raise LinkError(f"--vehicles: {exc}") from None
+    twice = sorted({a for a in addresses if addresses.count(a) > 1})
+    if twice:
+        raise LinkError(f"--vehicles names {twice[0]} twice; each vehicle needs a link of its own")
+    return addresses
+
+
+def _signing_key(path: Path | None) -> bytes | None:
+    if path is None:
+        return None
+    try:
+        return read_signing_key(path)
+    except OSError as exc:
+        raise LinkError(f"--signing-key {path}: {exc.strerror or exc}") from None
+    except LinkError as exc:
+        raise LinkError(f"--signing-key: {exc}") from None
 
 
 async def _serve(payload: PayloadWorld, duration: float | None) -> None:
@@ -73,14 +102,15 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(name)s: %(message)s")
     try:
-        addresses = [a.strip() for a in args.vehicles.split(",") if a.strip()]
-        for a in addresses:
-            parse_address(a)
+        addresses = _vehicle_addresses(args.vehicles)
         extra = {"uav.count": len(addresses)} if args.uavs is None else None
         scenario = scenario_from_args(args, extra)
+        key = _signing_key(args.signing_key)
+        for option, path in (("--record", args.record), ("--sitl-params", args.sitl_params)):
+            if path is not None:
+                check_output_file(path, option)
         if args.sitl_params is not None:
             write_sitl_parameters(scenario, args.sitl_params)
-        key = read_signing_key(args.signing_key) if args.signing_key else None
         payload = PayloadWorld(scenario, addresses, seed=args.seed, record=args.record, signing_key=key,
                                hold_at_starts=not args.anywhere)
     except (ScenarioError, PayloadError, LinkError, ValueError, OSError) as exc:

@@ -5,7 +5,7 @@ from .kinematics import Kinematics
 from .metrics import EpisodeMetrics, StepMetrics, jain_index
 from .radio import LinkState, RadioModel
 from .scenario import Scenario, ScenarioError, load_scenario, parse_override
-from .scenario_args import add_scenario_arguments, scenario_from_args
+from .scenario_args import add_scenario_arguments, positive_seconds, scenario_from_args, world_seed
 from .world import World
 
 __all__ = [
@@ -22,5 +22,7 @@ __all__ = [
     "jain_index",
     "load_scenario",
     "parse_override",
+    "positive_seconds",
     "scenario_from_args",
+    "world_seed",
 ]

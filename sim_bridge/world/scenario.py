@@ -251,7 +251,7 @@ def load_scenario(
             try:
                 user = yaml.safe_load(text)
             except yaml.YAMLError as exc:
-                raise ScenarioError(f"{origin} is not valid YAML: {exc}") from exc
+                raise ScenarioError(f"{origin} is not valid YAML: {_yaml_problem(exc)}") from exc
             if user is None:
                 user = {}
         if not isinstance(user, Mapping):
@@ -270,7 +270,15 @@ def parse_override(text: str) -> tuple[str, Any]:
     try:
         return key.strip(), yaml.safe_load(value)
     except yaml.YAMLError as exc:
-        raise ScenarioError(f"override {text!r}: value is not valid YAML: {exc}") from exc
+        raise ScenarioError(f"override {text!r}: value is not valid YAML: {_yaml_problem(exc)}") from exc
+
+
+def _yaml_problem(exc: yaml.YAMLError) -> str:
+    """PyYAML's complaint on one line: the problem and where (its own message spans lines, with a caret)."""
+    problem, mark = getattr(exc, "problem", None), getattr(exc, "problem_mark", None)
+    if problem is None:
+        return " ".join(str(exc).split())
+    return problem if mark is None else f"{problem} at line {mark.line + 1}, column {mark.column + 1}"
 
 
 # Section name -> its dataclass (annotations are strings under `from __future__ import annotations`).

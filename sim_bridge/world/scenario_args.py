@@ -5,18 +5,22 @@
 
 ``extra`` overrides (``{"episode.max_steps": 500}``) come last: the shortcuts a command offers for common keys.
 Bad values raise :class:`~sim_bridge.world.scenario.ScenarioError` naming the key and what is allowed.
+
+:func:`world_seed` and :func:`positive_seconds` are the argparse types of the world's ``--seed`` and a run's
+``--duration`` in the commands that host the world (``uav-sim``, ``uav-payload``).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from .scenario import SETUPS, Scenario, ScenarioError, load_scenario, parse_override
 
-__all__ = ["add_scenario_arguments", "scenario_from_args"]
+__all__ = ["add_scenario_arguments", "positive_seconds", "scenario_from_args", "world_seed"]
 
 
 def add_scenario_arguments(parser: argparse.ArgumentParser, uavs_help: str = "fleet size") -> None:
@@ -38,3 +42,21 @@ def scenario_from_args(args: argparse.Namespace, extra: Mapping[str, Any] | None
         overrides["uav.count"] = args.uavs
     overrides.update({k: v for k, v in (extra or {}).items() if v is not None})
     return load_scenario(args.scenario, overrides, setup=getattr(args, "setup", "letter"))
+
+
+def world_seed(text: str) -> int:
+    """A seed the world takes: numpy's SeedSequence takes any non-negative integer, and nothing else."""
+    if not text.isdigit():
+        raise argparse.ArgumentTypeError(f"{text!r}: allowed a non-negative integer (the world's seed)")
+    return int(text)
+
+
+def positive_seconds(text: str) -> float:
+    """A finite number of seconds above 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: allowed a finite number of seconds above 0")
+    return value
