@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from mavlink_common.outputs import OutputError, check_output_file
 from sim_bridge.world import (
     Scenario,
     ScenarioError,
@@ -186,6 +187,12 @@ def main(argv: list[str] | None = None) -> int:
     except (CheckpointError, ValueError) as exc:
         print(f"uav-eval: {exc}", file=sys.stderr)
         return 2
+    if args.json is not None:
+        try:
+            check_output_file(args.json, "--json")  # now, not after the episodes
+        except OutputError as exc:
+            print(f"uav-eval: {exc}", file=sys.stderr)
+            return 2
     started = time.perf_counter()
     result = evaluate(policy, scenario, episodes=args.episodes, steps=args.steps, seed=args.seed)
     result["policy"] = str(args.checkpoint) if args.checkpoint else args.policy

@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from mavlink_common.outputs import check_output_file, check_output_folder
 from sim_bridge.world import Scenario, ScenarioError, load_scenario, parse_override
 from sim_bridge.world.scenario import SETUPS
 
@@ -259,7 +260,7 @@ def main(argv: list[str] | None = None) -> int:
         policies = [p.strip() for p in (args.policy or default).split(",") if p.strip()]
         if args.checkpoint:
             policies.append(str(args.checkpoint))
-        episodes = args.episodes or (QUICK["episodes"] if args.quick else 200)
+        episodes = args.episodes if args.episodes is not None else (QUICK["episodes"] if args.quick else 200)
         if episodes < 1 or args.batch < 1 or (args.steps is not None and args.steps < 1) or args.seed < 0:
             raise ValueError("--episodes, --steps and --batch must be at least 1 and --seed non-negative")
         overrides: dict[str, Any] = dict(parse_override(t) for t in args.overrides)
@@ -269,6 +270,10 @@ def main(argv: list[str] | None = None) -> int:
         for name in policies:  # an unknown name is refused before anything runs
             if name not in {*BASELINES, *WORLD_BASELINES, *SHIPPED_RECIPES, "maddpg"} and not Path(name).exists():
                 make_policy(name, sizes[0], base, 0, setup=args.setup)
+        if args.out is not None:  # the outputs last, before the first cell: a grid runs for hours
+            check_output_folder(args.out, "--out")
+        if args.json is not None:
+            check_output_file(args.json, "--json")
     except (ValueError, ScenarioError) as exc:
         print(f"sweep: {exc}", file=sys.stderr)
         return 2

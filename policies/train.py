@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from mavlink_common.outputs import check_output_folder
 from sim_bridge.world import (
     Scenario,
     ScenarioError,
@@ -368,6 +369,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     args = _parser().parse_args(argv)
     try:
+        _check_counts(args)
         scenario = scenario_from_args(args, {"episode.max_steps": args.steps})
         fields = dict(parse_override(t) for t in args.config_overrides)
         for name, value in (("episodes", args.episodes), ("seed", args.seed),
@@ -375,6 +377,7 @@ def main(argv: list[str] | None = None) -> int:
             if value is not None:
                 fields[name] = value
         config = recipe_config(args.recipe, setup=args.setup, **fields)
+        check_output_folder(args.out, "--out")  # last: a refused command line leaves no folder behind
     except (ScenarioError, ValueError, TypeError) as exc:
         print(f"uav-train: {exc}", file=sys.stderr)
         return 2
@@ -392,12 +395,21 @@ def main(argv: list[str] | None = None) -> int:
         log.info("resuming %s at episode %d of %d (%d episodes, %d steps done)", args.out, trainer.episode + 1,
                  config.episodes, trainer.episode, trainer.env_steps)
     with stop_on_signals(trainer):
-        path = trainer.run(save_every=max(1, args.save_every), progress=not args.no_progress)
+        path = trainer.run(save_every=args.save_every, progress=not args.no_progress)
     last = trainer.rows[-1] if trainer.rows else {}
     log.info("%s after %d episodes (%d env steps, %.0f s): policy %s%s", "stopped" if trainer.interrupted else "done",
              trainer.episode, trainer.env_steps, trainer.wall_s, path,
              f", last episode EE {last['ee_bpj'] / 1e3:.1f} kbit/J" if last else "")
     return 130 if trainer.interrupted else 0
+
+
+def _check_counts(args: argparse.Namespace) -> None:
+    """The command's own counts, refused naming the option (the configuration's fields check themselves)."""
+    for option, value, rule in (("--steps", args.steps, "steps per episode"),
+                                ("--save-every", args.save_every, "episodes between snapshots"),
+                                ("--threads", args.threads, "torch threads; leave it out for torch's choice")):
+        if value is not None and value < 1:
+            raise ValueError(f"{option} {value}: allowed an integer of at least 1 ({rule})")
 
 
 @contextlib.contextmanager
