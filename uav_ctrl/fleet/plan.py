@@ -285,6 +285,7 @@ def make_plan(args: argparse.Namespace) -> FleetPlan:
     duration_s = _positive("--duration", args.duration)
     speedup = _positive("--speedup", DEFAULT_SPEEDUP if args.speedup is None else args.speedup)
     bus = _check_bus(args.bus, _check_keys(args.bus_key, args.signing_key))
+    gcs = [_check_gcs(text) for text in args.gcs]
 
     if args.seed is not None and args.seed < 0:
         raise OptionError(f"--seed {args.seed}: allowed a non-negative integer (the simulated world's seed)")
@@ -324,7 +325,6 @@ def make_plan(args: argparse.Namespace) -> FleetPlan:
         raise OptionError(f"--out {out}: exists and is not an empty folder; choose a new one")
     offsets = (0, 1) if sitl is not None else (0,)  # SITL: the agent's port, then the payload world's
     base_port = None if vehicles is not None else _pick_base_port(args.base_port, n, notes, offsets)
-    gcs = [_check_gcs(text) for text in args.gcs]
     _make_out(out)
     return FleetPlan(uavs=n, duration_s=duration_s, dt_s=dt_s, speedup=speedup if vehicles is None else 1.0,
                      lockstep=bool(args.lockstep), bus=bus, bus_key=args.bus_key, signing_key=args.signing_key,
