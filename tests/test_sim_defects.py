@@ -250,7 +250,7 @@ def test_an_unwritable_record_path_is_refused_before_any_port_binds(tmp_path):
     blocker.write_text("")
     done = run_cli("--uavs", "1", "--record", str(blocker / "run.jsonl"))
     assert done.returncode == 2 and done.stdout == ""  # no "vehicle 1 udp:..." line: nothing was bound
-    assert "cannot write the record to" in done.stderr and "Traceback" not in done.stderr
+    assert "--record" in done.stderr and "cannot write there" in done.stderr and "Traceback" not in done.stderr
 
 
 def test_a_bad_system_id_list_names_the_option():
