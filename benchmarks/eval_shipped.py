@@ -25,6 +25,7 @@ from policies.baselines.grid import TUNED_ALTITUDE_M  # noqa: E402
 from policies.checkpoint import load_policy  # noqa: E402
 from policies.evaluate import evaluate  # noqa: E402
 from policies.mdp import AgentSpec  # noqa: E402
+from policies.progress import StepProgress  # noqa: E402
 from sim_bridge.world import load_scenario  # noqa: E402
 
 CHECKPOINTS = Path(__file__).resolve().parents[1] / "policies" / "checkpoints"
@@ -51,42 +52,56 @@ def main() -> None:
     args = p.parse_args()
     figures: dict[str, object] = {"episodes": args.episodes, "steps": args.steps, "seed": SEED}
     rng = np.random.default_rng(0)
-    for n in fleet_sizes():
-        scenario = load_scenario(None, {"uav.count": n})
-        spec = AgentSpec.from_scenario(scenario)
-        policies: dict[str, object] = {}
-        for label, prefix in (("mad_ddqn", "mad_ddqn"), ("mad_ddqn_letter", "mad_ddqn_letter")):
-            path = CHECKPOINTS / f"{prefix}_n{n}.safetensors"
-            if path.is_file():
-                policies[label] = load_policy(path, n_agents=n)
-        policies.update({"random": RandomPolicy(seed=1), "hover": HoverPolicy(), "climb": ClimbPolicy(),
-                         "grid_350m": GridPolicy(spec, 350.0),
-                         "grid_tuned": GridPolicy(spec, TUNED_ALTITUDE_M.get(n, 350.0))})
-        runs = {name: evaluate(pol, scenario, episodes=args.episodes, steps=args.steps, seed=SEED)
-                for name, pol in policies.items()}
-        per = {name: np.array(r["per_episode_ee_bpj"]) for name, r in runs.items()}
-        entry: dict[str, object] = {"grid_tuned_altitude_m": TUNED_ALTITUDE_M.get(n, 350.0)}
-        for name, r in runs.items():
-            row = {k: r[k] for k in ("ee_bpj", "ee_bpj_sem", "outage", "energy_j", "jain")}
-            row["ee_bpj_ci95"] = [r["ee_bpj"] - 1.96 * r["ee_bpj_sem"], r["ee_bpj"] + 1.96 * r["ee_bpj_sem"]]
-            for ref in REFERENCES:
-                row[f"x_{ref}"] = float(per[name].mean() / per[ref].mean())
-                row[f"x_{ref}_ci95"] = ratio_interval(per[name], per[ref], rng)
-            meta = getattr(policies[name], "metadata", None)
-            if meta is not None:
-                row["recipe"] = meta.get("recipe", "letter")
-                row["budget"] = meta.get("budget")
-            entry[name] = row
-        figures[f"n{n}"] = entry
-        for name, row in entry.items():
-            if isinstance(row, dict):
-                print(f"N={n:2d} {name:16s} EE {row['ee_bpj'] / 1e3:7.0f} +- {1.96 * row['ee_bpj_sem'] / 1e3:4.0f} "
-                      f"kbit/J  x random {row['x_random']:.2f} [{row['x_random_ci95'][0]:.2f}, "
-                      f"{row['x_random_ci95'][1]:.2f}]  x grid350 {row['x_grid_350m']:.2f}  x grid_tuned "
-                      f"{row['x_grid_tuned']:.2f} [{row['x_grid_tuned_ci95'][0]:.2f}, "
-                      f"{row['x_grid_tuned_ci95'][1]:.2f}]  outage {100 * row['outage']:.1f} %", flush=True)
+    grid = [(n, load_scenario(None, {"uav.count": n})) for n in fleet_sizes()]
+    grid = [(n, scenario, shipped_and_baselines(n, scenario)) for n, scenario in grid]
+    total = sum(len(policies) for *_, policies in grid) * args.episodes * args.steps
+    with StepProgress(total, "eval_shipped") as bar:
+        for n, scenario, policies in grid:
+            bar.note(f"{n} UAVs")
+            runs = {name: evaluate(pol, scenario, episodes=args.episodes, steps=args.steps, seed=SEED,
+                                   advance=bar.advance) for name, pol in policies.items()}
+            report(n, runs, policies, figures, rng)
     print(f"wrote {write('shipped', figures)}")
     print(readme_table(figures))
+
+
+def shipped_and_baselines(n: int, scenario) -> dict[str, object]:
+    """The shipped policies for ``n`` UAVs and the baselines they are judged against."""
+    spec = AgentSpec.from_scenario(scenario)
+    policies: dict[str, object] = {}
+    for label, prefix in (("mad_ddqn", "mad_ddqn"), ("mad_ddqn_letter", "mad_ddqn_letter")):
+        path = CHECKPOINTS / f"{prefix}_n{n}.safetensors"
+        if path.is_file():
+            policies[label] = load_policy(path, n_agents=n)
+    policies.update({"random": RandomPolicy(seed=1), "hover": HoverPolicy(), "climb": ClimbPolicy(),
+                     "grid_350m": GridPolicy(spec, 350.0),
+                     "grid_tuned": GridPolicy(spec, TUNED_ALTITUDE_M.get(n, 350.0))})
+    return policies
+
+
+def report(n: int, runs: dict, policies: dict, figures: dict, rng: np.random.Generator) -> None:
+    """``figures[f"n{n}"]``: each policy's EE with its interval and its ratios to the references; and a line each."""
+    per = {name: np.array(r["per_episode_ee_bpj"]) for name, r in runs.items()}
+    entry: dict[str, object] = {"grid_tuned_altitude_m": TUNED_ALTITUDE_M.get(n, 350.0)}
+    for name, r in runs.items():
+        row = {k: r[k] for k in ("ee_bpj", "ee_bpj_sem", "outage", "energy_j", "jain")}
+        row["ee_bpj_ci95"] = [r["ee_bpj"] - 1.96 * r["ee_bpj_sem"], r["ee_bpj"] + 1.96 * r["ee_bpj_sem"]]
+        for ref in REFERENCES:
+            row[f"x_{ref}"] = float(per[name].mean() / per[ref].mean())
+            row[f"x_{ref}_ci95"] = ratio_interval(per[name], per[ref], rng)
+        meta = getattr(policies[name], "metadata", None)
+        if meta is not None:
+            row["recipe"] = meta.get("recipe", "letter")
+            row["budget"] = meta.get("budget")
+        entry[name] = row
+    figures[f"n{n}"] = entry
+    for name, row in entry.items():
+        if isinstance(row, dict):
+            print(f"N={n:2d} {name:16s} EE {row['ee_bpj'] / 1e6:6.3f} +- {1.96 * row['ee_bpj_sem'] / 1e6:5.3f} "
+                  f"Mbit/J  x random {row['x_random']:.2f} [{row['x_random_ci95'][0]:.2f}, "
+                  f"{row['x_random_ci95'][1]:.2f}]  x grid350 {row['x_grid_350m']:.2f}  x grid_tuned "
+                  f"{row['x_grid_tuned']:.2f} [{row['x_grid_tuned_ci95'][0]:.2f}, "
+                  f"{row['x_grid_tuned_ci95'][1]:.2f}]  outage {100 * row['outage']:.1f} %", flush=True)
 
 
 def readme_table(figures: dict) -> str:

@@ -18,7 +18,7 @@ import json
 import logging
 import sys
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +36,7 @@ from .baselines import BASELINES, make_baseline
 from .checkpoint import CheckpointError, load_policy, shipped_policy_path
 from .env import BatchedFleetEnv
 from .mdp import AgentSpec
+from .progress import StepProgress
 from .seeding import derive_seed
 
 __all__ = ["SHIPPED_RECIPES", "evaluate", "main", "policy_spec", "shipped_prefix"]
@@ -59,8 +60,10 @@ def evaluate(
     episodes: int = 100,
     steps: int | None = None,
     seed: int = 0,
+    advance: Callable[[int], None] | None = None,
 ) -> dict[str, Any]:
-    """Run ``episodes`` independent episodes (one batched world each) of ``steps`` steps under ``policy``.
+    """Run ``episodes`` independent episodes (one batched world each) of ``steps`` steps under ``policy``;
+    ``advance(k)`` is told every ``k`` world steps done (a progress bar).
 
     The worlds come from the world stream of ``seed``; a policy with a ``spec`` (a checkpoint) sees and moves
     through it (:func:`policy_spec`), others through the scenario's.
@@ -72,6 +75,8 @@ def evaluate(
     obs = env.reset(world_seed)
     for _ in range(steps):
         obs, *_ = env.step(policy.act(obs))
+        if advance is not None:
+            advance(episodes)  # world steps
     ep = env.episode
     per_episode = {
         "ee_bpj": ep.ee_bpj,
@@ -138,6 +143,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0,
                    help="seed of the worlds and (an independent stream of it) of a random baseline")
     p.add_argument("--json", type=Path, help="also write the result as JSON to this file")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (on stderr)")
     return p
 
 
@@ -194,7 +200,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"uav-eval: {exc}", file=sys.stderr)
             return 2
     started = time.perf_counter()
-    result = evaluate(policy, scenario, episodes=args.episodes, steps=args.steps, seed=args.seed)
+    steps = scenario.episode.max_steps if args.steps is None else args.steps
+    with StepProgress(args.episodes * steps, "eval", enabled=not args.no_progress) as bar:
+        result = evaluate(policy, scenario, episodes=args.episodes, steps=steps, seed=args.seed, advance=bar.advance)
     result["policy"] = str(args.checkpoint) if args.checkpoint else args.policy
     result["setup"] = args.setup
     result["wall_s"] = round(time.perf_counter() - started, 3)
@@ -230,8 +238,8 @@ def _format(r: Mapping[str, Any]) -> str:
     return (
         f"policy {r['policy']}: {r['uavs']} UAVs, {r['episodes']} episodes x {r['steps']} steps "
         f"(seed {r['seed']}, {r['wall_s']} s)\n"
-        f"  energy efficiency   {r['ee_bpj'] / 1e3:10.1f} kbit/J  (+- {r['ee_bpj_sem'] / 1e3:.1f})\n"
-        f"  mean per-step EE    {r['mean_step_ee_bpj'] / 1e3:10.1f} kbit/J\n"
+        f"  energy efficiency   {r['ee_bpj'] / 1e6:10.3f} Mbit/J  (+- {r['ee_bpj_sem'] / 1e6:.3f}, standard error)\n"
+        f"  mean per-step EE    {r['mean_step_ee_bpj'] / 1e6:10.3f} Mbit/J\n"
         f"  outage              {100 * r['outage']:10.2f} %\n"
         f"  energy per episode  {r['energy_j'] / 1e3:10.1f} kJ\n"
         f"  Jain fairness       {r['jain']:10.3f}"

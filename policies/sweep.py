@@ -50,6 +50,7 @@ from .evaluate import SHIPPED_RECIPES, policy_spec, shipped_prefix
 from .maddpg.policy import KIND as MADDPG_KIND
 from .maddpg.policy import load_maddpg, policy_kind, step_moves
 from .mdp import AgentSpec
+from .progress import StepProgress
 from .seeding import derive_seed
 
 __all__ = ["METRICS", "Unavailable", "limit_blas_threads", "main", "make_policy", "run_cell", "summarise"]
@@ -307,7 +308,8 @@ def main(argv: list[str] | None = None) -> int:
     log.info("grid: %d cells to run (%d already done, %d skipped), %d episodes x %d steps each: %.2g world steps",
              len(plan), len(cells), len(skipped), episodes, steps, total)
     started = time.perf_counter()
-    with _progress(total, disable=args.no_progress or not plan) as advance:
+    with StepProgress(total, "grid", enabled=not args.no_progress and bool(plan)) as bar:
+        advance = bar.advance
         for name, _n, scenario, path in plan:
             cell = run_cell(name, scenario, episodes, steps, args.seed, args.batch, args.grid_altitude, advance,
                             args.setup)
@@ -343,36 +345,12 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-class _progress:
-    """A rich progress bar over world steps (to stderr), or nothing."""
-
-    def __init__(self, total: int, disable: bool):
-        self.total, self.disable = total, disable
-
-    def __enter__(self):
-        if self.disable:
-            return None
-        from rich.console import Console
-        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-
-        self._bar = Progress(TextColumn("grid"), BarColumn(), TextColumn("{task.percentage:>5.1f} %"),
-                             TimeElapsedColumn(), TimeRemainingColumn(), console=Console(stderr=True))
-        self._bar.__enter__()
-        task = self._bar.add_task("grid", total=self.total)
-        return lambda k: self._bar.advance(task, k)
-
-    def __exit__(self, *exc):
-        if not self.disable:
-            self._bar.__exit__(*exc)
-        return False
-
-
 def _table(rows: list[dict[str, Any]]) -> str:
-    lines = [f"{'policy':<18} {'N':>3} {'EE kbit/J':>17} {'x MAD-DDQN':>15} {'outage %':>13} {'energy kJ':>15}"]
+    lines = [f"{'policy':<18} {'N':>3} {'EE Mbit/J':>17} {'x MAD-DDQN':>15} {'outage %':>13} {'energy kJ':>15}"]
     for r in rows:
         ratio = "" if r["ee_bpj_ratio"] is None else f"{r['ee_bpj_ratio']:.3f} +- {r['ee_bpj_ratio_ci95']:.3f}"
         lines.append(f"{Path(r['policy']).stem if '/' in r['policy'] else r['policy']:<18} {r['uavs']:>3} "
-                     f"{r['ee_bpj_mean'] / 1e3:>8.1f} +- {r['ee_bpj_ci95'] / 1e3:<6.1f}{ratio:>15} "
+                     f"{r['ee_bpj_mean'] / 1e6:>8.3f} +- {r['ee_bpj_ci95'] / 1e6:<6.3f}{ratio:>15} "
                      f"{100 * r['outage_mean']:>6.2f} +- {100 * r['outage_ci95']:<4.2f}"
                      f"{r['energy_j_mean'] / 1e3:>8.1f} +- {r['energy_j_ci95'] / 1e3:<5.1f}")
     return "\n".join(lines)

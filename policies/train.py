@@ -52,6 +52,7 @@ from .config import TrainConfig
 from .env import BatchedFleetEnv
 from .evaluate import evaluate
 from .learner import StackedDDQN
+from .progress import StepProgress
 from .recipes import RECIPES, recipe_config
 from .replay import ReplayMemory
 from .seeding import derive_seed
@@ -234,7 +235,8 @@ class Trainer:
         c, env, learner, memory = self.config, self.env, self.learner, self.memory
         self.out.mkdir(parents=True, exist_ok=True)
         writer = _tensorboard(self.out / "tb")
-        bar = _progress(c.episodes * env.max_steps, self.env_steps, progress)
+        bar = StepProgress(c.episodes * env.max_steps, "train", enabled=progress, done=self.env_steps,
+                           unit="steps").start()
         started = time.perf_counter() - self.wall_s
         try:
             while self.episode < c.episodes and not self.stop_requested:
@@ -254,10 +256,10 @@ class Trainer:
                     if len(memory) >= c.batch_size and self.env_steps % c.learn_every == 0:
                         losses.append(learner.update(memory.sample(c.batch_size)))
                     obs = next_obs
-                    if bar is not None and self.env_steps % 100 == 0:
-                        bar.update(100)
-                        bar.set_postfix(ep=self.episode, ee_kbpj=f"{env.episode.ee_bpj[0] / 1e3:.0f}",
-                                        eps=f"{epsilon:.2f}")
+                    if self.env_steps % 100 == 0:
+                        bar.advance(100)
+                        bar.note(f"episode {self.episode}  EE {env.episode.ee_bpj[0] / 1e6:.2f} Mbit/J (logged)  "
+                                 f"epsilon {epsilon:.2f}")
                     # The environment alone says when an episode ends (truncation or every battery empty).
                     ended = bool(truncated.all() or terminated.all())
                     if ended or self.stop_requested:
@@ -282,8 +284,7 @@ class Trainer:
                             self.env_steps, self.episode + 1, c.episodes)
                 self.save_state()
         finally:
-            if bar is not None:
-                bar.close()
+            bar.close()
             if writer is not None:
                 writer.close()
         return self.save_policy()
@@ -318,16 +319,6 @@ def _tensorboard(folder: Path):
     except ImportError:  # tensorboard is optional
         return None
     return SummaryWriter(str(folder))
-
-
-def _progress(total: int, done: int, enabled: bool):
-    if not enabled:
-        return None
-    try:
-        from tqdm import tqdm
-    except ImportError:
-        return None
-    return tqdm(total=total, initial=done, unit="step", dynamic_ncols=True, disable=None)
 
 
 def tune_malloc() -> None:

@@ -47,7 +47,7 @@ def test_uav_eval_prints_and_writes_the_fleet_energy_efficiency(tmp_path, capsys
     assert main(["--episodes", "3", "--steps", "20", "--uavs", "4", "--set", "radio.tx_power_dbm=23",
                  "--json", str(out)]) == 0
     printed = capsys.readouterr().out
-    assert "energy efficiency" in printed and "kbit/J" in printed
+    assert "energy efficiency" in printed and "Mbit/J" in printed
     result = json.loads(out.read_text())
     assert result["uavs"] == 4 and result["episodes"] == 3 and result["ee_bpj"] > 0
 
