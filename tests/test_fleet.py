@@ -487,3 +487,30 @@ def test_a_long_take_off_is_not_taken_for_a_stall():
     assert watchdog.check(0, True, 99.0) is None
     assert "no new step for 31 s (at step 0)" in watchdog.check(0, True, 101.0)
     assert "did not all deploy" in _Watchdog(deploy_deadline=10.0, stall_s=30.0, t0=0.0).check(0, False, 11.0)
+
+
+def test_a_skipped_decision_is_missed_but_lost_control_is_not_commanded():
+    from uav_ctrl.fleet.summary import command_report
+
+    def log(steps):
+        return [{"type": "decision", "world_step": k} for k in steps]
+
+    def rows(brake_from=None):
+        return [{"step": k, "vehicles": [{"sysid": 1, "mode": "BRAKE" if brake_from is not None and k >= brake_from
+                                          else "GUIDED"}]} for k in range(0, 21)]
+
+    everything = range(20)
+    assert command_report(0, 1, log(everything), 20, rows(), None)["steps_not_commanded"] == 0
+    one_skipped = [k for k in everything if k != 7]  # the vehicle flew on to step 6's target
+    assert command_report(0, 1, log(one_skipped), 20, rows(), None)["steps_not_commanded"] == 0
+    three_skipped = [k for k in everything if not 7 <= k <= 9]
+    report = command_report(0, 1, log(three_skipped), 20, rows(), None)
+    assert (report["steps_not_commanded"], report["first_not_commanded"]) == (3, 7)
+    braked = command_report(0, 1, log(range(12)), 20, rows(brake_from=13), None)
+    assert braked["steps_not_commanded"] == 8 and braked["final_mode"] == "BRAKE"
+    assert braked["why"][0] == "vehicle in BRAKE at 7 of those steps"
+    taken_once = [k for k in everything if k != 15]  # one step out of GUIDED is lost control, however short
+    assert command_report(0, 1, log(taken_once), 20, rows(brake_from=16)[:17] + rows()[17:], None)[
+        "steps_not_commanded"] == 1
+    no_steps = [{"type": "decision"}] * 17  # a vehicle that does not tell the world's step
+    assert command_report(0, 1, no_steps, 20, [], {"missed": 1})["steps_not_commanded"] == 2

@@ -99,6 +99,7 @@ def late_targets(rows: Sequence[dict[str, Any]], max_step: int | None = None) ->
 
 
 _WHY_EVENTS = ("guest", "reboot", "silent", "swap_refused", "startup")
+MISSED_RUN_STEPS = 3  # world steps in a row without a target from which a vehicle counts as not commanded
 
 
 def command_report(index: int, sysid: int | None, log_lines: Sequence[dict[str, Any]], target_steps: int,
@@ -107,18 +108,26 @@ def command_report(index: int, sysid: int | None, log_lines: Sequence[dict[str, 
 
     Commanded means a decision (one position target) at every world step 0 .. target_steps - 1: the target sent
     at step k flies the vehicle through step k + 1. Decisions are matched to world steps by their ``world_step``
-    (NAMED_VALUE_INT STEP of uav-sim or the payload world); a vehicle that does not tell the step is judged by
-    the number of decisions. ``why``: the agent's events (guest, reboot, silent telemetry, ...) and the vehicle's
-    modes at the steps it was not commanded (from the record).
+    (NAMED_VALUE_INT STEP of uav-sim or the payload world). A decision skipped now and then while the vehicle
+    stays in GUIDED (fewer than ``MISSED_RUN_STEPS`` in a row: the vehicle flies on to the last target) is a
+    missed step, counted as ``missed``, not lost control; a longer run of steps without a target, or any step
+    the record shows the vehicle out of GUIDED, is not commanded. A vehicle that does not tell the step is judged
+    by the count of decisions and missed steps. ``why``: the vehicle's modes at those steps (from the record) and
+    the agent's events (guest, reboot, silent telemetry, ...).
     """
     decisions = [d for d in log_lines if d.get("type") == "decision"]
     steps = {d["world_step"] for d in decisions if isinstance(d.get("world_step"), int)}
-    if steps:
-        missing = sorted(set(range(target_steps)) - steps)
-        not_commanded, first = len(missing), (missing[0] if missing else None)
-    else:  # no world step known: count the decisions
-        not_commanded, first = max(0, target_steps - len(decisions)), None
     modes = _modes_of(sysid, rows, target_steps)
+    if steps:
+        mode_at = dict(modes)
+        missing = [k for run in _runs(sorted(set(range(target_steps)) - steps))
+                   if len(run) >= MISSED_RUN_STEPS or any(mode_at.get(k + 1, "GUIDED") != "GUIDED" for k in run)
+                   for k in run]
+        not_commanded, first = len(missing), (missing[0] if missing else None)
+    else:  # no world step known: count the decisions (and the steps the agent itself says it missed)
+        missed = (summary or {}).get("missed")
+        not_commanded = max(0, target_steps - len(decisions) - (missed if isinstance(missed, int) else 0))
+        first = None
     final_mode = modes[-1][1] if modes else (summary or {}).get("mode")
     report: dict[str, Any] = {"agent_index": index, "sysid": sysid, "steps_not_commanded": not_commanded,
                               "first_not_commanded": first, "final_mode": final_mode}
@@ -136,6 +145,17 @@ def command_report(index: int, sysid: int | None, log_lines: Sequence[dict[str, 
             why.append("no decision logged for those steps, and no event saying why (see the agent's log)")
         report["why"] = why[:8]
     return report
+
+
+def _runs(sorted_steps: Sequence[int]) -> list[list[int]]:
+    """Consecutive runs of ``sorted_steps``: [3, 4, 9] -> [[3, 4], [9]]."""
+    runs: list[list[int]] = []
+    for k in sorted_steps:
+        if runs and k == runs[-1][-1] + 1:
+            runs[-1].append(k)
+        else:
+            runs.append([k])
+    return runs
 
 
 def _modes_of(sysid: int | None, rows: Sequence[dict[str, Any]], target_steps: int) -> list[tuple[int, str]]:
