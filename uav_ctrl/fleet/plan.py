@@ -2,12 +2,15 @@
 
 Everything that can be refused is refused here, naming the option and what is allowed: fleet sizes without a
 shipped checkpoint, a policy for another fleet size, busy vehicle ports, unknown bus URLs, vehicle addresses that
-are not MAVLink addresses, options that only apply to the built-in vehicles, a run folder that is not empty.
+are not MAVLink addresses, options that only apply to the built-in vehicles, a run folder that is not empty, a live
+map (``--web``) on a busy port or, without ``--web-public``, on an address that is not loopback.
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
+import ipaddress
 import math
 import os
 import socket
@@ -22,14 +25,15 @@ from policies.checkpoint import CheckpointError, load_policy, shipped_policy_pat
 from ..bus import check_fleet, open_bus, read_bus_key
 from .identity import new_fleet_name
 
-__all__ = ["DEFAULT_BASE_PORT", "PORT_STRIDE", "FleetPlan", "OptionError", "free_port_block", "make_plan", "parser",
-           "udp_port_free"]
+__all__ = ["DEFAULT_BASE_PORT", "DEFAULT_VIEW_PORT", "PORT_STRIDE", "FleetPlan", "OptionError", "check_web",
+           "free_port_block", "make_plan", "parser", "udp_port_free"]
 
 DEFAULT_UAVS = 6
 DEFAULT_SPEEDUP = 10.0
 DEFAULT_DURATION_S = 300.0      # s of vehicle time from the release
 DEFAULT_BASE_PORT = 14560       # ArduPilot SITL's first vehicle, as uav-sim
 PORT_STRIDE = 10                # ports between vehicles, as SITL instances
+DEFAULT_VIEW_PORT = 8765        # TCP port of `uav-fleet view`'s page when --web is not given
 
 
 class OptionError(ValueError):
@@ -63,6 +67,7 @@ class FleetPlan:
     take_over: bool = False
     fleet: str = "default"        # the fleet's name on the bus (--fleet, or a new one per run)
     base_port_auto: bool = False  # base_port was picked here (not --base-port): the launcher may move on from it
+    web: tuple[str, int] | None = None  # (host, TCP port) of the live map (--web), or None
 
     @property
     def builtin(self) -> bool:
@@ -130,8 +135,23 @@ def parser() -> argparse.ArgumentParser:
                     help="also stream every vehicle to this ground station address, e.g. QGroundControl on "
                          "udp:127.0.0.1:14550 (repeatable with uav-sim (its --out); one with --sitl (SERIAL2))")
     up.add_argument("--no-status", dest="status", action="store_false", help="no live table or periodic lines")
+    _web_options(up, "serve a live map of the fleet at http://HOST:PORT/ while it flies (HOST 127.0.0.1 unless "
+                 "given; PORT 0: any free port)")
     up.add_argument("-v", "--verbose", action="store_true", help="debug log lines (and agents started with -v)")
+    view = sub.add_parser("view", help="replay a run folder (or watch one being written) on a map in the browser",
+                          description="Serve the live map's page for a run folder: a finished run is replayed (play, "
+                          "pause, a step slider); a run still being written is shown as it flies.")
+    view.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="a run folder of uav-fleet up (--out)")
+    _web_options(view, f"where to serve the page [127.0.0.1:{DEFAULT_VIEW_PORT}; PORT 0: any free port]")
+    view.add_argument("-v", "--verbose", action="store_true", help="debug log lines")
     return p
+
+
+def _web_options(p: argparse.ArgumentParser, text: str) -> None:
+    p.add_argument("--web", metavar="[HOST:]PORT", help=text)
+    p.add_argument("--web-public", action="store_true",
+                   help="allow a --web HOST that is not a loopback address (the page has no login: whoever reaches "
+                        "it sees the fleet)")
 
 
 def _positive(option: str, value: float) -> float:
@@ -251,6 +271,38 @@ def free_port_block(n: int, start: int, offsets: tuple[int, ...] = (0,)) -> int 
     return None
 
 
+def check_web(text: str, public: bool = False, option: str = "--web") -> tuple[str, int]:
+    """``(host, port)`` of ``[HOST:]PORT`` (``[::1]:PORT`` for IPv6), refused unless loopback (or ``public``) and
+    free now; port 0 means any free port, picked when the server binds."""
+    host, sep, port_text = text.rpartition(":")
+    host = host.strip("[]") if sep else "127.0.0.1"
+    port_text = port_text if sep else text
+    if not host or not port_text.isdigit() or int(port_text) > 65535:
+        raise OptionError(f"{option} {text!r}: allowed [HOST:]PORT with PORT 0..65535 (0: any free port), e.g. "
+                          f"{option} 8765 or {option} 127.0.0.1:8765")
+    port = int(port_text)
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+    except (OSError, UnicodeError) as exc:
+        raise OptionError(f"{option} {text}: cannot resolve {host!r} ({exc})") from None
+    addresses = sorted({(info[0], info[4][0]) for info in infos})
+    remote = [addr for _, addr in addresses if not ipaddress.ip_address(addr.split("%")[0]).is_loopback]
+    if remote and not public:
+        raise OptionError(f"{option} {text}: {host} is not a loopback address ({', '.join(remote)}); the page has no "
+                          f"login, so anyone who reaches it sees the fleet: serve it on 127.0.0.1, or pass "
+                          f"--web-public to serve it there")
+    for family, addr in addresses:
+        with socket.socket(family, socket.SOCK_STREAM) as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the server binds (a TIME_WAIT port is free)
+            try:
+                s.bind((addr, port))
+            except OSError as exc:
+                why = "is in use" if exc.errno == errno.EADDRINUSE else f"cannot be bound ({exc.strerror})"
+                raise OptionError(f"{option} {text}: TCP port {port} on {addr} {why}; choose another port (0: any "
+                                  "free one)") from None
+    return host, port
+
+
 def _default_out() -> Path:
     stem = Path("runs") / f"fleet-{datetime.now():%Y%m%d-%H%M%S}"
     out, k = stem, 1
@@ -319,6 +371,9 @@ def make_plan(args: argparse.Namespace) -> FleetPlan:
     out = args.out if args.out is not None else _default_out()
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise OptionError(f"--out {out}: exists and is not an empty folder; choose a new one")
+    if args.web_public and args.web is None:
+        raise OptionError("--web-public allows a --web HOST that is not loopback: give --web [HOST:]PORT too")
+    web = check_web(args.web, args.web_public) if args.web is not None else None
     offsets = (0, 1) if sitl is not None else (0,)  # SITL: the agent's port, then the payload world's
     base_port = None if vehicles is not None else _pick_base_port(args.base_port, n, notes, offsets)
     return FleetPlan(uavs=n, duration_s=duration_s, dt_s=dt_s, speedup=speedup if vehicles is None else 1.0,
@@ -327,7 +382,7 @@ def make_plan(args: argparse.Namespace) -> FleetPlan:
                      base_port=base_port, vehicles=vehicles, status=args.status, notes=notes,
                      gcs=[_check_gcs(text) for text in args.gcs], sitl=sitl, sitl_defaults=sitl_defaults,
                      payload=payload, take_over=args.take_over, fleet=fleet,
-                     base_port_auto=args.base_port is None and base_port is not None)
+                     base_port_auto=args.base_port is None and base_port is not None, web=web)
 
 
 def _check_gcs(text: str) -> str:

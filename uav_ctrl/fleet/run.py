@@ -109,6 +109,7 @@ class FleetRun:
         self.base_port = plan.base_port  # where the vehicles listen (uav-sim may move on from a block taken meanwhile)
         self.addresses: list[str] = list(plan.vehicles or [])
         self.signal: int | None = None
+        self.web = None  # the live map's server (--web)
 
     def decision_log(self, j: int) -> Path:
         return self.root / "agents" / f"agent-{j + 1}.jsonl"
@@ -152,6 +153,8 @@ class FleetRun:
         if outcome == "completed" and self.signal is not None:
             outcome = "interrupted"
         summary = self._write_outputs(outcome, failure, started, time.monotonic() - t0)
+        if self.web is not None:
+            self.web.stop()  # after summary.json: the pages see how the run ended
         for sig, handler in previous.items():
             signal.signal(sig, handler)
         self._report(summary)
@@ -173,6 +176,8 @@ class FleetRun:
         plan = self.plan
         for folder in (self.root, self.logs, self.root / "agents"):
             folder.mkdir(parents=True, exist_ok=True)
+        if plan.web is not None:
+            self._start_web(*plan.web)
         self._set_up_bus()
         self._check_signal()
         if plan.builtin:
@@ -198,6 +203,19 @@ class FleetRun:
             child.start()
             self.agents.append(child)
         log.info("%d agents flying %s (bus %s)", len(self.agents), plan.policy.name, redact_url(self.bus_url))
+
+    def _start_web(self, host: str, port: int) -> None:
+        """The live map (``--web``): a server in a thread of its own that reads the run folder as it grows."""
+        from .mapfeed import RunFeed
+        from .web import MapServer
+
+        self.web = MapServer(RunFeed(self.root, target_steps=self.plan.target_steps, uavs=self.plan.uavs), host, port)
+        try:
+            url = self.web.start()
+        except OSError as exc:
+            self.web = None
+            raise RunFailure(f"--web {host}:{port}: {exc}") from None
+        log.info("live map on %s (it stops with the run; replay it with: uav-fleet view %s)", url, self.plan.out)
 
     def _set_up_bus(self) -> None:
         """The fleet's own bus: a multicast group of its own (or the private broker), its key, and any password in
@@ -580,6 +598,10 @@ def main(argv: list[str] | None = None) -> int:
     handler.setFormatter(logging.Formatter("%(name)s: %(message)s"))
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, handlers=[handler])
     logging.getLogger("matplotlib").setLevel(logging.WARNING)  # its font-cache notes are not about the fleet
+    if args.command == "view":
+        from .web import view_main
+
+        return view_main(args)
     try:
         plan = make_plan(args)
     except OptionError as exc:
