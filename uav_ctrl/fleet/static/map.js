@@ -247,7 +247,8 @@
     if (w && frame) {
       const target = num(w.target_steps) ? `/${w.target_steps}` : "";
       const lost = vehicles.filter((v) => v.mode !== "GUIDED").map((v) => v.sysid);
-      text = `step ${frame.step}${target} (${fmt(frame.t_s, 1)} s)  \u00b7  EE so far ${fmt(mbit(frame.ee_so_far), 3)}` +
+      const episode = num(w.target_steps) ? ` of ${fmt(w.target_steps * w.dt_s)} s` : "";
+      text = `step ${frame.step}${target} (${fmt(frame.step * w.dt_s)} s${episode})  \u00b7  EE so far ${fmt(mbit(frame.ee_so_far), 3)}` +
         ` Mbit/J  \u00b7  outage ${num(frame.outage_so_far) ? fmt(100 * frame.outage_so_far, 1) : "-"} %` +
         (frame.in_episode || frame.step === 0 ? "" : "  \u00b7  after the episode") +
         (lost.length ? `  \u00b7  not in GUIDED: UAV ${lost.join(", ")}` : "");
