@@ -96,7 +96,7 @@ class MapServer:
         self._loop = asyncio.new_event_loop()
         try:
             self._loop.run_until_complete(self._serve())
-        except BaseException as exc:  # noqa: BLE001 - told to start() rather than lost in a thread
+        except BaseException as exc:  # told to start() rather than lost in the thread
             self._error = exc
             self._ready.set()
         finally:
