@@ -33,6 +33,25 @@ def _tracks(rows: Sequence[dict[str, Any]]) -> dict[int, np.ndarray]:
     return {s: np.asarray(p, dtype=float) for s, p in sorted(points.items())}
 
 
+def _away(rows: Sequence[dict[str, Any]]) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """``{sysid: (steps [T], away [T] bool)}``: where each vehicle was out of GUIDED (BRAKE, LOITER, LAND, ...),
+    row by row as :func:`_tracks` lists them (a row without a mode counts as GUIDED)."""
+    out: dict[int, tuple[list[int], list[bool]]] = {}
+    for k, row in enumerate(rows):
+        for v in row.get("vehicles", []):
+            steps, away = out.setdefault(int(v["sysid"]), ([], []))
+            steps.append(int(row.get("step", k)))
+            away.append(v.get("mode", "GUIDED") != "GUIDED")
+    return {s: (np.asarray(t), np.asarray(a, dtype=bool)) for s, (t, a) in sorted(out.items())}
+
+
+def _shade(ax, steps: np.ndarray, away: np.ndarray, **style) -> None:
+    """Grey bands over the runs of ``steps`` where ``away`` holds."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], away.astype(int), [0]])))
+    for start, stop in zip(edges[::2], edges[1::2], strict=True):
+        ax.axvspan(steps[start] - 0.5, steps[stop - 1] + 0.5, **style)
+
+
 def _users(rows: Sequence[dict[str, Any]]) -> np.ndarray | None:
     """``[T, U, 2]`` (x_m, y_m) of the users over the rows that carry them, or None when none does."""
     frames = [(r["users"]["x_m"], r["users"]["y_m"]) for r in rows if isinstance(r.get("users"), dict)]
@@ -58,29 +77,45 @@ def _save(fig: Figure, path: Path) -> Path:
 
 
 def plot_top_view(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
-    """Trajectories seen from above, with the users: static ones as dots, mobile ones' tracks faint."""
-    fig = Figure(figsize=(8.5, 6.5), layout="constrained")
-    ax = fig.add_subplot()
+    """Left, the area from above: where the walking users went (a density over the whole run) and where they ended,
+    the static users, each UAV's track with the steps it flew out of GUIDED marked. Right, each UAV's altitude over
+    the run, those steps shaded."""
+    fig = Figure(figsize=(12.5, 6.2), layout="constrained")
+    ax, ax_h = fig.subplots(1, 2, width_ratios=(1.25, 1))
     users = _users(rows)
     if users is not None:
         static, mobile = split_users(rows)
-        for u in mobile:
-            ax.plot(users[:, u, 1], users[:, u, 0], color="tab:gray", alpha=0.15, lw=0.6)
         if len(mobile):
-            ax.plot([], [], color="tab:gray", alpha=0.4, lw=0.8, label=f"mobile users ({len(mobile)})")
-            ax.scatter(users[-1, mobile, 1], users[-1, mobile, 0], s=3, color="tab:gray", alpha=0.4)
+            ax.hexbin(users[:, mobile, 1].ravel(), users[:, mobile, 0].ravel(), gridsize=30, cmap="Greys",
+                      mincnt=1, alpha=0.45, linewidths=0)
+            ax.scatter(users[-1, mobile, 1], users[-1, mobile, 0], s=7, facecolor="none", edgecolor="dimgray",
+                       lw=0.6, label=f"walking users ({len(mobile)}): at the end; shade: where they went")
         if len(static):
-            ax.scatter(users[0, static, 1], users[0, static, 0], s=4, color="black",
+            ax.scatter(users[0, static, 1], users[0, static, 0], s=5, color="black",
                        label=f"static users ({len(static)})")
+    away_of = _away(rows)
+    marked = False
     for sysid, track in _tracks(rows).items():
-        line, = ax.plot(track[:, 1], track[:, 0], lw=1.5, label=f"UAV {sysid}")
-        ax.scatter(track[0, 1], track[0, 0], marker="o", s=30, color=line.get_color())
-        ax.scatter(track[-1, 1], track[-1, 0], marker="^", s=45, color=line.get_color(), edgecolor="black")
+        line, = ax.plot(track[:, 1], track[:, 0], lw=1.6, label=f"UAV {sysid}")
+        color = line.get_color()
+        ax.scatter(track[0, 1], track[0, 0], marker="o", s=30, color=color)
+        ax.scatter(track[-1, 1], track[-1, 0], marker="^", s=50, color=color, edgecolor="black")
+        steps, away = away_of.get(sysid, (np.arange(len(track)), np.zeros(len(track), bool)))
+        if away.any():
+            ax.scatter(track[away, 1], track[away, 0], marker="x", s=22, color="tab:red", lw=1.0,
+                       label=None if marked else "out of GUIDED (BRAKE, ...): not its agent's")
+            marked = True
+        ax_h.plot(steps, track[:, 2], lw=1.4, color=color, label=f"UAV {sysid}")
+        _shade(ax_h, steps, away, color=color, alpha=0.15, lw=0)
     ax.set_xlabel("east y (m)")
     ax.set_ylabel("north x (m)")
     ax.set_aspect("equal", adjustable="datalim")
-    ax.set_title("UAV trajectories from above (o start, ^ end)")
-    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")
+    ax.set_title("From above (o start, ^ end)")
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.09), fontsize="small", ncol=3, frameon=False)
+    ax_h.set_xlabel("world step")
+    ax_h.set_ylabel("altitude h (m)")
+    ax_h.set_title("Altitude (bands: out of GUIDED)")
+    ax_h.grid(alpha=0.3)
     return _save(fig, Path(path))
 
 
@@ -114,8 +149,13 @@ def plot_ee_outage(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
     ax_ee.plot(step, ee_step / 1e6, lw=0.8, alpha=0.6, label="per step")
     ax_ee.plot(step, ee_so_far / 1e6, lw=1.8, label="so far (total bits / total J)")
     ax_ee.set_ylabel("EE (Mbit/J)")
-    ax_ee.legend(fontsize="small")
     ax_out.plot(step, [100.0 * r["outage"] for r in steps], color="tab:red", lw=1.0)
+    lost = np.array([any(v.get("mode", "GUIDED") != "GUIDED" for v in r.get("vehicles", [])) for r in steps], bool)
+    if lost.any():
+        for axis in (ax_ee, ax_out):
+            _shade(axis, step, lost, color="tab:gray", alpha=0.2, lw=0)
+        ax_ee.plot([], [], color="tab:gray", alpha=0.4, lw=6, label="a vehicle out of GUIDED")
+    ax_ee.legend(fontsize="small")
     ax_out.set_ylabel("outage (%)")
     ax_out.set_xlabel("episode step")
     ax_out.set_ylim(0, 100)
