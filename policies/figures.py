@@ -1,12 +1,12 @@
 """The letter's figures from a sweep folder and the training logs: ``python -m policies.figures DIR``.
 
-- ``fig3.png``: against the number of UAVs, a line per policy with its 95 % interval: EE normalised by MAD-DDQN's
-  mean on the same worlds (paired interval), outage, and total energy per episode (from ``DIR/results.json`` of
-  :mod:`policies.sweep`).
+- ``fig3.png``: against the number of UAVs, a line per policy with its 95 % interval: EE (Mbit/J), EE relative to
+  MAD-DDQN on the same worlds (paired interval), outage, and energy per episode relative to MAD-DDQN's (from
+  ``DIR/results.json`` of :mod:`policies.sweep`); the title names the set-up and the trials per cell.
 - ``fig4.png``: EE against training episode, one panel per fleet size, from the shipped policies in
   ``--checkpoints``: the validation snapshots a policy's metadata records (``selection.snapshots``: frozen, greedy,
   on validation worlds), else its ``*_metrics.csv`` (the EE of the exploring policy logged during training), each
-  labelled with which it is.
+  apart: frozen curves above, logged ones below; one colour per policy family throughout.
 """
 
 from __future__ import annotations
@@ -39,34 +39,56 @@ def _pyplot():
     return plt
 
 
+# One colour per policy in every figure (matplotlib's tab10, in this order); other names take the next ones.
+_COLOURS = {"mad-ddqn": "tab:blue", "mad-ddqn-letter": "tab:orange", "random": "tab:gray", "hover": "tab:olive",
+            "climb": "tab:brown", "grid": "tab:green", "kmeans": "tab:purple", "maddpg": "tab:red",
+            "MAD-DDQN": "tab:blue", "MAD-DDQN (letter's recipe)": "tab:orange",
+            "MAD-DDQN (letter's recipe, authors' set-up)": "tab:pink", "MADDPG": "tab:red"}
+_SETUPS = {"letter": "the letter's set-up (random worlds)", "authors": "the authors' set-up (their one fixed map)"}
+
+
+def _colour(name: str) -> str | None:
+    return _COLOURS.get(Path(name).stem if "/" in name else name)
+
+
 def fig3(results: dict[str, Any], path: Path) -> Path:
+    """Against the number of UAVs, one line per policy with its 95 % interval: EE (Mbit/J), EE relative to
+    MAD-DDQN on the same worlds (paired interval), outage, and energy per episode relative to MAD-DDQN's (the
+    absolute energies differ by a few per cent and would lie on one another)."""
     plt = _pyplot()
     rows = results["rows"]
     policies = list(dict.fromkeys(r["policy"] for r in rows))
-    fig, axes = plt.subplots(1, 3, figsize=(13, 4.4), layout="constrained")
-    panels = (("ee_bpj", True, 1.0, "EE / MAD-DDQN's mean EE"), ("outage", False, 100.0, "outage (%)"),
-              ("energy_j", False, 1e-3, "total energy per episode (kJ)"))
-    for ax, (metric, ratio, scale, label) in zip(axes, panels, strict=True):
-        for name in policies:
-            mine = sorted((r for r in rows if r["policy"] == name), key=lambda r: r["uavs"])
-            key = f"{metric}_ratio" if ratio else f"{metric}_mean"
-            mine = [r for r in mine if r[key] is not None]
-            if not mine:
-                continue
-            x = [r["uavs"] for r in mine]
-            y = [scale * r[key] for r in mine]
-            err = [scale * r[f"{key}_ci95" if ratio else f"{metric}_ci95"] for r in mine]
-            ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=Path(name).stem if "/" in name else name)
+    reference = {r["uavs"]: r for r in rows if r["policy"] == "mad-ddqn"}
+    fig, axes = plt.subplots(1, 4, figsize=(17, 4.6), layout="constrained")
+    for name in policies:
+        mine = sorted((r for r in rows if r["policy"] == name), key=lambda r: r["uavs"])
+        style = {"marker": "o", "capsize": 3, "color": _colour(name), "label": Path(name).stem if "/" in name else name}
+        x = [r["uavs"] for r in mine]
+        axes[0].errorbar(x, [r["ee_bpj_mean"] / 1e6 for r in mine], yerr=[r["ee_bpj_ci95"] / 1e6 for r in mine],
+                         **style)
+        paired = [r for r in mine if r.get("ee_bpj_ratio") is not None]
+        axes[1].errorbar([r["uavs"] for r in paired], [r["ee_bpj_ratio"] for r in paired],
+                         yerr=[r["ee_bpj_ratio_ci95"] for r in paired], **style)
+        axes[2].errorbar(x, [100 * r["outage_mean"] for r in mine], yerr=[100 * r["outage_ci95"] for r in mine],
+                         **style)
+        ref = [(r, reference[r["uavs"]]) for r in mine if r["uavs"] in reference]
+        axes[3].errorbar([r["uavs"] for r, _ in ref], [r["energy_j_mean"] / m["energy_j_mean"] for r, m in ref],
+                         yerr=[r["energy_j_ci95"] / m["energy_j_mean"] for r, m in ref], **style)
+    labels = ("EE (Mbit/J)", "EE / MAD-DDQN's (paired, same worlds)", "outage (%)",
+              "energy per episode / MAD-DDQN's")
+    for ax, label in zip(axes, labels, strict=True):
         ax.set_xticks(sorted({r["uavs"] for r in rows}))
         ax.set_xlabel("number of UAVs")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
+    for ax in (axes[1], axes[3]):
+        ax.axhline(1.0, color="grey", lw=0.8)
     meta = results.get("meta", {})
-    axes[0].axhline(1.0, color="grey", lw=0.8)
-    handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside lower center", ncol=min(8, len(labels)), fontsize=8)
-    fig.suptitle(f"Fig. 3 (ours): {meta.get('episodes')} episodes x {meta.get('steps')} steps per cell, seed "
-                 f"{meta.get('seed')}; 95 % intervals (EE ratio: paired, same worlds)", fontsize=10)
+    handles, names = axes[0].get_legend_handles_labels()
+    fig.legend(handles, names, loc="outside lower center", ncol=len(names), fontsize=9)
+    setup = _SETUPS.get(meta.get("setup", "letter"), meta.get("setup"))
+    fig.suptitle(f"Fig. 3 (ours), {setup}: {meta.get('episodes')} trials (episodes of {meta.get('steps')} steps) "
+                 f"per policy and fleet size, seed {meta.get('seed')}; bars: 95 % intervals", fontsize=11)
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
@@ -111,27 +133,34 @@ def _smooth(values: list[float], window: int) -> list[float]:
 
 
 def fig4(curves: list[dict[str, Any]], path: Path) -> Path:
+    """EE against training episode, per fleet size: above, what the frozen, greedy policy scored on validation
+    worlds at each snapshot (the figure to judge a policy by); below, what the exploring policy scored while it
+    trained (logged, mean of 10). One colour per policy family in every panel; one legend for all."""
     plt = _pyplot()
     sizes = sorted({c["uavs"] for c in curves}) or [0]
-    cols = min(3, len(sizes))
-    rows = -(-len(sizes) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(4.4 * cols, 3.6 * rows), constrained_layout=True, squeeze=False)
-    for ax in axes.flat[len(sizes):]:
-        ax.set_visible(False)
-    for ax, n in zip(axes.flat, sizes, strict=False):
-        for c in (c for c in curves if c["uavs"] == n):
-            window = 10 if c["kind"] == "logged during training" and len(c["episode"]) > 50 else 1
-            y = [v / 1e3 for v in _smooth(c["ee_bpj"], window)]
-            style = "-" if c["kind"].startswith("frozen") else "--"
-            extra = f", mean of {window}" if window > 1 else ""
-            ax.plot(c["episode"], y, style, label=f"{c['family']} ({c['kind']}{extra})")
-        ax.set_title(f"{n} UAVs")
-        ax.set_xlabel("training episodes")
-        ax.set_ylabel("episode EE (kbit/J)")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=6, loc="lower right")
-    fig.suptitle("Fig. 4 (ours): EE against training episode (a batched episode of B worlds counts as B)",
-                 fontsize=10)
+    kinds = (("frozen, validation worlds", "frozen, greedy, validation worlds"),
+             ("logged during training", "logged while training (exploring)"))
+    fig, axes = plt.subplots(2, len(sizes), figsize=(3.2 * len(sizes), 6.4), layout="constrained", squeeze=False)
+    seen: dict[str, Any] = {}
+    for col, n in enumerate(sizes):
+        for row, (kind, title) in enumerate(kinds):
+            ax = axes[row][col]
+            for c in (c for c in curves if c["uavs"] == n and c["kind"] == kind):
+                window = 10 if kind == "logged during training" and len(c["episode"]) > 50 else 1
+                line, = ax.plot(c["episode"], [v / 1e6 for v in _smooth(c["ee_bpj"], window)],
+                                color=_colour(c["family"]), lw=1.4)
+                seen.setdefault(c["family"], line)
+            ax.set_title(f"{n} UAVs: {title}" if col == 0 else f"{n} UAVs", fontsize=9)
+            ax.grid(alpha=0.3)
+            if row == 1:
+                ax.set_xlabel("training episodes")
+            if col == 0:
+                ax.set_ylabel("episode EE (Mbit/J)")
+            if not ax.lines:
+                ax.text(0.5, 0.5, "none", transform=ax.transAxes, ha="center", va="center", color="grey")
+    fig.legend(list(seen.values()), list(seen), loc="outside lower center", ncol=len(seen), fontsize=9)
+    fig.suptitle("Fig. 4 (ours): EE against training episode, the shipped policies (a batched episode of B worlds "
+                 "counts as B); top row frozen on validation worlds, bottom row logged while exploring", fontsize=10)
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
