@@ -27,7 +27,7 @@ from sim_bridge.world.battery import BatteryModel
 from . import handlers
 from .frames import EARTH_RADIUS_M, GlobalFrame
 from .modes import CopterMode
-from .params import ParamTable
+from .params import ARMING_CHECK_BATTERY, ParamTable
 from .telemetry import MESSAGE_IDS, Telemetry
 
 __all__ = ["SimCopter", "CopterMode", "EARTH_RADIUS_M", "MESSAGE_IDS"]
@@ -172,11 +172,18 @@ class SimCopter:
             return False, "Arm: battery empty"
         if self.mode not in (CopterMode.GUIDED, CopterMode.LOITER, CopterMode.STABILIZE):
             return False, f"Arm: mode {CopterMode.NAMES.get(self.mode, self.mode)} not armable"
-        if self.battery_j <= self.low_battery_j:
-            return False, "Arm: battery low"
+        why = self.prearm_failure()
+        if why:
+            return False, why
         self.armed = True
         self.say("Arming motors")
         return True, ""
+
+    def prearm_failure(self) -> str:
+        """Why the pre-arm checks that ARMING_CHECK enables fail now ("" when they pass): here the battery's."""
+        if self.params.arming_check(ARMING_CHECK_BATTERY) and self.battery_j <= self.low_battery_j:
+            return "Arm: battery low"
+        return ""
 
     def takeoff(self, alt_m: float) -> tuple[bool, str]:
         if self.mode != CopterMode.GUIDED:

@@ -21,7 +21,7 @@ from .modes import CopterMode
 if TYPE_CHECKING:
     from .copter import SimCopter
 
-__all__ = ["MESSAGE_IDS", "NAME_OF_ID", "Telemetry", "CAPABILITIES"]
+__all__ = ["MESSAGE_IDS", "NAME_OF_ID", "Telemetry", "CAPABILITIES", "sensor_bits"]
 
 # Stream -> the vehicle-section key of its default interval.
 _STREAM_KEYS = {
@@ -39,10 +39,45 @@ _ON_REQUEST = ("HOME_POSITION", "GPS_GLOBAL_ORIGIN", "AUTOPILOT_VERSION", "NAMED
 MESSAGE_IDS = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in (*_STREAM_KEYS, *_ON_REQUEST)}
 NAME_OF_ID = {v: k for k, v in MESSAGE_IDS.items()}
 
-SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-           | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-           | mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-           | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY)
+M = mavlink
+# SYS_STATUS sensor bits, as ArduPilot Copter fills them (GCS::update_sensor_status_flags and Copter's own): these
+# are present, enabled and healthy on this vehicle at all times ...
+_ALWAYS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_3D_MAG
+           | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | M.MAV_SYS_STATUS_AHRS
+           | M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+           | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
+# ... these healthy because they have not failed, present or not (ArduPilot sets health = "not failed"): logging
+# (none here) and the geofence (present, as FENCE_TYPE has the altitude ceiling; not enabled: FENCE_ENABLE 0).
+_NOT_FAILED = M.MAV_SYS_STATUS_LOGGING | M.MAV_SYS_STATUS_GEOFENCE
+_POSITION_CONTROL = M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+_GPS_3D_FIX = 3
+
+
+def sensor_bits(c: SimCopter) -> tuple[int, int, int]:
+    """SYS_STATUS's (present, enabled, health) of vehicle ``c``, as ArduPilot Copter reports them with no fence
+    enabled: GPS present with a fix, healthy with a 3D one; the battery unhealthy once its failsafe has started;
+    altitude and position control enabled in the modes that hold them (not STABILIZE); the pre-arm check enabled while
+    ARMING_CHECK enables any, healthy when armed or passing; no RC receiver, terrain, logging or optical flow."""
+    gps_fix = c.scenario.vehicle.gps_fix_type
+    gps = M.MAV_SYS_STATUS_SENSOR_GPS if gps_fix >= 1 else 0
+    fence = M.MAV_SYS_STATUS_GEOFENCE if int(c.params["FENCE_TYPE"]) else 0
+    prearm = M.MAV_SYS_STATUS_PREARM_CHECK
+    present = _ALWAYS | gps | M.MAV_SYS_STATUS_SENSOR_BATTERY | _POSITION_CONTROL | fence | prearm
+    enabled = _ALWAYS | gps | M.MAV_SYS_STATUS_SENSOR_BATTERY
+    health = _ALWAYS | _NOT_FAILED
+    if gps_fix >= _GPS_3D_FIX:
+        health |= M.MAV_SYS_STATUS_SENSOR_GPS
+    if c.battery_j > c.low_battery_j:
+        health |= M.MAV_SYS_STATUS_SENSOR_BATTERY
+    if c.mode != CopterMode.STABILIZE:
+        enabled |= _POSITION_CONTROL
+        health |= _POSITION_CONTROL
+    if int(c.params["ARMING_CHECK"]):
+        enabled |= prearm
+        if c.armed or not c.prearm_failure():
+            health |= prearm
+    return present, enabled, health
+
 
 # What this vehicle implements, so that clients pick messages it understands: MAVLink 2, parameters as floats,
 # mission items in both encodings (flown as guided gotos with current = 2 or 3), COMMAND_INT, both position-target
@@ -52,6 +87,7 @@ CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_
                 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT)
+
 
 @dataclass
 class Stream:
@@ -171,7 +207,7 @@ class Telemetry:
 
     def _sys_status(self, mav: mavlink.MAVLink, now_s: float) -> Any:
         volts = self.copter.battery.nominal_voltage_v
-        return mav.sys_status_encode(SENSORS, SENSORS, SENSORS, 0, int(volts * 1000), self._current_ca(),
+        return mav.sys_status_encode(*sensor_bits(self.copter), 0, int(volts * 1000), self._current_ca(),
                                      self._remaining_pct(), 0, 0, 0, 0, 0, 0)
 
     def _battery_status(self, mav: mavlink.MAVLink, now_s: float) -> Any:
