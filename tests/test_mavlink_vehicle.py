@@ -100,9 +100,10 @@ def test_what_ground_stations_ask_for_on_connect(sim):
     assert wait_for(conn, "PARAM_VALUE", cond=lambda m: m.param_id == "RTL_ALT").param_value == 21000.0
     conn.mav.mission_request_list_send(5, 1)
     assert wait_for(conn, "MISSION_COUNT").count == 0
-    conn.mav.file_transfer_protocol_send(0, 5, 1, [0] * 251)
-    ftp = wait_for(conn, "FILE_TRANSFER_PROTOCOL")
-    assert ftp.payload[3] == 129 and ftp.payload[12] == 10  # NAK, file not found
+    request = [7, 0, 42, 4, 8, 0, 0, 0, 0, 0, 0, 0, *b"none.txt"]  # seq 7, session 42, OpenFileRO "none.txt"
+    conn.mav.file_transfer_protocol_send(0, 5, 1, request + [0] * (251 - len(request)))
+    ftp = wait_for(conn, "FILE_TRANSFER_PROTOCOL").payload
+    assert ftp[:6] == [8, 0, 42, 129, 1, 4] and ftp[12] == 10  # seq 8, session 42, NAK of OpenFileRO: not found
     conn.close()
 
 

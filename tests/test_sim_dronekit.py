@@ -80,11 +80,11 @@ def test_autopilot_version_reports_the_capabilities_the_vehicle_implements():
                                    0, 0)
         caps = wait_for(conn, "AUTOPILOT_VERSION", 5).capabilities
         for bit in ("MAVLINK2", "PARAM_FLOAT", "MISSION_FLOAT", "MISSION_INT", "COMMAND_INT",
-                    "SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT"):
+                    "SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT", "FTP"):  # FTP: param.pck
             assert caps & getattr(M, f"MAV_PROTOCOL_CAPABILITY_{bit}"), bit
-        for bit in ("FTP", "SET_ATTITUDE_TARGET", "TERRAIN", "MISSION_FENCE", "MISSION_RALLY",
+        for bit in ("SET_ATTITUDE_TARGET", "TERRAIN", "MISSION_FENCE", "MISSION_RALLY",
                     "FLIGHT_TERMINATION", "COMPASS_CALIBRATION"):
-            assert not caps & getattr(M, f"MAV_PROTOCOL_CAPABILITY_{bit}"), bit  # FTP answers every request NAK
+            assert not caps & getattr(M, f"MAV_PROTOCOL_CAPABILITY_{bit}"), bit
         conn.close()
     finally:
         sim.close()

@@ -1,10 +1,18 @@
-"""Issue 16, ground stations that just work: SYS_STATUS bits of a vehicle with no fence enabled and the parameters
-ground stations read at connect. Over real loopback sockets with pymavlink's codec."""
+"""Issue 16, ground stations that just work: SYS_STATUS bits of a vehicle with no fence enabled, the parameters
+ground stations read at connect, and MAVFTP as ArduPilot answers it (NAKs that echo the session, the packed
+parameter download). Over real loopback sockets with pymavlink's codec."""
 
 from __future__ import annotations
 
+import struct
+
+import pytest
 from mavsim import Sim, command, wait_for
-from pymavlink import mavutil
+from pymavlink import mavftp, mavutil
+
+from sim_bridge.mavlink.ftp import DATA_LEN, pack_params
+from sim_bridge.mavlink.params import ParamTable
+from sim_bridge.world import load_scenario
 
 M = mavutil.mavlink
 # What ground stations read at connect: MAVProxy (arming, battery) and QGroundControl's set-up checks.
@@ -13,6 +21,21 @@ CONNECT_PARAMS = ("ARMING_CHECK", "BATT_MONITOR", "BATT_CAPACITY", "FRAME_CLASS"
                   "COMPASS_USE", "COMPASS_DEV_ID3", "COMPASS_USE3", "COMPASS_OFS_X", "INS_ACCOFFS_Z")
 
 
+
+
+def ftp_request(seq: int, session: int, opcode: int, data: bytes = b"", size: int | None = None,
+                offset: int = 0) -> list[int]:
+    head = struct.pack("<HBBBBBxI", seq, session, opcode, len(data) if size is None else size, 0, 0, offset)
+    return list((head + data).ljust(251, b"\0"))
+
+
+def ftp_reply(conn, seq: int, timeout: float = 5.0):
+    """The FILE_TRANSFER_PROTOCOL answering the request of sequence ``seq``, as (header fields, data)."""
+    msg = wait_for(conn, "FILE_TRANSFER_PROTOCOL", timeout,
+                   lambda m: struct.unpack_from("<H", bytes(m.payload))[0] == (seq + 1) & 0xFFFF)
+    raw = bytes(msg.payload)
+    seq_, session, opcode, size, req_opcode, burst_complete, offset = struct.unpack_from("<HBBBBBxI", raw)
+    return (seq_, session, opcode, size, req_opcode, burst_complete, offset), raw[12:12 + size], msg
 
 
 # -- SYS_STATUS and the parameters read at connect ------------------------------------------------------------
@@ -63,5 +86,77 @@ def test_arming_check_and_the_parameters_ground_stations_read_at_connect_are_the
         conn.close()
     finally:
         sim.close()
+
+
+# -- MAVFTP ------------------------------------------------------------------------------------------------------
+def test_ftp_replies_echo_the_session_and_sequence_and_name_the_request_as_ardupilot_does():
+    sim = Sim(n=1)
+    try:
+        conn = sim.connect(1, source_system=250)
+        for seq, session, opcode, data, expect in (
+                (10, 77, 4, b"@SYS/none.txt", (129, [10])),     # OpenFileRO of a missing file: FileNotFound
+                (20, 201, 200, b"", (129, [1])),                # an opcode it does not know: Fail
+                (30, 5, 6, b"@PARAM/param.pck", (129, [2, 30])),  # CreateFile: FailErrno EROFS (read-only)
+                (40, 9, 5, b"", (129, [10])),                   # ReadFile with nothing open: FileNotFound
+                (50, 9, 0, b"", (128, []))):                    # None: ACK
+            conn.mav.file_transfer_protocol_send(0, 1, 1, ftp_request(seq, session, opcode, data))
+            (r_seq, r_session, r_opcode, r_size, r_req, _, _), r_data, msg = ftp_reply(conn, seq)
+            assert (r_seq, r_session, r_req) == (seq + 1, session, opcode), opcode
+            assert (r_opcode, list(r_data)) == expect, opcode
+            assert (msg.target_system, msg.target_component) == (250, 0)  # to its sender
+        conn.close()
+    finally:
+        sim.close()
+
+
+def test_the_parameter_download_parses_with_pymavlinks_and_mavproxys_parsers_with_the_defaults(tmp_path):
+    sim = Sim(n=1)
+    try:
+        conn = sim.connect(1)
+        conn.mav.param_set_send(1, 1, b"WPNAV_SPEED", 1234.0, M.MAV_PARAM_TYPE_REAL32)
+        wait_for(conn, "PARAM_VALUE", 5, lambda m: m.param_id == "WPNAV_SPEED" and m.param_value == 1234.0)
+        conn.mav.param_request_list_send(1, 1)
+        m = wait_for(conn, "PARAM_VALUE")
+        listed = {m.param_id: m.param_value}
+        while len(listed) < m.param_count:
+            m = wait_for(conn, "PARAM_VALUE")
+            listed[m.param_id] = m.param_value
+        ftp = mavftp.MAVFTP(conn, 1, 1)  # pymavlink's own client: ResetSessions, OpenFileRO, burst reads of 80
+        got: list[bytes] = []
+        assert ftp.cmd_get(["@PARAM/param.pck?withdefaults=1"], callback=lambda fh: got.append(fh.read())
+                           ).error_code == mavftp.FtpError.Success
+        assert ftp.process_ftp_reply("OpenFileRO", timeout=10).error_code == mavftp.FtpError.Success
+        conn.close()
+    finally:
+        sim.close()
+    [data] = got
+    decoded = mavftp.MAVFTP.ftp_param_decode(data)
+    values = {name.decode(): value for name, value, _ in decoded.params}
+    defaults = {name.decode(): value for name, value, _ in decoded.defaults}
+    assert values == pytest.approx(listed)  # the same table as the parameter protocol's
+    assert values["WPNAV_SPEED"] == 1234.0 and defaults["WPNAV_SPEED"] == 2000.0  # changed: its default follows
+    assert values["ARMING_CHECK"] == 1 and values["SYSID_THISMAV"] == 1
+    param_ftp = pytest.importorskip("MAVProxy.modules.lib.param_ftp")  # MAVProxy's parser, the one it runs
+    theirs = param_ftp.ftp_param_decode(data)
+    assert {name.decode(): value for name, value, _ in theirs.params} == values
+
+
+@pytest.mark.parametrize("read_size", [DATA_LEN, 110, 80, 17])
+def test_the_packed_file_never_splits_a_value_across_read_blocks(read_size):
+    table = ParamTable(load_scenario(), 7)
+    table.set("RTL_ALT", 4321)
+    data = pack_params(table, read_size, with_defaults=True)
+    pos, count, sizes = 6, 0, {1: 1, 2: 2, 3: 4, 4: 4}
+    while pos < len(data):
+        if data[pos] == 0:
+            pos += 1  # padding
+            continue
+        ptype, lengths = data[pos] & 0x0F, data[pos + 1]
+        value_at = pos + 2 + (lengths >> 4) + 1
+        value_len = sizes[ptype] * (2 if data[pos] >> 4 & 1 else 1)
+        assert value_at // read_size == (value_at + value_len - 1) // read_size, (pos, read_size)
+        pos, count = value_at + value_len, count + 1
+    assert count == len(table) == struct.unpack_from("<HHH", data)[2]
+    assert mavftp.MAVFTP.ftp_param_decode(data) is not None
 
 

@@ -3,6 +3,7 @@
 Pure logic, no sockets. This module is the vehicle's state, its mode machine and its flight (physics and
 failsafes); around it, one module per idea: :mod:`.handlers` (messages in, dispatched by type),
 :mod:`.commands` (COMMAND_LONG/INT, by a table), :mod:`.params` (the parameter table the flight reads),
+:mod:`.ftp` (MAVFTP: the packed parameter download),
 :mod:`.telemetry` (messages out and their streams), :mod:`.frames` (local, body and global frames). The transport
 (:mod:`.link`) and the clock (:mod:`.fleet`) sit around it all.
 
@@ -26,6 +27,7 @@ from sim_bridge.world.battery import BatteryModel
 
 from . import handlers
 from .frames import EARTH_RADIUS_M, GlobalFrame
+from .ftp import FtpServer
 from .modes import CopterMode
 from .params import ARMING_CHECK_BATTERY, ParamTable
 from .telemetry import MESSAGE_IDS, Telemetry
@@ -72,6 +74,7 @@ class SimCopter:
         self.battery = BatteryModel.from_scenario(s)
         self.battery_j = self.battery.capacity_j
         self.params = ParamTable(s, self.sysid)
+        self.ftp = FtpServer(self.params)
         self.frame = GlobalFrame(s)
         self.out = Telemetry(self)
         u = s.uav

@@ -1,5 +1,6 @@
 """Messages into a simulated vehicle, dispatched by type: modes, position targets, guided gotos given as mission
-items, parameters, the mission and file protocols. Each handler returns the replies for the sender.
+items, parameters, the mission and file (:mod:`.ftp`) protocols. Each handler returns the replies for the
+sender.
 
 Frames are read as ArduPilot reads them. SET_POSITION_TARGET_LOCAL_NED takes LOCAL_NED (from the local origin),
 LOCAL_OFFSET_NED (from the vehicle) and the body frames BODY_NED and BODY_OFFSET_NED (from the vehicle, x forward
@@ -139,18 +140,8 @@ def _param_set(c: SimCopter, msg: Any, mav: M.MAVLink, now_s: float) -> list[Any
     return replies
 
 
-def _ftp_nak(c: SimCopter, msg: Any, mav: M.MAVLink, now_s: float) -> list[Any]:
-    """Every MAVFTP request gets a NAK "file not found": clients then fall back to the parameter protocol."""
-    request = bytes(msg.payload)
-    seq = int.from_bytes(request[0:2], "little") if len(request) >= 2 else 0
-    opcode = request[3] if len(request) >= 4 else 0
-    payload = bytearray(251)
-    payload[0:2] = ((seq + 1) % 65536).to_bytes(2, "little")
-    payload[3] = 129  # NAK
-    payload[4] = 1  # size of data
-    payload[5] = opcode  # req_opcode
-    payload[12] = 10  # error: FileNotFound
-    return [mav.file_transfer_protocol_encode(0, msg.get_srcSystem(), msg.get_srcComponent(), list(payload))]
+def _ftp(c: SimCopter, msg: Any, mav: M.MAVLink, now_s: float) -> list[Any]:
+    return c.ftp.handle(msg, mav)
 
 
 def _commands(c: SimCopter, msg: Any, mav: M.MAVLink, now_s: float) -> list[Any]:
@@ -174,7 +165,7 @@ HANDLERS: dict[str, Callable[[SimCopter, Any, M.MAVLink, float], list[Any]]] = {
     "PARAM_REQUEST_LIST": _param_request_list,
     "PARAM_REQUEST_READ": _param_request_read,
     "PARAM_SET": _param_set,
-    "FILE_TRANSFER_PROTOCOL": _ftp_nak,
+    "FILE_TRANSFER_PROTOCOL": _ftp,
     # The old stream protocol: accepted and ignored, as rates follow SET_MESSAGE_INTERVAL.
     "REQUEST_DATA_STREAM": _ignored,
 }

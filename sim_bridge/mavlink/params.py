@@ -12,7 +12,8 @@ reads ARMING_CHECK when the vehicle arms ("Arming checks disabled" if some are o
 announcements; QGroundControl decides from FRAME_CLASS, the RC mapping and calibration (RCMAP_*, RC1..4_MIN/MAX/TRIM),
 the compass and accelerometer calibration (COMPASS_DEV_ID/USE/OFS_*, INS_ACCOFFS_*) and BATT_CAPACITY whether the
 vehicle still needs setting up, and reports any of them missing. FENCE_ENABLE and FENCE_TYPE say what SYS_STATUS's
-geofence bits say: a fence present (the altitude ceiling, FENCE_ALT_MAX), not enabled.
+geofence bits say: a fence present (the altitude ceiling, FENCE_ALT_MAX), not enabled. Each value keeps its boot
+value as its default, which the packed download (:mod:`.ftp`) sends alongside a changed one.
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ class Param:
     lo: float = -math.inf  # allowed range when set ...
     hi: float = math.inf
     read_only: str = ""  # ... or why it cannot be set here
+    default: float = math.nan  # the boot value (set by the table)
 
 
 class ParamTable:
@@ -81,6 +83,8 @@ class ParamTable:
                for name in ("COMPASS_DEV_ID2", "COMPASS_USE2", "COMPASS_DEV_ID3", "COMPASS_USE3")},
             **{f"INS_ACCOFFS_{axis}": Param(0.001, read_only=_NO_CALIBRATION) for axis in "XYZ"},
         }
+        for p in self.params.values():
+            p.default = p.value
         self._index = {name: i for i, name in enumerate(self.params)}
 
     def __getitem__(self, name: str) -> float:

@@ -81,8 +81,10 @@ def sensor_bits(c: SimCopter) -> tuple[int, int, int]:
 
 # What this vehicle implements, so that clients pick messages it understands: MAVLink 2, parameters as floats,
 # mission items in both encodings (flown as guided gotos with current = 2 or 3), COMMAND_INT, both position-target
-# messages. Not FTP (every request gets a NAK), nor SET_ATTITUDE_TARGET, terrain, fences or rally points.
+# messages, MAVFTP (read-only: the packed parameter file, :mod:`.ftp`). Not SET_ATTITUDE_TARGET, terrain, fences or
+# rally points.
 CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_FTP
                 | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
                 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
