@@ -28,7 +28,7 @@ def achieved_speedup(n: int, vehicle_s: float) -> tuple[float, int]:
     sink.bind(("127.0.0.1", 0))  # never read: the kernel drops what overflows, the sender pays every send
     # World steps from boot (nobody flies here to start the episode): their cost belongs in the figure.
     scenario = load_scenario(overrides={"uav.count": n, "vehicle.episode_start": "boot"})
-    fleet = SimFleet(scenario, base_port=31000, port_stride=1, speedup=1e9, outs=[sink.getsockname()])
+    fleet = SimFleet(scenario, base_port=31000, port_stride=1, speedup=1e9, gcs=[sink.getsockname()])
 
     async def run() -> tuple[float, int]:
         await fleet.start()

@@ -1,4 +1,12 @@
-"""``uav-sim`` (also ``python -m sim_bridge``): host the simulated fleet, one MAVLink 2 endpoint per vehicle."""
+"""``uav-sim`` (also ``python -m sim_bridge``): host the simulated fleet, one MAVLink 2 endpoint per vehicle.
+
+It prints one line per vehicle, ``vehicle J udpout:HOST:PORT``: J its system id, then the address a client gives
+pymavlink, MAVProxy (``--master``) or MAVSDK to reach it (the vehicle listens; the client sends first). With ``--gcs
+udp:HOST:PORT`` (repeatable; ``--out`` is its old name) the fleet has one more socket, its endpoint for ground
+stations that listen there (QGroundControl on 14550, ``mavproxy.py --master udp:HOST:PORT``): every vehicle streams
+to each such address from that one socket, and what the ground station sends back is routed to the vehicle it
+names; a line ``gcs udp:HOST:PORT from HOST:PORT`` per address says where the fleet's datagrams come from.
+"""
 
 from __future__ import annotations
 
@@ -55,8 +63,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--port-stride", type=int, default=10, help="port step between vehicles, as SITL [10]")
     p.add_argument("--sysid-base", type=int, default=1, help="system id of the first vehicle [1]")
     p.add_argument("--sysids", type=_sysids, help="explicit comma-separated system ids, one per vehicle")
+    p.add_argument("--gcs", action="append", type=_udp, default=[], metavar="udp:HOST:PORT",
+                   help="a ground station listening at this address (QGroundControl: 14550): the whole fleet streams "
+                   "there from one socket, which routes its replies to the vehicles they name; repeatable")
     p.add_argument("--out", action="append", type=_udp, default=[], metavar="udp:HOST:PORT",
-                   help="also stream every vehicle to this address (e.g. a ground station on 14550); repeatable")
+                   help="old name of --gcs (deprecated)")
     p.add_argument("--speedup", type=_speedup, default=1.0, help="vehicle time per wall second [1]")
     p.add_argument("--lockstep", action="store_true",
                    help="advance one world step when every controller has sent its target (or on timeout)")
@@ -114,13 +125,15 @@ async def _serve(fleet: SimFleet, duration: float | None) -> None:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(name)s: %(message)s")
+    if args.out:
+        log.warning("--out is deprecated: it is --gcs now (one endpoint for the whole fleet)")
     try:
         scenario = scenario_from_args(args)
         n = scenario.uav.count
         sysids = args.sysids or list(range(args.sysid_base, args.sysid_base + n))
         key = read_signing_key(args.signing_key) if args.signing_key else None
         fleet = SimFleet(scenario, host=args.host, base_port=args.base_port, port_stride=args.port_stride,
-                         sysids=sysids, speedup=args.speedup, lockstep=args.lockstep, outs=args.out,
+                         sysids=sysids, speedup=args.speedup, lockstep=args.lockstep, gcs=args.gcs + args.out,
                          signing_key=key, record=args.record, seed=args.seed)
     except (ScenarioError, FleetError, ValueError, OSError) as exc:
         print(f"uav-sim: {exc}", file=sys.stderr)

@@ -17,7 +17,9 @@ REPO = Path(__file__).resolve().parents[1]
 
 def free_base_port(n: int, stride: int = 10) -> int:
     for _ in range(200):
-        base = random.randrange(20000, 60000 - n * stride)
+        # Below Linux's ephemeral range (32768-60999): a client socket or a ground-station endpoint that binds port 0
+        # elsewhere in the suite can then never take a port planned here between this check and uav-sim's bind.
+        base = random.randrange(20000, 32768 - n * stride)
         socks = []
         try:
             for i in range(n):
@@ -34,7 +36,8 @@ def free_base_port(n: int, stride: int = 10) -> int:
 
 
 class Sim:
-    """A running ``uav-sim``; ``ports[sysid]`` is where vehicle ``sysid`` listens."""
+    """A running ``uav-sim``; ``ports[sysid]`` is where vehicle ``sysid`` listens, ``addresses[sysid]`` the address
+    it printed for a client (``udpout:HOST:PORT``)."""
 
     def __init__(self, *args: str, n: int = 2, base_port: int | None = None):
         self.base = free_base_port(n) if base_port is None else base_port
@@ -46,14 +49,16 @@ class Sim:
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
                                      env={**os.environ, "PYTHONPATH": str(REPO)})
         self.ports: dict[int, int] = {}
+        self.addresses: dict[int, str] = {}
         deadline = time.monotonic() + 30
         while len(self.ports) < n:
             line = self.proc.stdout.readline()
             if not line:
                 raise RuntimeError(f"uav-sim exited: {self.proc.stderr.read()}")
             parts = line.split()
-            if parts and parts[0] == "vehicle":
+            if parts and parts[0] == "vehicle":  # vehicle J udpout:HOST:PORT
                 self.ports[int(parts[1])] = int(parts[2].rsplit(":", 1)[1])
+                self.addresses[int(parts[1])] = parts[2]
             if time.monotonic() > deadline:
                 raise RuntimeError("uav-sim did not start")
 

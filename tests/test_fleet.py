@@ -126,16 +126,19 @@ def test_fleet_up_flies_three_agents_and_writes_the_run_folder_then_leaves_no_pr
     assert done.returncode == 0, done.stderr
     assert "completed" in done.stdout
     parser = mavutil.mavlink.MAVLink(None)
-    heard = set()
+    heard, sources = set(), set()
     try:
         while True:
-            for msg in parser.parse_buffer(gcs.recv(4096)) or []:
+            data, source = gcs.recvfrom(4096)
+            sources.add(source)
+            for msg in parser.parse_buffer(data) or []:
                 heard.add(msg.get_srcSystem())
     except TimeoutError:
         pass
     finally:
         gcs.close()
-    assert heard == {1, 2, 3}  # every vehicle streamed to the ground station too
+    assert heard == {1, 2, 3}  # every vehicle streamed to the ground station too ...
+    assert len(sources) == 1  # ... from the fleet's one ground-station endpoint
 
     summary = json.loads((out / "summary.json").read_text())
     run = summary["run"]

@@ -249,7 +249,7 @@ def test_an_unwritable_record_path_is_refused_before_any_port_binds(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("")
     done = run_cli("--uavs", "1", "--record", str(blocker / "run.jsonl"))
-    assert done.returncode == 2 and done.stdout == ""  # no "vehicle 1 udp:..." line: nothing was bound
+    assert done.returncode == 2 and done.stdout == ""  # no "vehicle 1 udpout:..." line: nothing was bound
     assert "cannot write the record to" in done.stderr and "Traceback" not in done.stderr
 
 

@@ -1,20 +1,27 @@
 """Issue 16, ground stations that just work: SYS_STATUS bits of a vehicle with no fence enabled, the parameters
-ground stations read at connect, and MAVFTP as ArduPilot answers it (NAKs that echo the session, the packed
-parameter download). Over real loopback sockets with pymavlink's codec."""
+ground stations read at connect, MAVFTP as ArduPilot answers it (NAKs that echo the session, the packed parameter
+download), the printed address and one ground-station endpoint for the whole fleet (``--gcs``). Over real loopback
+sockets with pymavlink's codec."""
 
 from __future__ import annotations
 
+import re
+import socket
 import struct
+import time
+from collections import Counter
 
 import pytest
 from mavsim import Sim, command, wait_for
 from pymavlink import mavftp, mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from sim_bridge.mavlink.ftp import DATA_LEN, pack_params
 from sim_bridge.mavlink.params import ParamTable
 from sim_bridge.world import load_scenario
 
 M = mavutil.mavlink
+KEY = bytes(range(32))
 # What ground stations read at connect: MAVProxy (arming, battery) and QGroundControl's set-up checks.
 CONNECT_PARAMS = ("ARMING_CHECK", "BATT_MONITOR", "BATT_CAPACITY", "FRAME_CLASS", "FRAME_TYPE", "FENCE_ENABLE",
                   "RCMAP_ROLL", "RCMAP_PITCH", "RCMAP_THROTTLE", "RCMAP_YAW", "RC1_MIN", "RC4_TRIM", "COMPASS_DEV_ID",
@@ -160,3 +167,122 @@ def test_the_packed_file_never_splits_a_value_across_read_blocks(read_size):
     assert mavftp.MAVFTP.ftp_param_decode(data) is not None
 
 
+# -- the printed address ------------------------------------------------------------------------------------------
+def test_the_printed_address_copied_into_mavlink_connection_reaches_the_vehicle():
+    sim = Sim(n=2)
+    try:
+        assert sim.addresses == {1: f"udpout:127.0.0.1:{sim.ports[1]}", 2: f"udpout:127.0.0.1:{sim.ports[2]}"}
+        conn = mavutil.mavlink_connection(sim.addresses[2], source_system=254)  # exactly as printed
+        conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        beat = wait_for(conn, "HEARTBEAT", cond=lambda m: m.get_srcSystem() == 2)
+        assert beat.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA
+        conn.close()
+    finally:
+        sim.close()
+
+
+# -- one ground-station endpoint for the fleet ----------------------------------------------------------------
+class GroundStation:
+    """A ground station listening on a port of its own (as QGroundControl on 14550), with pymavlink's codec."""
+
+    def __init__(self, key: bytes | None = None):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.2)
+        self.address = f"udp:127.0.0.1:{self.sock.getsockname()[1]}"
+        self.mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)  # MAVLink 2: it signs
+        if key is not None:
+            self.mav.signing.secret_key = key
+            self.mav.signing.sign_outgoing = True
+            self.mav.signing.timestamp = int((time.time() - 1_420_070_400) * 100_000)
+            self.mav.signing.allow_unsigned_callback = lambda mav, msg_id: True
+        self.sources: Counter = Counter()  # (address, system) of what came in
+        self.fleet: tuple[str, int] | None = None
+
+    def receive(self, timeout: float, cond=lambda m: True) -> list:
+        got, deadline = [], time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            try:
+                data, addr = self.sock.recvfrom(65536)
+            except TimeoutError:
+                continue
+            for msg in self.mav.parse_buffer(data) or []:
+                if msg.get_type() == "BAD_DATA":
+                    continue
+                self.sources[(addr, msg.get_srcSystem())] += 1
+                self.fleet = addr
+                if cond(msg):
+                    got.append(msg)
+        return got
+
+    def send(self, msg) -> None:
+        self.sock.sendto(msg.pack(self.mav), self.fleet)
+        self.mav.seq = (self.mav.seq + 1) % 256
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def summary_counts(err: str) -> dict[str, int]:
+    line = next(x for x in err.splitlines() if "stopped at" in x)
+    return {m.group(1): int(m.group(2)) for m in re.finditer(r"([a-z][a-z ]*?) (\d+)\b", line.split("; ", 1)[1])}
+
+
+def test_through_the_one_gcs_endpoint_a_command_for_system_2_reaches_vehicle_2_only_and_all_vehicles_stream():
+    gcs = GroundStation()
+    sim = Sim("--gcs", gcs.address, n=3)
+    err = ""
+    try:
+        gcs.receive(2.0)
+        assert {s for _, s in gcs.sources} == {1, 2, 3}
+        assert {a for a, _ in gcs.sources} == {gcs.fleet}  # one source address for the whole fleet
+        gcs.send(mavlink2.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))  # to all
+        loiter = mavlink2.MAVLink_command_long_message(2, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, 5, 0, 0, 0, 0, 0)
+        gcs.send(loiter)
+        acks = gcs.receive(1.5, lambda m: m.get_type() == "COMMAND_ACK")
+        assert [(a.get_srcSystem(), a.command, a.result) for a in acks] == [(2, M.MAV_CMD_DO_SET_MODE, 0)]
+        modes = {m.get_srcSystem(): m.custom_mode for m in gcs.receive(1.5, lambda m: m.get_type() == "HEARTBEAT")}
+        assert modes == {1: 0, 2: 5, 3: 0}  # vehicle 2 in LOITER, the others untouched
+        gcs.send(mavlink2.MAVLink_command_long_message(0, 0, M.MAV_CMD_REQUEST_MESSAGE, 0,
+                                                M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0))  # broadcast
+        versions = gcs.receive(1.5, lambda m: m.get_type() == "AUTOPILOT_VERSION")
+        assert sorted(v.get_srcSystem() for v in versions) == [1, 2, 3]
+        gcs.send(mavlink2.MAVLink_command_long_message(9, 1, 31999, 0, 0, 0, 0, 0, 0, 0, 0))  # a system the fleet lacks
+        assert gcs.receive(1.0, lambda m: m.get_type() == "COMMAND_ACK") == []
+    finally:
+        err = sim.close()
+        gcs.close()
+    counts = summary_counts(err)
+    assert counts["other system"] == 1  # the one for system 9; nothing else went to the wrong vehicle
+
+
+def test_a_signed_ground_station_endpoint_accepts_the_key_holders_broadcast_on_every_vehicle(tmp_path):
+    (tmp_path / "key").write_text(KEY.hex())
+    gcs = GroundStation(KEY)
+    sim = Sim("--gcs", gcs.address, "--signing-key", str(tmp_path / "key"), n=2)
+    try:
+        gcs.receive(1.5)
+        gcs.send(mavlink2.MAVLink_command_long_message(0, 0, M.MAV_CMD_REQUEST_MESSAGE, 0,
+                                                M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0))
+        versions = gcs.receive(1.5, lambda m: m.get_type() == "AUTOPILOT_VERSION")
+        assert sorted(v.get_srcSystem() for v in versions) == [1, 2]  # one signed frame, accepted by both
+        assert all(v.get_signed() for v in versions)
+        gcs.mav.signing.sign_outgoing = False
+        gcs.send(mavlink2.MAVLink_command_long_message(1, 1, 31999, 0, 0, 0, 0, 0, 0, 0, 0))
+        assert gcs.receive(1.0, lambda m: m.get_type() == "COMMAND_ACK") == []  # unsigned: refused
+    finally:
+        err = sim.close()
+        gcs.close()
+    assert summary_counts(err)["unsigned"] == 1
+
+
+def test_out_is_kept_as_a_deprecated_name_of_gcs():
+    gcs = GroundStation()
+    sim = Sim("--out", gcs.address, n=2)
+    try:
+        gcs.receive(1.5)
+        assert {s for _, s in gcs.sources} == {1, 2} and len({a for a, _ in gcs.sources}) == 1
+    finally:
+        err = sim.close()
+        gcs.close()
+    assert "--out is deprecated" in err

@@ -2,6 +2,6 @@
 
 from .copter import CopterMode, SimCopter
 from .fleet import FleetError, SimFleet, plan_ports
-from .link import VehicleLink
+from .link import GcsLink, VehicleLink
 
-__all__ = ["CopterMode", "FleetError", "SimCopter", "SimFleet", "VehicleLink", "plan_ports"]
+__all__ = ["CopterMode", "FleetError", "GcsLink", "SimCopter", "SimFleet", "VehicleLink", "plan_ports"]

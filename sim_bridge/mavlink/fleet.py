@@ -19,7 +19,11 @@ position target since the last SERVED (or ``vehicle.lockstep_timeout_s`` of wall
 deterministic runs through the real MAVLink path; before that (take-off) it runs like ``realtime``.
 
 Port layout: vehicle ``i`` (0-based) listens on ``base_port + i * port_stride`` on ``host``, with system id
-``sysids[i]`` and component 1. Ports and system ids are checked for collisions before anything binds.
+``sysids[i]`` and component 1. Ports and system ids are checked for collisions before anything binds. With ground
+stations (``gcs``), one more socket on ``host`` (a port of the system's choosing) is the fleet's one endpoint for
+them (:class:`.link.GcsLink`). :meth:`SimFleet.start` returns the lines ``uav-sim`` prints: ``vehicle J
+udpout:HOST:PORT`` per vehicle (the address a client gives pymavlink, MAVProxy or MAVSDK to reach it), then ``gcs
+udp:HOST:PORT from HOST:PORT`` per ground station.
 """
 
 from __future__ import annotations
@@ -37,7 +41,7 @@ from sim_bridge.world import Scenario, StepMetrics, World
 
 from .copter import CopterMode, SimCopter
 from .episode import EpisodeStart, Release
-from .link import VehicleLink
+from .link import GcsLink, VehicleLink
 from .record import StepRecord, copter_entries, step_row
 from .signing import RecentSignatures
 
@@ -51,7 +55,7 @@ class FleetError(ValueError):
     """A fleet that cannot start as asked (port or system id collisions, bad options)."""
 
 
-def plan_ports(n: int, base_port: int, stride: int, sysids: list[int], outs: list[tuple[str, int]],
+def plan_ports(n: int, base_port: int, stride: int, sysids: list[int], gcs: list[tuple[str, int]],
                host: str) -> list[int]:
     """The listening port of each vehicle; refuses overlaps, out-of-range ports and duplicated system ids."""
     if len(sysids) != n:
@@ -67,25 +71,25 @@ def plan_ports(n: int, base_port: int, stride: int, sysids: list[int], outs: lis
     ports = [base_port + i * stride for i in range(n)]
     if ports[0] < 1024 or ports[-1] > 65535:
         raise FleetError(f"ports {ports[0]}..{ports[-1]} leave 1024..65535; choose another --base-port or stride")
-    taken = {p for h, p in outs if h in (host, "0.0.0.0", "localhost", "127.0.0.1")}
+    taken = {p for h, p in gcs if h in (host, "0.0.0.0", "localhost", "127.0.0.1")}
     clash = sorted(taken & set(ports))
     if clash:
-        raise FleetError(f"--out port {clash[0]} is also a vehicle's port; move one of them")
+        raise FleetError(f"--gcs port {clash[0]} is also a vehicle's port; move one of them")
     return ports
 
 
 class SimFleet:
     def __init__(self, scenario: Scenario, *, host: str = "127.0.0.1", base_port: int = 14560,
                  port_stride: int = 10, sysids: list[int] | None = None, speedup: float = 1.0,
-                 lockstep: bool = False, outs: list[tuple[str, int]] | None = None,
+                 lockstep: bool = False, gcs: list[tuple[str, int]] | None = None,
                  signing_key: bytes | None = None, record: str | Path | None = None, seed: int = 0):
         if not (math.isfinite(speedup) and speedup > 0):
             raise FleetError(f"speed-up must be a finite number above 0, got {speedup}")
         self.scenario = scenario
         n = scenario.uav.count
         self.sysids = list(range(1, n + 1)) if sysids is None else list(sysids)
-        self.outs = list(outs or [])
-        self.ports = plan_ports(n, base_port, port_stride, self.sysids, self.outs, host)
+        self.gcs_addresses = list(gcs or [])
+        self.ports = plan_ports(n, base_port, port_stride, self.sysids, self.gcs_addresses, host)
         self.host, self.speedup, self.lockstep = host, speedup, lockstep
         self.signing_key = signing_key
         # The same construction as policies.env.BatchedFleetEnv(scenario, 1, seed): same users, same start x, y.
@@ -96,6 +100,7 @@ class SimFleet:
                         for i, sysid in enumerate(self.sysids)]
         self.world.uav_pos_m[0] = np.stack([c.pos_m for c in self.copters])
         self.links: list[VehicleLink] = []
+        self.gcs: GcsLink | None = None
         self.ticks = 0
         self.vehicle_s = 0.0  # ticks * tick_s, never a running sum, so a step's time is exact
         self.ticks_per_step = max(1, int(round(scenario.episode.dt_s / (1.0 / scenario.kinematics.physics_rate_hz))))
@@ -120,7 +125,7 @@ class SimFleet:
         v = self.scenario.vehicle
         recent = RecentSignatures(v.signature_memory_frames)  # one for the fleet: a replay is refused everywhere
         for copter, port in zip(self.copters, self.ports, strict=True):
-            link = VehicleLink(copter, lambda: self.vehicle_s, v.peer_timeout_s, self.outs, self.signing_key,
+            link = VehicleLink(copter, lambda: self.vehicle_s, v.peer_timeout_s, self.signing_key,
                                max_peers=v.max_peers, recent_signatures=recent)
             link.on_control = self._control_received
             try:
@@ -130,14 +135,29 @@ class SimFleet:
                 raise FleetError(f"cannot listen on udp:{self.host}:{port} for vehicle {copter.sysid}: "
                                  f"{exc.strerror}") from exc
             self.links.append(link)
-        return [f"vehicle {c.sysid} udp:{self.host}:{p}" for c, p in zip(self.copters, self.ports, strict=True)]
+        if self.gcs_addresses:  # after the vehicles: its port of the system's choosing cannot take one of theirs
+            self.gcs = GcsLink(self.gcs_addresses, self.signing_key, recent_signatures=recent,
+                               log_interval_s=v.log_interval_s)
+            try:
+                await loop.create_datagram_endpoint(lambda: self.gcs, local_addr=(self.host, 0))
+            except OSError as exc:
+                await self.close()
+                raise FleetError(f"cannot open the ground-station endpoint on {self.host}: {exc.strerror}") from exc
+            for link in self.links:
+                self.gcs.add(link)
+        client_host = "127.0.0.1" if self.host in ("0.0.0.0", "") else self.host  # where a client on this host sends
+        lines = [f"vehicle {c.sysid} udpout:{client_host}:{p}" for c, p in zip(self.copters, self.ports, strict=True)]
+        if self.gcs is not None and self.gcs.transport is not None:
+            port = self.gcs.transport.get_extra_info("sockname")[1]
+            lines += [f"gcs udp:{h}:{p} from {client_host}:{port}" for h, p in self.gcs_addresses]
+        return lines
 
     def stop(self) -> None:
         self._stop.set()
         self._fresh_event.set()
 
     async def close(self) -> None:
-        for link in self.links:
+        for link in [*self.links, *([self.gcs] if self.gcs is not None else [])]:
             if link.transport is not None:
                 link.transport.close()
         self.links = []
@@ -147,7 +167,7 @@ class SimFleet:
 
     def counters(self) -> Counter[str]:
         total: Counter[str] = Counter()
-        for link in self.links:
+        for link in [*self.links, *([self.gcs] if self.gcs is not None else [])]:
             total.update(link.counters)
             if link.guard is not None:
                 total.update({f"refused_{reason}": n for reason, n in link.guard.refusals.items()})

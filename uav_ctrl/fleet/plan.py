@@ -55,7 +55,7 @@ class FleetPlan:
     base_port: int | None         # None with --vehicles
     vehicles: list[str] | None    # addresses of running vehicles, or None for uav-sim or SITL
     status: bool
-    gcs: list[str] = field(default_factory=list)  # udp:HOST:PORT that uav-sim (or SITL's SERIAL2) also streams to
+    gcs: list[str] = field(default_factory=list)  # udp:HOST:PORT that uav-sim's ground-station endpoint streams to
     notes: list[str] = field(default_factory=list)
     sitl: Path | None = None      # the arducopter binary of --sitl
     sitl_defaults: tuple[Path, ...] = ()  # SITL parameter files applied before the payload world's
@@ -127,8 +127,9 @@ def parser() -> argparse.ArgumentParser:
     up.add_argument("--take-over", action="store_true",
                     help="agents switch a vehicle found flying in another mode (BRAKE, LOITER) to GUIDED")
     up.add_argument("--gcs", action="append", default=[], metavar="udp:HOST:PORT",
-                    help="also stream every vehicle to this ground station address, e.g. QGroundControl on "
-                         "udp:127.0.0.1:14550 (repeatable with uav-sim (its --out); one with --sitl (SERIAL2))")
+                    help="a ground station listening at this address, e.g. QGroundControl on udp:127.0.0.1:14550: "
+                         "with uav-sim the whole fleet streams there from one socket, which routes what comes back "
+                         "to the vehicle each message names (repeatable); with --sitl once (SERIAL2)")
     up.add_argument("--no-status", dest="status", action="store_false", help="no live table or periodic lines")
     up.add_argument("-v", "--verbose", action="store_true", help="debug log lines (and agents started with -v)")
     return p

@@ -344,16 +344,17 @@ class FleetRun:
         argv += ["--lockstep"] if plan.lockstep else []
         argv += ["--signing-key", str(plan.signing_key)] if plan.signing_key else []
         for address in plan.gcs:
-            argv += ["--out", address]
+            argv += ["--gcs", address]
         argv += ["-v"] if self.verbose else []
         out = self.logs / "uav-sim.out"
         self.sim = Child("uav-sim", argv, self.logs / "uav-sim.log", stdout_path=out, env=self.env)
         self.sim.start()
         lines = self._wait_lines(self.sim, out, None, SIM_START_TIMEOUT_S, "uav-sim did not bind its ports")
-        ports = {s: int(words[0].rsplit(":", 1)[1]) for s, words in lines.items()}  # vehicle S udp:HOST:PORT
+        ports = {s: int(words[0].rsplit(":", 1)[1]) for s, words in lines.items()}  # vehicle S udpout:HOST:PORT
         self.addresses = [f"udpout:127.0.0.1:{ports[s]}" for s in sorted(ports)]
-        log.info("uav-sim: %d vehicles on udp:127.0.0.1:%d.. (+%d), speed-up %g%s", plan.uavs, base_port,
-                 PORT_STRIDE, plan.speedup, ", lockstep" if plan.lockstep else "")
+        log.info("uav-sim: %d vehicles on udpout:127.0.0.1:%d.. (+%d), speed-up %g%s%s", plan.uavs, base_port,
+                 PORT_STRIDE, plan.speedup, ", lockstep" if plan.lockstep else "",
+                 "".join(f"; the fleet streams to the ground station at {a} from one socket" for a in plan.gcs))
 
     @staticmethod
     def _death(child: Child, when: str) -> str:
