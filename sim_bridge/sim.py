@@ -68,6 +68,8 @@ def _parser() -> argparse.ArgumentParser:
                    "there from one socket, which routes its replies to the vehicles they name; repeatable")
     p.add_argument("--out", action="append", type=_udp, default=[], metavar="udp:HOST:PORT",
                    help="old name of --gcs (deprecated)")
+    p.add_argument("--tlog-dir", type=Path, metavar="DIR",
+                   help="write each vehicle's MAVLink stream, sent and received, to DIR/vehicle-J.tlog")
     p.add_argument("--speedup", type=_speedup, default=1.0, help="vehicle time per wall second [1]")
     p.add_argument("--lockstep", action="store_true",
                    help="advance one world step when every controller has sent its target (or on timeout)")
@@ -134,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
         key = read_signing_key(args.signing_key) if args.signing_key else None
         fleet = SimFleet(scenario, host=args.host, base_port=args.base_port, port_stride=args.port_stride,
                          sysids=sysids, speedup=args.speedup, lockstep=args.lockstep, gcs=args.gcs + args.out,
-                         signing_key=key, record=args.record, seed=args.seed)
+                         signing_key=key, record=args.record, seed=args.seed, tlog_dir=args.tlog_dir)
     except (ScenarioError, FleetError, ValueError, OSError) as exc:
         print(f"uav-sim: {exc}", file=sys.stderr)
         return 2

@@ -169,6 +169,12 @@ def test_fleet_up_flies_three_agents_and_writes_the_run_folder_then_leaves_no_pr
         "users in plots/trajectories_top.png (the record has no user positions)"]
     for name in ("uav-sim.log", "agent-1.log", "agent-2.log", "agent-3.log"):
         assert (out / "logs" / name).is_file()
+    assert summary["tlogs"] == [f"tlogs/vehicle-{s}.tlog" for s in (1, 2, 3)]
+    tlog = mavutil.mavlink_connection(str(out / summary["tlogs"][1]))
+    kinds = set()
+    while (msg := tlog.recv_match()) is not None:
+        kinds.add(msg.get_type())
+    assert {"HEARTBEAT", "LOCAL_POSITION_NED", "NAMED_VALUE_INT", "SET_POSITION_TARGET_LOCAL_NED"} <= kinds
 
     assert processes_mentioning(str(out)) == []
     for i in range(3):  # the vehicles' ports are free again

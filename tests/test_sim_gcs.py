@@ -1,18 +1,21 @@
 """Issue 16, ground stations that just work: SYS_STATUS bits of a vehicle with no fence enabled, the parameters
 ground stations read at connect, MAVFTP as ArduPilot answers it (NAKs that echo the session, the packed parameter
-download), the printed address and one ground-station endpoint for the whole fleet (``--gcs``). Over real loopback
-sockets with pymavlink's codec."""
+download), the printed address, one ground-station endpoint for the whole fleet (``--gcs``) and the tlogs. Over real
+loopback sockets with pymavlink's codec."""
 
 from __future__ import annotations
 
+import os
 import re
 import socket
 import struct
+import subprocess
+import sys
 import time
 from collections import Counter
 
 import pytest
-from mavsim import Sim, command, wait_for
+from mavsim import REPO, Sim, command, free_base_port, wait_for
 from pymavlink import mavftp, mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
@@ -286,3 +289,36 @@ def test_out_is_kept_as_a_deprecated_name_of_gcs():
         err = sim.close()
         gcs.close()
     assert "--out is deprecated" in err
+
+
+# -- tlogs -----------------------------------------------------------------------------------------------------
+def test_each_vehicle_writes_a_tlog_that_pymavlink_reads_back_with_what_it_sent_and_received(tmp_path):
+    sim = Sim("--tlog-dir", str(tmp_path / "tlogs"), n=2)
+    try:
+        conn = sim.connect(2)
+        t0 = time.time()
+        assert command(conn, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION).result == 0
+        wait_for(conn, "HEARTBEAT", cond=lambda m: m.get_srcSystem() == 2)
+        conn.close()
+    finally:
+        sim.close()  # SIGTERM: the buffers reach the files
+    assert sorted(p.name for p in (tmp_path / "tlogs").iterdir()) == ["vehicle-1.tlog", "vehicle-2.tlog"]
+    log = mavutil.mavlink_connection(str(tmp_path / "tlogs" / "vehicle-2.tlog"))
+    kinds: Counter = Counter()
+    stamps = []
+    while (msg := log.recv_match()) is not None:
+        kinds[(msg.get_srcSystem(), msg.get_type())] += 1
+        stamps.append(msg._timestamp)
+    sent = {k for s, k in kinds if s == 2}
+    assert {"HEARTBEAT", "GLOBAL_POSITION_INT", "SYS_STATUS", "ATTITUDE", "COMMAND_ACK", "AUTOPILOT_VERSION"} <= sent
+    assert {k for s, k in kinds if s == 255} >= {"HEARTBEAT", "COMMAND_LONG"}  # what the client sent it
+    assert stamps == sorted(stamps) and t0 - 30 < stamps[0] < stamps[-1] < time.time()
+    assert all(s == 2 for s, _ in kinds if s != 255)  # vehicle 1's stream is in its own file
+
+
+def test_uav_sim_refuses_an_unwritable_tlog_dir_before_binding(tmp_path):
+    (tmp_path / "file").write_text("")
+    done = subprocess.run([sys.executable, "-m", "sim_bridge", "--uavs", "1", "--tlog-dir", str(tmp_path / "file"),
+                           "--base-port", str(free_base_port(1))], capture_output=True, text=True, cwd=REPO,
+                          timeout=20, env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert done.returncode == 2 and done.stdout == "" and "cannot write the tlogs" in done.stderr

@@ -24,6 +24,9 @@ stations (``gcs``), one more socket on ``host`` (a port of the system's choosing
 them (:class:`.link.GcsLink`). :meth:`SimFleet.start` returns the lines ``uav-sim`` prints: ``vehicle J
 udpout:HOST:PORT`` per vehicle (the address a client gives pymavlink, MAVProxy or MAVSDK to reach it), then ``gcs
 udp:HOST:PORT from HOST:PORT`` per ground station.
+
+Telemetry logs (``tlog_dir``): ``vehicle-J.tlog`` per vehicle, what it sent and what it accepted (:mod:`.tlog`),
+opened before anything binds and flushed about once a second of wall time.
 """
 
 from __future__ import annotations
@@ -44,6 +47,7 @@ from .episode import EpisodeStart, Release
 from .link import GcsLink, VehicleLink
 from .record import StepRecord, copter_entries, step_row
 from .signing import RecentSignatures
+from .tlog import Tlog, tlog_name
 
 __all__ = ["FleetError", "SimFleet", "plan_ports"]
 
@@ -82,7 +86,8 @@ class SimFleet:
     def __init__(self, scenario: Scenario, *, host: str = "127.0.0.1", base_port: int = 14560,
                  port_stride: int = 10, sysids: list[int] | None = None, speedup: float = 1.0,
                  lockstep: bool = False, gcs: list[tuple[str, int]] | None = None,
-                 signing_key: bytes | None = None, record: str | Path | None = None, seed: int = 0):
+                 signing_key: bytes | None = None, record: str | Path | None = None, seed: int = 0,
+                 tlog_dir: str | Path | None = None):
         if not (math.isfinite(speedup) and speedup > 0):
             raise FleetError(f"speed-up must be a finite number above 0, got {speedup}")
         self.scenario = scenario
@@ -118,15 +123,35 @@ class SimFleet:
         self._fresh_event = asyncio.Event()
         self._stop = asyncio.Event()
         self._record = StepRecord.open_or_refuse(record, FleetError)
+        self.tlogs = self._open_tlogs(tlog_dir)
+        self._tlog_flush_wall_s = 0.0
+
+    def _open_tlogs(self, folder: str | Path | None) -> list[Tlog]:
+        """One tlog per vehicle in ``folder`` (none: no tlogs); refused before anything binds if it cannot be."""
+        if folder is None:
+            return []
+        tlogs: list[Tlog] = []
+        try:
+            Path(folder).mkdir(parents=True, exist_ok=True)
+            for sysid in self.sysids:
+                tlogs.append(Tlog(Path(folder) / tlog_name(sysid)))
+        except OSError as exc:
+            for t in tlogs:
+                t.close()
+            if self._record is not None:
+                self._record.close()
+            raise FleetError(f"cannot write the tlogs to {folder}: {exc.strerror or exc}") from exc
+        return tlogs
 
     # -- lifecycle -------------------------------------------------------------------------------------------
     async def start(self) -> list[str]:
         loop = asyncio.get_running_loop()
         v = self.scenario.vehicle
         recent = RecentSignatures(v.signature_memory_frames)  # one for the fleet: a replay is refused everywhere
-        for copter, port in zip(self.copters, self.ports, strict=True):
+        tlogs = self.tlogs or [None] * len(self.copters)
+        for copter, port, tlog in zip(self.copters, self.ports, tlogs, strict=True):
             link = VehicleLink(copter, lambda: self.vehicle_s, v.peer_timeout_s, self.signing_key,
-                               max_peers=v.max_peers, recent_signatures=recent)
+                               max_peers=v.max_peers, recent_signatures=recent, tlog=tlog)
             link.on_control = self._control_received
             try:
                 await loop.create_datagram_endpoint(lambda link=link: link, local_addr=(self.host, port))
@@ -164,6 +189,9 @@ class SimFleet:
         if self._record is not None:
             self._record.close()
             self._record = None
+        for tlog in self.tlogs:
+            tlog.close()
+        self.tlogs = []
 
     def counters(self) -> Counter[str]:
         total: Counter[str] = Counter()
@@ -257,6 +285,10 @@ class SimFleet:
             energy[i] = copter.power_w * self.tick_s
         for copter, link in zip(self.copters, self.links, strict=True):
             link.broadcast(copter.telemetry(link.mav, now))
+        if self.tlogs and time.monotonic() - self._tlog_flush_wall_s >= 1.0:
+            self._tlog_flush_wall_s = time.monotonic()
+            for tlog in self.tlogs:
+                tlog.flush()
         if not self.started:
             release = self.episode.check(self.copters, now)
             if release is not None:

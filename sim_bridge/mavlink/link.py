@@ -34,6 +34,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from .copter import SimCopter
 from .logs import RateLimitedLog
 from .signing import RecentSignatures, SigningParser, StreamGuard, mavlink_timestamp_now
+from .tlog import Tlog
 
 __all__ = ["VehicleLink", "GcsLink", "mavlink_timestamp_now", "CONTROL_MESSAGES"]
 
@@ -137,7 +138,8 @@ class _Endpoint(asyncio.DatagramProtocol):
 class VehicleLink(_Endpoint):
     def __init__(self, copter: SimCopter, vehicle_time: Callable[[], float], peer_timeout_s: float,
                  signing_key: bytes | None = None, *, max_peers: int = 32,
-                 recent_signatures: RecentSignatures | None = None, gcs: GcsLink | None = None):
+                 recent_signatures: RecentSignatures | None = None, gcs: GcsLink | None = None,
+                 tlog: Tlog | None = None):
         super().__init__(f"vehicle {copter.sysid}", signing_key, recent_signatures, copter.sysid,
                          copter.scenario.vehicle.log_interval_s)
         self.copter = copter
@@ -147,6 +149,7 @@ class VehicleLink(_Endpoint):
         self.peers: dict[Address, Peer] = {}  # heard on this vehicle's own port: they get its streams
         self.gcs_peers: dict[Address, Peer] = {}  # heard through the ground-station endpoint (streamed by it)
         self.gcs = gcs
+        self.tlog = tlog
         self.mav = mavlink.MAVLink(None, srcSystem=copter.sysid, srcComponent=1)
         if signing_key is not None:
             self.mav.signing.secret_key = signing_key
@@ -168,6 +171,8 @@ class VehicleLink(_Endpoint):
             self.counters["other_system"] += 1
             return
         self.counters["accepted"] += 1
+        if self.tlog is not None:
+            self.tlog.write(msg.get_msgbuf())
         peer = self._peer(addr, self.gcs_peers if via_gcs else self.peers)
         now = self.vehicle_time()
         kind = msg.get_type()
@@ -214,7 +219,7 @@ class VehicleLink(_Endpoint):
         return list(self.peers)
 
     def _pack(self, msg: Any) -> bytes:
-        """The packet of ``msg``: the next sequence number, signed when signing is on."""
+        """The packet of ``msg``: the next sequence number, signed when signing is on; logged to the tlog."""
         if self.guard is not None:  # never sign behind the clock, nor behind a timestamp accepted from a client
             latest = self.guard.latest
             if self.gcs is not None and self.gcs.guard is not None:
@@ -223,6 +228,8 @@ class VehicleLink(_Endpoint):
         buf = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) % 256
         self.counters["sent"] += 1
+        if self.tlog is not None:
+            self.tlog.write(buf)
         return buf
 
     def send(self, msg: Any, addrs: list[Address] | None = None) -> None:

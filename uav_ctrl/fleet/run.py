@@ -12,7 +12,8 @@ no simulator record then, so the fleet figures are listed under ``missing`` in `
 
 Run folder (``--out``): ``summary.json``, ``record.jsonl`` (the simulator's), ``scenario.yaml`` (the world it ran),
 ``agents/agent-J.jsonl`` (decision logs) and ``agents/agent-J.summary.json``, ``logs/`` (every process's output),
-``plots/*.png``, and ``broker/`` for a private mosquitto.
+``plots/*.png``, ``tlogs/vehicle-J.tlog`` (with uav-sim: each vehicle's MAVLink stream, as pymavlink's tools read it),
+and ``broker/`` for a private mosquitto.
 """
 
 from __future__ import annotations
@@ -97,6 +98,7 @@ class FleetRun:
         self.root = plan.out.resolve()  # absolute: SITL instances run in folders of their own
         self.env = _child_env()
         self.record_path = self.root / "record.jsonl"
+        self.tlog_dir = self.root / "tlogs"
         self.logs = self.root / "logs"
         self.broker: LocalBroker | None = None
         self.sim: Child | None = None
@@ -345,6 +347,7 @@ class FleetRun:
         argv += ["--signing-key", str(plan.signing_key)] if plan.signing_key else []
         for address in plan.gcs:
             argv += ["--gcs", address]
+        argv += ["--tlog-dir", str(self.tlog_dir)]
         argv += ["-v"] if self.verbose else []
         out = self.logs / "uav-sim.out"
         self.sim = Child("uav-sim", argv, self.logs / "uav-sim.log", stdout_path=out, env=self.env)
@@ -507,12 +510,24 @@ class FleetRun:
             "record": ({"file": self.record_path.name, "rows": total_rows, "unreadable_lines": bad_rows}
                        if plan.has_record else None),
             "plots": plots,
+            "tlogs": self._tlogs(missing),
             "missing": missing,
         }
         tmp = self.root / "summary.json.tmp"
         tmp.write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
         tmp.replace(self.root / "summary.json")
         return summary
+
+    def _tlogs(self, missing: list[str]) -> list[str] | None:
+        """uav-sim's tlogs in the run folder (relative paths), the absent ones added to ``missing``; None without
+        uav-sim (an autopilot keeps its own logs)."""
+        if not self.plan.builtin:
+            return None
+        found = []
+        for sysid in range(1, self.plan.uavs + 1):
+            path = (self.tlog_dir / f"vehicle-{sysid}.tlog").relative_to(self.root)
+            (found if (self.root / path).is_file() else missing).append(str(path))
+        return found
 
     def _report(self, summary: dict[str, Any]) -> None:
         fleet, run = summary["fleet"], summary["run"]
