@@ -1,16 +1,19 @@
-"""Issue 16, ground stations that just work: SYS_STATUS bits of a vehicle with no fence enabled, the parameters
-ground stations read at connect, MAVFTP as ArduPilot answers it (NAKs that echo the session, the packed parameter
-download), the printed address, one ground-station endpoint for the whole fleet (``--gcs``) and the tlogs. Over real
-loopback sockets with pymavlink's codec."""
+"""Issue 16, ground stations that just work: MAVFTP as ArduPilot answers it (NAKs that echo the session, the packed
+parameter download), SYS_STATUS bits of a vehicle with no fence enabled, the parameters ground stations read at
+connect, one ground-station endpoint for the whole fleet (``--gcs``), the printed address, and the tlogs. Over real
+loopback sockets with pymavlink's codec; the real MAVProxy where it is installed."""
 
 from __future__ import annotations
 
 import os
 import re
+import shutil
+import signal
 import socket
 import struct
 import subprocess
 import sys
+import threading
 import time
 from collections import Counter
 
@@ -29,8 +32,6 @@ KEY = bytes(range(32))
 CONNECT_PARAMS = ("ARMING_CHECK", "BATT_MONITOR", "BATT_CAPACITY", "FRAME_CLASS", "FRAME_TYPE", "FENCE_ENABLE",
                   "RCMAP_ROLL", "RCMAP_PITCH", "RCMAP_THROTTLE", "RCMAP_YAW", "RC1_MIN", "RC4_TRIM", "COMPASS_DEV_ID",
                   "COMPASS_USE", "COMPASS_DEV_ID3", "COMPASS_USE3", "COMPASS_OFS_X", "INS_ACCOFFS_Z")
-
-
 
 
 def ftp_request(seq: int, session: int, opcode: int, data: bytes = b"", size: int | None = None,
@@ -322,3 +323,60 @@ def test_uav_sim_refuses_an_unwritable_tlog_dir_before_binding(tmp_path):
                            "--base-port", str(free_base_port(1))], capture_output=True, text=True, cwd=REPO,
                           timeout=20, env={**os.environ, "PYTHONPATH": str(REPO)})
     assert done.returncode == 2 and done.stdout == "" and "cannot write the tlogs" in done.stderr
+
+
+# -- the real MAVProxy ---------------------------------------------------------------------------------------------
+MAVPROXY = shutil.which("mavproxy.py")
+
+
+@pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy is not installed (pip install MAVProxy==1.8.75)")
+def test_mavproxy_on_the_gcs_endpoint_gets_parameters_by_ftp_at_once_without_a_fence_alarm(tmp_path):
+    """MAVProxy 1.8.75 headless, listening as a ground station: parameters by MAVFTP in under 5 s, no FTP
+    timeout, no fence alarm, no "Arming checks disabled" when a vehicle arms; nothing dropped as other system."""
+    port = free_base_port(1)
+    sim = Sim("--gcs", f"udp:127.0.0.1:{port}", "--tlog-dir", str(tmp_path / "tlogs"), n=2)
+    proc = subprocess.Popen([MAVPROXY, "--master", f"udp:127.0.0.1:{port}", "--daemon", "--non-interactive"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"}, start_new_session=True)
+    lines: list[tuple[float, str]] = []
+    reader = threading.Thread(target=lambda: lines.extend((time.monotonic(), x.rstrip()) for x in proc.stdout),
+                              daemon=True)
+    reader.start()
+
+    def seen(text: str, timeout: float) -> float | None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            found = next((t for t, x in list(lines) if text in x), None)
+            if found is not None:
+                return found
+            time.sleep(0.05)
+        return None
+
+    try:
+        detected = seen("Detected vehicle 1:1", 30)
+        assert detected is not None, "\n".join(x for _, x in lines)
+        received = seen("parameters (ftp)", 10)
+        assert received is not None and received - detected < 5.0, "\n".join(x for _, x in lines)
+        conn = sim.connect(1)
+        assert command(conn, M.MAV_CMD_DO_SET_MODE, 1, 4).result == M.MAV_RESULT_ACCEPTED
+        assert command(conn, M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
+        assert seen("ARMED", 10) is not None, "\n".join(x for _, x in lines)
+        time.sleep(1.0)
+        conn.close()
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGTERM)
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+        reader.join(5)
+        err = sim.close()
+    out = "\n".join(x for _, x in lines)
+    for bad in ("FTP: request timed out", "fence breach", "Arming checks disabled"):
+        assert bad not in out, out
+    assert re.search(r"Received \d+ parameters \(ftp\)", out)
+    assert "ARMING_CHECK" in (tmp_path / "mav.parm").read_text()
+    assert summary_counts(err)["other system"] == 0
+    print(f"MAVProxy: parameters {received - detected:.2f} s after it detected the vehicle")
