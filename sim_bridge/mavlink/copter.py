@@ -3,6 +3,7 @@
 Pure logic, no sockets. This module is the vehicle's state, its mode machine and its flight (physics and
 failsafes); around it, one module per idea: :mod:`.handlers` (messages in, dispatched by type),
 :mod:`.commands` (COMMAND_LONG/INT, by a table), :mod:`.params` (the parameter table the flight reads),
+:mod:`.ftp` (MAVFTP: the packed parameter download),
 :mod:`.telemetry` (messages out and their streams), :mod:`.frames` (local, body and global frames). The transport
 (:mod:`.link`) and the clock (:mod:`.fleet`) sit around it all.
 
@@ -26,8 +27,9 @@ from sim_bridge.world.battery import BatteryModel
 
 from . import handlers
 from .frames import EARTH_RADIUS_M, GlobalFrame
+from .ftp import FtpServer
 from .modes import CopterMode
-from .params import ParamTable
+from .params import ARMING_CHECK_BATTERY, ParamTable
 from .telemetry import MESSAGE_IDS, Telemetry
 
 __all__ = ["SimCopter", "CopterMode", "EARTH_RADIUS_M", "MESSAGE_IDS"]
@@ -72,6 +74,7 @@ class SimCopter:
         self.battery = BatteryModel.from_scenario(s)
         self.battery_j = self.battery.capacity_j
         self.params = ParamTable(s, self.sysid)
+        self.ftp = FtpServer(self.params)
         self.frame = GlobalFrame(s)
         self.out = Telemetry(self)
         u = s.uav
@@ -172,11 +175,18 @@ class SimCopter:
             return False, "Arm: battery empty"
         if self.mode not in (CopterMode.GUIDED, CopterMode.LOITER, CopterMode.STABILIZE):
             return False, f"Arm: mode {CopterMode.NAMES.get(self.mode, self.mode)} not armable"
-        if self.battery_j <= self.low_battery_j:
-            return False, "Arm: battery low"
+        why = self.prearm_failure()
+        if why:
+            return False, why
         self.armed = True
         self.say("Arming motors")
         return True, ""
+
+    def prearm_failure(self) -> str:
+        """Why the pre-arm checks that ARMING_CHECK enables fail now ("" when they pass): here the battery's."""
+        if self.params.arming_check(ARMING_CHECK_BATTERY) and self.battery_j <= self.low_battery_j:
+            return "Arm: battery low"
+        return ""
 
     def takeoff(self, alt_m: float) -> tuple[bool, str]:
         if self.mode != CopterMode.GUIDED:
