@@ -110,6 +110,25 @@ def test_summary_figures_and_plots_come_from_a_real_uav_sim_record(tmp_path):
     for path in plots.values():
         _assert_png(path)
 
+    # The baselines' world is this one: policies.same_world's users walk as uav-sim's did (0.1 m: the record's
+    # rounding), so the EE plot compares the fleet with random and grid on the same users.
+    from policies.same_world import main as same_world
+
+    out = tmp_path / "baselines.json"
+    assert same_world(["--steps", "20", "--json", str(out)]) == 0
+    baselines = json.loads(out.read_text())
+    assert set(baselines) == {"random", "grid"} and len(baselines["grid"]["steps"]) == 20
+    from policies.env import BatchedFleetEnv
+
+    env = BatchedFleetEnv(load_scenario(None, {"uav.count": 2}), n_worlds=1, seed=0)
+    env.reset(0)
+    for _ in range(20):
+        env.step(np.full((1, 2), 6))  # any moves: the users walk the same
+    row20 = next(r for r in rows if r["step"] == 20)
+    recorded = np.array([row20["users"]["x_m"], row20["users"]["y_m"]])
+    assert np.abs(env.world.user_xy_m[0] - recorded).max() <= 0.051
+    _assert_png(write_plots(rows, tmp_path / "with_baselines", baselines)["ee_outage"])
+
 
 # -- (2) the real fleet, end to end --------------------------------------------------------------------------
 def test_fleet_up_flies_three_agents_and_writes_the_run_folder_then_leaves_no_process(tmp_path):
@@ -150,6 +169,8 @@ def test_fleet_up_flies_three_agents_and_writes_the_run_folder_then_leaves_no_pr
     assert len(rows) == 20
     fleet = summary["fleet"]
     assert fleet["steps"] == 20
+    assert set(fleet["baselines"]) == {"random", "grid"} and all(b["ee_bpj"] > 0 for b in fleet["baselines"].values())
+    assert summary["tlogs"] == [f"tlogs/vehicle-{j}.tlog" for j in (1, 2, 3)]
     assert fleet["bits"] == pytest.approx(sum(r["bits"] for r in rows))
     assert fleet["energy_j"] == pytest.approx(sum(r["energy_j"] for r in rows))
     assert fleet["ee_bpj"] == pytest.approx(fleet["bits"] / fleet["energy_j"])

@@ -135,8 +135,11 @@ def plot_3d(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
     return _save(fig, Path(path))
 
 
-def plot_ee_outage(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
-    """Energy efficiency per step and so far (total bits / total joules), and outage, over the episode."""
+def plot_ee_outage(rows: Sequence[dict[str, Any]], path: str | Path,
+                   baselines: dict[str, Any] | None = None) -> Path:
+    """Energy efficiency per step and so far (total bits / total joules), and outage, over the episode; with
+    ``baselines`` (``policies.same_world``'s: per name, rows of ``step``, ``bits``, ``energy_j``, ``outage``), the
+    baselines' EE so far and outage in the same world beside the fleet's."""
     steps = [r for r in rows if r.get("step", 0) >= 1]
     step = np.array([r["step"] for r in steps], dtype=float)
     bits = np.array([r["bits"] for r in steps], dtype=float)
@@ -149,7 +152,19 @@ def plot_ee_outage(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
     ax_ee.plot(step, ee_step / 1e6, lw=0.8, alpha=0.6, label="per step")
     ax_ee.plot(step, ee_so_far / 1e6, lw=1.8, label="so far (total bits / total J)")
     ax_ee.set_ylabel("EE (Mbit/J)")
-    ax_out.plot(step, [100.0 * r["outage"] for r in steps], color="tab:red", lw=1.0)
+    ax_out.plot(step, [100.0 * r["outage"] for r in steps], color="tab:red", lw=1.0, label="fleet")
+    for (name, base), style in zip((baselines or {}).items(), ("--", ":"), strict=False):
+        b_rows = [r for r in base.get("steps", []) if r["step"] <= (step[-1] if len(step) else 0)]
+        if not b_rows:
+            continue
+        b_step = np.array([r["step"] for r in b_rows], dtype=float)
+        b_bits, b_energy = (np.cumsum([r[k] for r in b_rows]) for k in ("bits", "energy_j"))
+        ax_ee.plot(b_step, b_bits / b_energy / 1e6, style, color="black", lw=1.2,
+                   label=f"{name}, same world: so far")
+        ax_out.plot(b_step, [100.0 * r["outage"] for r in b_rows], style, color="black", lw=0.9,
+                    label=f"{name}, same world")
+    if baselines:
+        ax_out.legend(fontsize="small")
     lost = np.array([any(v.get("mode", "GUIDED") != "GUIDED" for v in r.get("vehicles", [])) for r in steps], bool)
     if lost.any():
         for axis in (ax_ee, ax_out):
@@ -163,10 +178,11 @@ def plot_ee_outage(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
     return _save(fig, Path(path))
 
 
-def write_plots(rows: Sequence[dict[str, Any]], folder: str | Path) -> dict[str, Path]:
+def write_plots(rows: Sequence[dict[str, Any]], folder: str | Path,
+                baselines: dict[str, Any] | None = None) -> dict[str, Path]:
     """All three pictures into ``folder`` (names in :data:`PLOT_FILES`); the EE plot needs record rows."""
     folder = Path(folder)
     out = {"top": plot_top_view(rows, folder / PLOT_FILES["top"]), "3d": plot_3d(rows, folder / PLOT_FILES["3d"])}
     if any("bits" in r for r in rows):
-        out["ee_outage"] = plot_ee_outage(rows, folder / PLOT_FILES["ee_outage"])
+        out["ee_outage"] = plot_ee_outage(rows, folder / PLOT_FILES["ee_outage"], baselines)
     return out

@@ -23,6 +23,7 @@ import logging
 import os
 import secrets
 import signal
+import subprocess
 import sys
 import time
 from dataclasses import dataclass
@@ -64,6 +65,7 @@ POLL_S = 0.05                   # wall s between reads of the run's files (stop 
 REFRESH_S = 0.25                # wall s between status table refreshes
 PLAIN_EVERY_S = 5.0             # wall s between plain status lines when stdout is not a terminal
 SUMMARY_EVERY_S = 1.0           # wall s between reads of the agents' own summaries
+BASELINES_TIMEOUT_S = 120.0     # wall s for the random and grid baselines of the same world
 
 
 # Exit status of `uav-fleet up` by outcome (2: options refused; 128 + N: interrupted by signal N).
@@ -490,11 +492,19 @@ class FleetRun:
             outcome = "degraded"
         if outcome != "degraded":
             degraded = []  # a failed or interrupted run says why on its own
+        baselines = self._same_world_baselines() if plan.builtin and fleet["steps"] else None
+        fleet["baselines"] = None if baselines is None else {
+            name: {"ee_bpj": b["ee_bpj"], "x_fleet": (fleet["ee_bpj"] / b["ee_bpj"]
+                                                       if fleet["ee_bpj"] and b["ee_bpj"] else None)}
+            for name, b in baselines.items()}
+        if baselines is None and plan.builtin:
+            missing.append("fleet.baselines (the random and grid baselines of the same world did not run)")
         plots: list[str] = []
         plot_rows = rows if plan.has_record else decision_rows(logs)
         if plot_rows:
             try:
-                plots = [str(p.relative_to(self.root)) for p in write_plots(plot_rows, self.root / "plots").values()]
+                plots = [str(p.relative_to(self.root))
+                         for p in write_plots(plot_rows, self.root / "plots", baselines).values()]
             except Exception as exc:  # a failed picture must not cost the summary
                 log.error("plots failed: %s: %s", type(exc).__name__, exc)
         for name, file in PLOT_FILES.items():
@@ -547,6 +557,25 @@ class FleetRun:
             (found if (self.root / path).is_file() else missing).append(str(path))
         return found
 
+    def _same_world_baselines(self) -> dict[str, Any] | None:
+        """The random and grid baselines run step for step in the world uav-sim flew (``policies.same_world``, a
+        process: this launcher never imports the simulator), as ``baselines.json``; None if that failed."""
+        plan = self.plan
+        out = self.root / "baselines.json"
+        scenario = self.root / "scenario.yaml"
+        argv = [sys.executable, "-m", "policies.same_world", "--seed", str(plan.seed), "--steps",
+                str(plan.target_steps), "--json", str(out)] + (["--scenario", str(scenario)] if scenario.is_file()
+                                                               else [])
+        try:
+            done = subprocess.run(argv, env=self.env, capture_output=True, text=True, timeout=BASELINES_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            log.error("the same-world baselines took over %.0f s; left out", BASELINES_TIMEOUT_S)
+            return None
+        if done.returncode != 0:
+            log.error("the same-world baselines failed: %s", done.stderr.strip().splitlines()[-1:] or done.returncode)
+            return None
+        return _read_json(out)
+
     def _report(self, summary: dict[str, Any]) -> None:
         fleet, run = summary["fleet"], summary["run"]
         decisions = ",".join(str(a["decisions"]) for a in summary["agents"])
@@ -555,6 +584,10 @@ class FleetRun:
             ee = "-" if fleet["ee_bpj"] is None else f"{fleet['ee_bpj'] / 1e6:.3f} Mbit/J"
             outage = "-" if fleet["outage"] is None else f"{fleet['outage']:.1%}"
             figures = f"{fleet['steps']} steps, EE {ee}, outage {outage}, energy {fleet['energy_j'] / 1e3:.1f} kJ"
+            base = fleet.get("baselines") or {}
+            if base and all(b["ee_bpj"] for b in base.values()):
+                figures += " (same world: " + ", ".join(f"{name} {b['ee_bpj'] / 1e6:.3f}" for name, b in base.items()) \
+                           + " Mbit/J)"
         else:
             figures = "no simulator record"
         late = "" if fleet.get("late_targets") is None else f"; late targets {fleet['late_targets']}"
