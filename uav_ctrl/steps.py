@@ -87,6 +87,7 @@ class StepLoop:
         self.last_step_t_s = -math.inf
         self.last_target_m: np.ndarray | None = None
         self.last_target_t_s = -math.inf
+        self._keepalive_due_t_s: float | None = None  # vehicle time a keepalive target fell due (sent one report later)
         self.latencies_ms: list[float] = []
         self.clock_rate = 1.0  # vehicle seconds per wall second, measured
         self._prev: tuple[int, float, float] | None = None  # (served, neighbourhood, energy) of the last step
@@ -188,8 +189,16 @@ class StepLoop:
             if t_s >= self.last_step_t_s + dt - 1e-6:
                 self._decide(t_s, rx_ns)
             return
-        # Before the first world step (or when steps stop coming), keep the vehicle controlled with the last target.
-        if self.last_target_m is not None and t_s - self.last_target_t_s >= 1.5 * dt and self.vehicle.t.in_guided:
+        # Before the first world step (or when steps stop coming), keep the vehicle controlled with the last target:
+        # on the report after the one that made it due, since that tick's SERVED (sent after its position) may be on
+        # its way, and a lockstep world would take the repeated target for the step's decision.
+        due = self.last_target_m is not None and t_s - self.last_target_t_s >= 1.5 * dt and self.vehicle.t.in_guided
+        if not due:
+            self._keepalive_due_t_s = None
+        elif self._keepalive_due_t_s is None:
+            self._keepalive_due_t_s = t_s
+        elif t_s > self._keepalive_due_t_s + 1e-6:
+            self._keepalive_due_t_s = None
             self.counters["keepalive_targets"] += 1
             self._send_target(self.last_target_m, t_s)
             self._announce()
