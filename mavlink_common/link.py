@@ -37,7 +37,10 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-__all__ = ["LinkAddress", "LinkError", "MavLink", "parse_address", "read_signing_key", "mavlink_timestamp_now"]
+from .ratelimit import LogLimiter
+
+__all__ = ["LinkAddress", "LinkError", "MavLink", "parse_address", "read_signing_key", "signing_key_option",
+           "mavlink_timestamp_now"]
 
 log = logging.getLogger(__name__)
 
@@ -78,17 +81,32 @@ def parse_address(text: str) -> LinkAddress:
 
 
 def read_signing_key(path: Any) -> bytes:
-    """A 32-byte MAVLink 2 signing key from a file: 64 hex digits (whitespace around them allowed) or 32 raw bytes."""
+    """A 32-byte MAVLink 2 signing key from a file: 32 raw bytes exactly as stored (whitespace bytes are key bytes
+    too), or 64 hex digits (whitespace around or between them allowed). The one reader of every tool."""
     raw = open(path, "rb").read()
-    try:
-        text = raw.decode("ascii").strip()
-        if len(text) == 64:
-            return bytes.fromhex(text)
-    except (UnicodeDecodeError, ValueError):
-        pass
     if len(raw) == 32:
         return raw
-    raise LinkError(f"signing key in {path} must be 32 raw bytes or 64 hex digits, got {len(raw)} bytes")
+    try:
+        key = bytes.fromhex(raw.decode("ascii").strip())
+    except (UnicodeDecodeError, ValueError):
+        key = b""
+    if len(key) != 32:
+        raise LinkError(f"signing key in {path} must be 32 raw bytes or 64 hex digits, got {len(raw)} bytes that "
+                        "are neither")
+    return key
+
+
+def signing_key_option(path: Any, option: str = "--signing-key") -> bytes | None:
+    """The key of a command line's ``--signing-key FILE`` (None without one); a :class:`LinkError` naming the
+    option if the file cannot be read or holds no key."""
+    if path is None:
+        return None
+    try:
+        return read_signing_key(path)
+    except OSError as exc:
+        raise LinkError(f"{option} {path}: {exc.strerror or exc}") from None
+    except LinkError as exc:
+        raise LinkError(f"{option}: {exc}") from None
 
 
 class _Codec(mavlink.MAVLink):
@@ -136,7 +154,7 @@ class MavLink:
         self._transport: asyncio.BaseTransport | None = None
         # The only address datagrams are taken from: udpout's peer (the kernel filters too), udpin's locked source.
         self._source: tuple[str, int] | None = None
-        self._errors_logged = 0
+        self._log = LogLimiter(log)  # a flood of bad input costs a few lines; the counters keep the count
 
     def _codec(self, source_system: int, source_component: int) -> _Codec:
         codec = _Codec(None, srcSystem=source_system, srcComponent=source_component)
@@ -214,9 +232,8 @@ class MavLink:
 
     def _foreign(self, addr: tuple[str, int]) -> None:
         n = self.counters["foreign_source"] = self.counters["foreign_source"] + 1
-        if str(n).rstrip("0") == "1":  # 1, 10, 100, ...: a flood costs a handful of lines
-            log.warning("%s: dropped %d datagram(s) from sources other than %s:%d (latest from %s:%d)", self.address,
-                        n, *self._source, *addr)
+        self._log.warning("foreign", "%s: dropped %d datagram(s) from sources other than %s:%d (latest from %s:%d)",
+                          self.address, n, *self._source, *addr)
 
     def _stream(self, data: bytes, rx_ns: int) -> None:
         self.counters["segments"] += 1
@@ -254,9 +271,8 @@ class MavLink:
                 self.on_message(msg, rx_ns)
             except Exception:  # the agent's handler must never take the link down
                 self.counters["handler_errors"] += 1
-                if self._errors_logged < 5:
-                    self._errors_logged += 1
-                    log.exception("error handling %s", kind)
+                self._log.log(logging.ERROR, "handler", "%s: error handling %s (%d so far)", self.address, kind,
+                              self.counters["handler_errors"], exc_info=True)
         return used
 
     def _error(self, exc: Exception) -> None:

@@ -18,6 +18,7 @@ import signal
 import sys
 from pathlib import Path
 
+from mavlink_common.link import signing_key_option
 from mavlink_common.outputs import check_output_file
 from sim_bridge.mavlink import FleetError, SimFleet
 from sim_bridge.mavlink.fleet import check_sysids
@@ -89,21 +90,6 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def read_signing_key(path: Path) -> bytes:
-    """32 raw bytes exactly as stored (whitespace bytes are key bytes too), or 64 hex digits (a newline allowed)."""
-    raw = path.read_bytes()
-    if len(raw) == 32:
-        return raw
-    try:
-        key = bytes.fromhex(raw.decode("ascii").strip())
-    except (UnicodeDecodeError, ValueError):
-        key = b""
-    if len(key) != 32:
-        raise ValueError(f"signing key in {path} must be 32 raw bytes or 64 hex digits, got {len(raw)} bytes that "
-                         "are neither")
-    return key
-
-
 def _checked_sysids(args: argparse.Namespace, n: int) -> list[int]:
     """The vehicles' system ids, refused naming --sysids or --sysid-base."""
     if args.sysids is not None:
@@ -116,17 +102,6 @@ def _checked_sysids(args: argparse.Namespace, n: int) -> list[int]:
         raise FleetError(f"--sysid-base {args.sysid_base}: {n} vehicles need system ids {ids[0]}..{ids[-1]}; allowed "
                          f"--sysid-base 1..{256 - n}")
     return ids
-
-
-def _signing_key(path: Path | None) -> bytes | None:
-    if path is None:
-        return None
-    try:
-        return read_signing_key(path)
-    except OSError as exc:
-        raise ValueError(f"--signing-key {path}: {exc.strerror or exc}") from None
-    except ValueError as exc:
-        raise ValueError(f"--signing-key: {exc}") from None
 
 
 async def _serve(fleet: SimFleet, duration: float | None) -> None:
@@ -166,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
         scenario = scenario_from_args(args)
         n = scenario.uav.count
         sysids = _checked_sysids(args, n)
-        key = _signing_key(args.signing_key)
+        key = signing_key_option(args.signing_key)
         if args.record is not None:
             check_output_file(args.record, "--record")
         fleet = SimFleet(scenario, host=args.host, base_port=args.base_port, port_stride=args.port_stride,

@@ -14,7 +14,7 @@ from mavsim import REPO, Sim, command, free_base_port, send_target, set_streams,
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sim_bridge.mavlink.logs import RateLimitedLog
+from mavlink_common.ratelimit import LogLimiter
 
 M = mavutil.mavlink
 KEY = bytes(range(32))
@@ -438,12 +438,12 @@ def test_socket_errors_are_logged_once_per_interval_and_counted_in_the_summary()
 
 def test_the_rate_limited_log_says_how_many_lines_it_held_back(caplog):
     now = [0.0]
-    limited = RateLimitedLog(logging.getLogger("test.ratelimit"), 10.0, clock=lambda: now[0])
+    limited = LogLimiter(logging.getLogger("test.ratelimit"), 10.0, clock=lambda: now[0])
     with caplog.at_level(logging.INFO, logger="test.ratelimit"):
         for t in range(25):  # one event a second for 25 s
             now[0] = float(t)
-            limited("kind", logging.INFO, "event at %d", t)
-        limited("other", logging.INFO, "another kind")  # each kind has its own interval
+            limited.log(logging.INFO, "kind", "event at %d", t)
+        limited.log(logging.INFO, "other", "another kind")  # each kind has its own interval
     assert [r.getMessage() for r in caplog.records] == [
         "event at 0", "event at 10 (9 more since the last such line)", "event at 20 (9 more since the last such line)",
         "another kind"]

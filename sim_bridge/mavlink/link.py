@@ -31,8 +31,9 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from mavlink_common.ratelimit import LogLimiter
+
 from .copter import SimCopter
-from .logs import RateLimitedLog
 from .signing import RecentSignatures, SigningParser, StreamGuard, mavlink_timestamp_now
 from .tlog import Tlog
 
@@ -70,7 +71,7 @@ class _Endpoint(asyncio.DatagramProtocol):
         else:
             self.parser = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
         self.parser.robust_parsing = True
-        self.log = RateLimitedLog(log, log_interval_s)
+        self.log = LogLimiter(log, log_interval_s)
 
     # -- asyncio protocol ------------------------------------------------------------------------------------
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
@@ -78,7 +79,7 @@ class _Endpoint(asyncio.DatagramProtocol):
 
     def error_received(self, exc: Exception) -> None:  # e.g. a send the system refuses, or ICMP unreachable
         self.counters["socket_errors"] += 1
-        self.log("socket", logging.WARNING, "%s: socket error: %s (%d so far)", self.name, exc,
+        self.log.log(logging.WARNING, "socket", "%s: socket error: %s (%d so far)", self.name, exc,
                  self.counters["socket_errors"])
 
     def datagram_received(self, data: bytes, addr: Address) -> None:
@@ -88,7 +89,7 @@ class _Endpoint(asyncio.DatagramProtocol):
                 self._message(msg, addr)
         except Exception:  # a daemon never dies of its input: count, log now and then, go on
             self.counters["handler_errors"] += 1
-            self.log("handler", logging.ERROR, "%s: error handling a datagram from %s (%d so far)", self.name, addr,
+            self.log.log(logging.ERROR, "handler", "%s: error handling a datagram from %s (%d so far)", self.name, addr,
                      self.counters["handler_errors"], exc_info=True)
 
     def _message(self, msg: Any, addr: Address) -> None:
@@ -97,13 +98,13 @@ class _Endpoint(asyncio.DatagramProtocol):
     # -- input -----------------------------------------------------------------------------------------------
     def _malformed(self, addr: Address) -> None:
         self.counters["malformed"] += 1
-        self.log("malformed", logging.INFO, "%s: dropped a malformed datagram from %s (%d so far)", self.name, addr,
+        self.log.log(logging.INFO, "malformed", "%s: dropped a malformed datagram from %s (%d so far)", self.name, addr,
                  self.counters["malformed"])
 
     def _refused(self, addr: Address) -> None:
         self.counters["refused_signature"] += 1
         r = self.guard.refusals if self.guard is not None else Counter()
-        self.log("signature", logging.WARNING, "%s: refused a packet from %s on the signed link (%d so far: "
+        self.log.log(logging.WARNING, "signature", "%s: refused a packet from %s on the signed link (%d so far: "
                  "unsigned %d, bad signature %d, old %d, replayed %d)", self.name, addr,
                  self.counters["refused_signature"], self.counters["refused_signature"] - r.total(),
                  r["bad_signature"], r["old_timestamp"] + r["old_new_stream"], r["replayed"])

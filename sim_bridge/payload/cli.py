@@ -19,7 +19,7 @@ import sys
 from collections import Counter
 from pathlib import Path
 
-from mavlink_common.link import LinkError, parse_address, read_signing_key
+from mavlink_common.link import LinkError, parse_address, signing_key_option
 from mavlink_common.outputs import check_output_file
 from sim_bridge.world import ScenarioError, add_scenario_arguments, positive_seconds, scenario_from_args, world_seed
 
@@ -68,17 +68,6 @@ def _vehicle_addresses(text: str) -> list[str]:
     return addresses
 
 
-def _signing_key(path: Path | None) -> bytes | None:
-    if path is None:
-        return None
-    try:
-        return read_signing_key(path)
-    except OSError as exc:
-        raise LinkError(f"--signing-key {path}: {exc.strerror or exc}") from None
-    except LinkError as exc:
-        raise LinkError(f"--signing-key: {exc}") from None
-
-
 async def _serve(payload: PayloadWorld, duration: float | None) -> None:
     await payload.start()
     for ap, (lat, lon, amsl) in zip(payload.autopilots, payload.homes(), strict=True):
@@ -105,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
         addresses = _vehicle_addresses(args.vehicles)
         extra = {"uav.count": len(addresses)} if args.uavs is None else None
         scenario = scenario_from_args(args, extra)
-        key = _signing_key(args.signing_key)
+        key = signing_key_option(args.signing_key)
         for option, path in (("--record", args.record), ("--sitl-params", args.sitl_params)):
             if path is not None:
                 check_output_file(path, option)

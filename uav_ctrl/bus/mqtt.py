@@ -19,9 +19,10 @@ from typing import Any, Self
 import aiomqtt
 from paho.mqtt.client import MQTT_ERR_NO_CONN
 
+from mavlink_common.ratelimit import LogLimiter
+
 from .base import NeighbourBus
 from .message import NeighbourMessage, encode
-from .ratelimit import LogLimiter
 from .table import NeighbourTable
 
 logger = logging.getLogger(__name__)

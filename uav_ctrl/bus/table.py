@@ -21,8 +21,9 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
+from mavlink_common.ratelimit import LogLimiter
+
 from .message import DEFAULT_FLEET, BusMessageError, NeighbourMessage, check_fleet, check_key, decode
-from .ratelimit import LogLimiter
 
 logger = logging.getLogger(__name__)
 

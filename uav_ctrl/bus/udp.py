@@ -15,9 +15,10 @@ import socket
 import struct
 from typing import Any, Self
 
+from mavlink_common.ratelimit import LogLimiter
+
 from .base import NeighbourBus
 from .message import NeighbourMessage, encode
-from .ratelimit import LogLimiter
 from .table import NeighbourTable
 
 logger = logging.getLogger(__name__)
