@@ -39,7 +39,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .ratelimit import LogLimiter
 
-__all__ = ["LinkAddress", "LinkError", "MavLink", "parse_address", "read_signing_key", "signing_key_option",
+__all__ = ["LinkAddress", "LinkError", "MavLink", "parse_address", "parse_udp_endpoint", "read_signing_key",
+           "signing_key_option",
            "mavlink_timestamp_now"]
 
 log = logging.getLogger(__name__)
@@ -78,6 +79,15 @@ def parse_address(text: str) -> LinkAddress:
             or not 0 < int(port) < 65536:
         raise LinkError(f"{text!r} is not a MAVLink address; use udpout:HOST:PORT, udpin:HOST:PORT or tcp:HOST:PORT")
     return LinkAddress(kind, host or ("0.0.0.0" if kind == "udpin" else "127.0.0.1"), int(port))
+
+
+def parse_udp_endpoint(text: str) -> tuple[str, int]:
+    """``(host, port)`` of a ground station's address as every tool takes it: ``udp:HOST:PORT`` (``udpout:`` and a
+    bare ``HOST:PORT`` too; no host: 127.0.0.1)."""
+    host, sep, port = text.removeprefix("udp:").removeprefix("udpout:").rpartition(":")
+    if not sep or not port.isdigit() or not 0 < int(port) < 65536:
+        raise LinkError(f"{text!r} is not udp:HOST:PORT (e.g. udp:127.0.0.1:14550 for QGroundControl)")
+    return host or "127.0.0.1", int(port)
 
 
 def read_signing_key(path: Any) -> bytes:

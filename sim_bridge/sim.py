@@ -18,7 +18,7 @@ import signal
 import sys
 from pathlib import Path
 
-from mavlink_common.link import signing_key_option
+from mavlink_common.link import LinkError, parse_udp_endpoint, signing_key_option
 from mavlink_common.outputs import check_output_file
 from sim_bridge.mavlink import FleetError, SimFleet
 from sim_bridge.mavlink.fleet import check_sysids
@@ -30,11 +30,10 @@ log = logging.getLogger("uav-sim")
 
 
 def _udp(text: str) -> tuple[str, int]:
-    body = text.removeprefix("udp:").removeprefix("udpout:")
-    host, sep, port = body.rpartition(":")
-    if not sep or not port.isdigit() or not 0 < int(port) < 65536:
-        raise argparse.ArgumentTypeError(f"{text!r} is not udp:HOST:PORT")
-    return host or "127.0.0.1", int(port)
+    try:
+        return parse_udp_endpoint(text)
+    except LinkError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _speedup(text: str) -> float:

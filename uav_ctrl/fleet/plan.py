@@ -21,7 +21,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-from mavlink_common.link import LinkError, parse_address, read_signing_key
+from mavlink_common.link import LinkError, parse_address, parse_udp_endpoint, read_signing_key
 from mavlink_common.outputs import OutputError, check_output_folder
 from policies.checkpoint import CheckpointError, shipped_policy_path
 
@@ -425,7 +425,8 @@ def _make_out(out: Path) -> None:
 
 
 def _check_gcs(text: str) -> str:
-    host, sep, port = text.removeprefix("udp:").removeprefix("udpout:").rpartition(":")
-    if not sep or not port.isdigit() or not 0 < int(port) < 65536:
-        raise OptionError(f"--gcs {text!r}: allowed udp:HOST:PORT (e.g. udp:127.0.0.1:14550 for QGroundControl)")
-    return f"udp:{host or '127.0.0.1'}:{int(port)}"
+    try:
+        host, port = parse_udp_endpoint(text)
+    except LinkError as exc:
+        raise OptionError(f"--gcs: {exc}") from None
+    return f"udp:{host}:{port}"
