@@ -20,6 +20,7 @@ from pathlib import Path
 
 from mavlink_common.link import LinkError, parse_udp_endpoint, signing_key_option
 from mavlink_common.outputs import check_output_file
+from mavlink_common.ports import DEFAULT_BASE_PORT, PORT_STRIDE
 from sim_bridge.mavlink import FleetError, SimFleet
 from sim_bridge.mavlink.fleet import check_sysids
 from sim_bridge.world import ScenarioError, add_scenario_arguments, positive_seconds, scenario_from_args, world_seed
@@ -67,8 +68,10 @@ def _parser() -> argparse.ArgumentParser:
                                 "flying in the MAD-DDQN world.")
     add_scenario_arguments(p, "number of vehicles")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on [127.0.0.1]")
-    p.add_argument("--base-port", type=int, default=14560, help="UDP port of the first vehicle [14560]")
-    p.add_argument("--port-stride", type=_stride, default=10, help="port step between vehicles, as SITL [10]")
+    p.add_argument("--base-port", type=int, default=DEFAULT_BASE_PORT,
+                   help=f"UDP port of the first vehicle [{DEFAULT_BASE_PORT}]")
+    p.add_argument("--port-stride", type=_stride, default=PORT_STRIDE,
+                   help=f"port step between vehicles, as SITL [{PORT_STRIDE}]")
     p.add_argument("--sysid-base", type=int, default=1, help="system id of the first vehicle [1]")
     p.add_argument("--sysids", type=_sysids, help="explicit comma-separated system ids, one per vehicle")
     p.add_argument("--gcs", action="append", type=_udp, default=[], metavar="udp:HOST:PORT",

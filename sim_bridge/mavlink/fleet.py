@@ -40,6 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mavlink_common.ports import DEFAULT_BASE_PORT, PORT_STRIDE
 from sim_bridge.world import Scenario, StepMetrics, World
 
 from .copter import CopterMode, SimCopter
@@ -89,8 +90,8 @@ def plan_ports(n: int, base_port: int, stride: int, sysids: list[int], gcs: list
 
 
 class SimFleet:
-    def __init__(self, scenario: Scenario, *, host: str = "127.0.0.1", base_port: int = 14560,
-                 port_stride: int = 10, sysids: list[int] | None = None, speedup: float = 1.0,
+    def __init__(self, scenario: Scenario, *, host: str = "127.0.0.1", base_port: int = DEFAULT_BASE_PORT,
+                 port_stride: int = PORT_STRIDE, sysids: list[int] | None = None, speedup: float = 1.0,
                  lockstep: bool = False, gcs: list[tuple[str, int]] | None = None,
                  signing_key: bytes | None = None, record: str | Path | None = None, seed: int = 0,
                  tlog_dir: str | Path | None = None):

@@ -23,6 +23,7 @@ from typing import Any
 
 from mavlink_common.link import LinkError, parse_address, parse_udp_endpoint, read_signing_key
 from mavlink_common.outputs import OutputError, check_output_folder
+from mavlink_common.ports import DEFAULT_BASE_PORT, PORT_STRIDE
 from policies.checkpoint import CheckpointError, shipped_policy_path
 
 from ..bus import check_fleet, open_bus, read_bus_key
@@ -36,8 +37,6 @@ __all__ = ["DEFAULT_BASE_PORT", "DEFAULT_VIEW_PORT", "PORT_STRIDE", "FleetPlan",
 DEFAULT_UAVS = 6
 DEFAULT_SPEEDUP = 10.0
 DEFAULT_DURATION_S = 300.0      # s of vehicle time from the release
-DEFAULT_BASE_PORT = 14560       # ArduPilot SITL's first vehicle, as uav-sim
-PORT_STRIDE = 10                # ports between vehicles, as SITL instances
 DEFAULT_VIEW_PORT = 8765        # TCP port of `uav-fleet view`'s page when --web is not given
 
 
