@@ -24,8 +24,6 @@ Nothing the vehicle side sends can raise out of here: what cannot be used is cou
 from __future__ import annotations
 
 import asyncio
-import hashlib
-import hmac
 import ipaddress
 import logging
 import socket
@@ -38,6 +36,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .ratelimit import LogLimiter
+from .signing import GuardedCodec, StreamGuard, mavlink_timestamp_now
 
 __all__ = ["LinkAddress", "LinkError", "MavLink", "parse_address", "parse_udp_endpoint", "read_signing_key",
            "signing_key_option",
@@ -45,19 +44,11 @@ __all__ = ["LinkAddress", "LinkError", "MavLink", "parse_address", "parse_udp_en
 
 log = logging.getLogger(__name__)
 
-_EPOCH_2015 = 1_420_070_400
-# A new signed stream may start at most this far behind our clock (MAVLink 2 signing spec: one minute).
-_NEW_STREAM_SLACK = 6_000_000
 _AUTOPILOT_COMPONENT = mavlink.MAV_COMP_ID_AUTOPILOT1
 
 
 class LinkError(ValueError):
     """An address or key that cannot be used, and why."""
-
-
-def mavlink_timestamp_now() -> int:
-    """MAVLink 2 signing timestamp: units of 10 microseconds since 2015-01-01 UTC."""
-    return int((time.time() - _EPOCH_2015) * 100_000)
 
 
 @dataclass(frozen=True)
@@ -119,27 +110,6 @@ def signing_key_option(path: Any, option: str = "--signing-key") -> bytes | None
         raise LinkError(f"{option}: {exc}") from None
 
 
-class _Codec(mavlink.MAVLink):
-    """pymavlink's codec with verify-then-advance signature checks, per stream (link id, system, component)."""
-
-    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
-        signing = self.signing
-        expected = hashlib.sha256(signing.secret_key + bytes(msgbuf[:-6])).digest()[:6]
-        if not hmac.compare_digest(expected, bytes(msgbuf[-6:])):
-            return False
-        tlow, thigh = self.mav_sign_unpacker.unpack(msgbuf[-12:-6])
-        timestamp = tlow + (thigh << 32)
-        stream = (msgbuf[-13], srcSystem, srcComponent)
-        last = signing.stream_timestamps.get(stream)
-        if last is not None and timestamp <= last:
-            return False  # replayed or reordered
-        if last is None and timestamp + _NEW_STREAM_SLACK < signing.timestamp:
-            return False  # a "new" stream from long ago: a replay
-        signing.stream_timestamps[stream] = timestamp
-        signing.timestamp = max(signing.timestamp, timestamp)
-        return True
-
-
 class MavLink:
     """One MAVLink connection to a vehicle; every decoded message goes to ``on_message(msg, rx_ns)``.
 
@@ -166,13 +136,14 @@ class MavLink:
         self._source: tuple[str, int] | None = None
         self._log = LogLimiter(log)  # a flood of bad input costs a few lines; the counters keep the count
 
-    def _codec(self, source_system: int, source_component: int) -> _Codec:
-        codec = _Codec(None, srcSystem=source_system, srcComponent=source_component)
-        codec.robust_parsing = True
-        if self.signing_key is not None:
-            codec.signing.secret_key = self.signing_key
+    def _codec(self, source_system: int, source_component: int) -> mavlink.MAVLink:
+        """A codec: it signs what it sends, and (as a parser) checks signatures with a fresh :class:`StreamGuard`."""
+        if self.signing_key is None:
+            codec = mavlink.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
+        else:
+            codec = GuardedCodec(StreamGuard(self.signing_key), source_system, source_component)
             codec.signing.timestamp = mavlink_timestamp_now()
-            codec.signing.allow_unsigned_callback = lambda mav, msg_id: False
+        codec.robust_parsing = True
         return codec
 
     def set_source(self, system: int, component: int) -> None:

@@ -41,13 +41,13 @@ from pathlib import Path
 import numpy as np
 
 from mavlink_common.ports import DEFAULT_BASE_PORT, PORT_STRIDE
+from mavlink_common.signing import RecentSignatures
 from sim_bridge.world import Scenario, StepMetrics, World
 
 from .copter import CopterMode, SimCopter
 from .episode import EpisodeStart, Release
 from .link import GcsLink, VehicleLink
 from .record import StepRecord, copter_entries, step_row
-from .signing import RecentSignatures
 from .tlog import Tlog, tlog_name
 
 __all__ = ["FleetError", "SimFleet", "plan_ports"]

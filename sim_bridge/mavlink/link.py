@@ -32,9 +32,9 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavlink_common.ratelimit import LogLimiter
+from mavlink_common.signing import GuardedCodec, RecentSignatures, StreamGuard, mavlink_timestamp_now
 
 from .copter import SimCopter
-from .signing import RecentSignatures, SigningParser, StreamGuard, mavlink_timestamp_now
 from .tlog import Tlog
 
 __all__ = ["VehicleLink", "GcsLink", "mavlink_timestamp_now", "CONTROL_MESSAGES"]
@@ -67,7 +67,7 @@ class _Endpoint(asyncio.DatagramProtocol):
         self.guard: StreamGuard | None = None
         if signing_key is not None:
             self.guard = StreamGuard(signing_key, recent or RecentSignatures(65536))
-            self.parser: mavlink.MAVLink = SigningParser(self.guard, sysid)
+            self.parser: mavlink.MAVLink = GuardedCodec(self.guard, sysid, 1)
         else:
             self.parser = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
         self.parser.robust_parsing = True
