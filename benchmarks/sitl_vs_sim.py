@@ -4,10 +4,11 @@
     python benchmarks/sitl_vs_sim.py --sizes 2 --duration 100
 
 For each fleet size, two real ``uav-fleet up`` runs with the shipped policy, the same world and seed (users, start
-positions), the same duration and speed-up: one on ``uav-sim`` (SPEC's kinematics and rotary-wing energy model),
+positions), the same duration and speed-up: one on ``uav-sim`` (the project's kinematics and rotary-wing energy
+model, docs/model.md),
 one on SITL with the payload world (ArduCopter's flight controller and its battery model). From each run folder:
 the fleet's EE and outage; the mean energy of one vehicle-step while hovering (moved under 1 m) and while moving,
-from the record (``energy_j``: the model in uav-sim, the battery in SITL; SITL's record also carries SPEC's model
+from the record (``energy_j``: the model in uav-sim, the battery in SITL; SITL's record also carries the project's model
 of the same flight, ``model_energy_j``); and the decisions (every step decided, none missed). Then the time one
 vehicle of each kind takes, on its own clock, to reach a 20 m position target from a hover (within 0.5 m).
 Prints figures and writes JSON; asserts nothing about time.
@@ -80,7 +81,7 @@ def time_to_20m(conn, sysid: int) -> float:
 
 def energy_feature_effect(out: Path, result: dict) -> dict:
     """How much SITL's energy telemetry changes the policy's choices: each decision of the run again with the
-    observation's energy feature scaled by SPEC's model over SITL's battery (hover steps of the same flight)."""
+    observation's energy feature scaled by the project's model over SITL's battery (hover steps of the same flight)."""
     from uav_ctrl.policy import load_agent_policy
 
     e = result["energy_per_step_j"]
@@ -166,8 +167,8 @@ def main() -> int:
 
 def table(figures: dict) -> str:
     reach = figures.get("time_to_20m_target_s", {})
-    lines = ["| fleet | vehicles | EE Mbit/J | outage | J per vehicle-step: hover (steps) | moving (steps) | SPEC's "
-             "model of the same flight: hover / moving J | 20 m target reached in | decisions on time |",
+    lines = ["| fleet | vehicles | EE Mbit/J | outage | J per vehicle-step: hover (steps) | moving (steps) | "
+             "the project's model of the same flight: hover / moving J | 20 m target reached in | decisions on time |",
              "|---|---|---|---|---|---|---|---|---|"]
     for key, r in figures["runs"].items():
         kind, n = key.rsplit("_n", 1)

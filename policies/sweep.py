@@ -227,8 +227,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help=f"a small grid: {QUICK['episodes']} episodes of "
                                                         f"{QUICK['steps']} steps unless given")
     p.add_argument("--setup", default="letter", choices=list(SETUPS),
-                   help="set-up of SPEC.md: letter [default] or authors (their fixed map, static users, fixed starts; "
-                        "mad-ddqn-letter is then the letter recipe trained in that set-up)")
+                   help="set-up (docs/model.md): letter [default] or authors (their fixed map, static users, fixed "
+                        "starts; mad-ddqn-letter is then the letter recipe trained in that set-up)")
     p.add_argument("--scenario", type=Path)
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE")
     p.add_argument("--grid-altitude", type=float, default=350.0, help="altitude of the grid baseline's cells, m")

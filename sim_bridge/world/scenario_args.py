@@ -25,7 +25,7 @@ __all__ = ["add_scenario_arguments", "positive_seconds", "scenario_from_args", "
 
 def add_scenario_arguments(parser: argparse.ArgumentParser, uavs_help: str = "fleet size") -> None:
     parser.add_argument("--setup", default="letter", choices=list(SETUPS),
-                        help="set-up of SPEC.md: letter (users and starts drawn anew each episode, mobile users) "
+                        help="set-up (docs/model.md): letter (users and starts drawn anew each episode, mobile users) "
                              "[default] or authors (the authors' code: one fixed map of static users, fixed starts, "
                              "tie worth 0, the 3 nearest UAVs as neighbourhood; sim_bridge/scenarios/authors.yaml)")
     parser.add_argument("--scenario", type=Path, help="scenario YAML (defaults: sim_bridge/scenarios/default.yaml)")

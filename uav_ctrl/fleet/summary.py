@@ -15,11 +15,13 @@ __all__ = ["FLEET_FIGURES", "episode_rows", "fleet_figures", "decision_rows", "a
            "late_targets"]
 
 FLEET_FIGURES = ("ee_bpj", "outage", "energy_j", "steps", "bits")
-# Where a record's energy comes from: uav-sim flies SPEC's model; the payload world measures the autopilots'.
+# Where a record's energy comes from: uav-sim flies the project's model (docs/model.md); the payload world
+# measures the autopilots'.
 ENERGY_SOURCES = {
-    "model": "uav-sim: SPEC's rotary-wing propulsion model (Zeng et al. 2019) of the simulated flight",
+    "model": "uav-sim: the project's rotary-wing propulsion model (Zeng et al. 2019; docs/model.md) of the "
+             "simulated flight",
     "battery": "the autopilots' battery telemetry: SYS_STATUS voltage x current integrated over each step "
-               "(model_energy_j: SPEC's rotary-wing model of the same flight, for comparison)",
+               "(model_energy_j: the project's rotary-wing model of the same flight, for comparison)",
 }
 
 
