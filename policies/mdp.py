@@ -1,4 +1,4 @@
-"""What a MAD-DDQN agent observes, does and is rewarded for: the one definition (letter section III, SPEC.md).
+"""What a MAD-DDQN agent observes, does and is rewarded for: the one definition (letter section III, docs/model.md).
 
 The training environment and the flying agent daemon both import this module, so a policy trained in simulation
 sees the same numbers in the air. It depends on numpy only (no simulator, no torch). Every function works on

@@ -1,4 +1,4 @@
-"""The two set-ups of SPEC.md ("Two set-ups to reproduce"), selected with one option, ``--setup letter|authors``.
+"""The two set-ups of docs/model.md (section 6), selected with one option, ``--setup letter|authors``.
 
 A set-up has a world part and a training part. The world part is a scenario overlay
 (:data:`sim_bridge.world.scenario.SETUPS`: ``sim_bridge/scenarios/authors.yaml`` holds the fixed map, the fixed

@@ -1,4 +1,4 @@
-"""One simulated quadrotor that behaves like ArduPilot Copter where a MAVLink client can tell (SPEC.md).
+"""One simulated quadrotor that behaves like ArduPilot Copter where a MAVLink client can tell (README, docs/model.md).
 
 Pure logic, no sockets. This module is the vehicle's state, its mode machine and its flight (physics and
 failsafes); around it, one module per idea: :mod:`.handlers` (messages in, dispatched by type),

@@ -6,7 +6,7 @@ id and component ``MAV_COMP_ID_PERIPHERAL`` (158) once it has heard it. It reads
 - the position, from GLOBAL_POSITION_INT turned into the area's frame (x north, y east of the area's corner, the
   scenario's geodetic origin; h = ``relative_alt``, above home on flat ground);
 - the power, from SYS_STATUS voltage x current, integrated on the autopilot's clock (``time_boot_ms``) into the
-  battery's energy meter; and SPEC's rotary-wing model of the reported velocity, into a second meter, so that a
+  battery's energy meter; and the project's rotary-wing model of the reported velocity, into a second meter, so that a
   run can show both energy figures;
 - the mode, arming and landed state (HEARTBEAT, EXTENDED_SYS_STATE).
 

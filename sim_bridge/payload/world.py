@@ -2,7 +2,7 @@
 
 ``uav-sim`` runs the world *and* the vehicles. Here the vehicles are real autopilots (ArduPilot SITL, a real
 drone): the payload world reads each one's position and power over its own MAVLink link (:mod:`.autopilot`) and
-runs the rest of SPEC's world around them, the same code as the training environment (:class:`~sim_bridge.world.World`
+runs the rest of the world around them, the same code as the training environment (:class:`~sim_bridge.world.World`
 with one world, seeded as ``BatchedFleetEnv(scenario, n_worlds=1, seed)``: the same users and start positions).
 
 Episode. As in ``uav-sim``, the world is held until every vehicle is deployed: armed, airborne, in GUIDED, within
@@ -20,7 +20,7 @@ then evaluates the radio with the vehicles where they are, moves the users, and 
 ``stale_s`` of wall time is left out (not radiating) until it talks again; a rebooted one rejoins at the next step.
 
 Energy of vehicle ``j`` in step ``k``: its SYS_STATUS voltage x current integrated over ``[a_j + (k-1) dt, a_j + k
-dt]`` (the record's ``energy_j``, which the fleet's EE uses), and beside it SPEC's rotary-wing model of its reported
+dt]`` (the record's ``energy_j``, which the fleet's EE uses), and beside it the rotary-wing model of its reported
 velocity over the same interval (``model_energy_j``).
 """
 

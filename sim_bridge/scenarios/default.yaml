@@ -1,4 +1,4 @@
-# Default scenario of MAD-DDQN (Omoniwa, Galkin, Dusparic, IEEE WCL 11(8), 2022), as fixed by SPEC.md.
+# Default scenario of MAD-DDQN (Omoniwa, Galkin, Dusparic, IEEE WCL 11(8), 2022), explained key by key in docs/model.md.
 #
 # Every number the world, the vehicles or the agents use lives here, with its unit and its source in the
 # comment after it ("paper" = the letter, "authors' code" = tunjiomoniwa/DMARL, "Zeng" = Zeng, Xu, Zhang,

@@ -1,4 +1,4 @@
-"""The world model of SPEC.md in numpy: scenario, users, radio, energy, kinematics, metrics and the batched World."""
+"""The world model of docs/model.md in numpy: scenario, users, radio, energy, kinematics, metrics, the batched World."""
 
 from .energy import PropulsionModel
 from .kinematics import Kinematics

@@ -1,4 +1,4 @@
-"""Downlink radio: path loss, antenna, SINR, association and rate (letter eq. 1-3, SPEC.md).
+"""Downlink radio: path loss, antenna, SINR, association and rate (letter eq. 1-3, docs/model.md).
 
 Received power at a user from UAV j is ``g * beta * P * d**-alpha`` with ``d`` the 3-D distance, ``beta`` the
 free-space gain at 1 m and ``g`` the antenna gain: 1 inside the main-lobe cone and the side-lobe gain outside it

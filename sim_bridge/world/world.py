@@ -1,4 +1,4 @@
-"""The world of SPEC.md: UAVs, ground users, radio and energy, stepping ``B`` independent copies at once.
+"""The world of docs/model.md: UAVs, ground users, radio and energy, stepping ``B`` independent copies at once.
 
 Every array has a leading world dimension ``B``; the MAVLink vehicles and the single training environment use
 ``B = 1``, Monte-Carlo evaluation uses thousands. One ``numpy.random.Generator`` drives all randomness, seeded in
