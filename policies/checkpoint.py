@@ -24,6 +24,7 @@ from safetensors import SafetensorError
 from safetensors.numpy import load_file, save_file
 
 from .mdp import N_ACTIONS, SPEC_VERSION, SPEC_VERSIONS, AgentSpec
+from .stacked import fleet_batch, from_fleet_batch, stacked_forward
 
 __all__ = ["CheckpointError", "NumpyPolicy", "load_policy", "read_metadata", "read_stacked", "save_policy",
            "network_sizes", "shipped_policy_path", "stacked_layers", "write_stacked", "FORMAT"]
@@ -50,18 +51,11 @@ class NumpyPolicy:
 
     def q_values(self, obs: np.ndarray) -> np.ndarray:
         """``Q [..., N, A]`` for observations ``[..., N, obs_dim]`` (agent j's row goes through network j)."""
-        obs = np.asarray(obs, dtype=np.float32)
         dim = self.spec.obs_dim
-        if obs.shape[-2:] != (self.n_agents, dim):
-            raise ValueError(f"observations must end in ({self.n_agents}, {dim}), got {obs.shape}")
-        lead = obs.shape[:-2]
-        x = np.moveaxis(obs.reshape(-1, self.n_agents, dim), 1, 0)  # [N, batch, in]
-        last = len(self.layers) - 1
-        for i, (w, b) in enumerate(self.layers):
-            x = np.matmul(x, w) + b[:, None, :]
-            if i < last:
-                np.maximum(x, 0.0, out=x)
-        return np.moveaxis(x, 0, 1).reshape(*lead, self.n_agents, -1)
+        if np.shape(obs)[-2:] != (self.n_agents, dim):
+            raise ValueError(f"observations must end in ({self.n_agents}, {dim}), got {np.shape(obs)}")
+        x, lead = fleet_batch(obs, self.n_agents)
+        return from_fleet_batch(stacked_forward(self.layers, x), lead)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         return self.q_values(obs).argmax(axis=-1)

@@ -20,6 +20,7 @@ import numpy as np
 
 from policies.checkpoint import CheckpointError, NumpyPolicy, load_policy, shipped_policy_path
 from policies.mdp import AgentSpec
+from policies.stacked import stacked_forward
 
 __all__ = ["AgentPolicy", "CheckpointError", "PolicyFile", "check_swap", "load_agent_policy", "resolve_policy_path"]
 
@@ -69,14 +70,8 @@ class AgentPolicy:
         return [(np.ascontiguousarray(w[0]), np.ascontiguousarray(b[0])) for w, b in self.network.layers]
 
     def q_values(self, obs: np.ndarray) -> np.ndarray:
-        """``Q [7]`` of this agent's network for one observation ``[5]`` (the same numbers as NumpyPolicy's)."""
-        x = np.asarray(obs, dtype=np.float32)
-        last = len(self._layers) - 1
-        for i, (w, b) in enumerate(self._layers):
-            x = x @ w + b
-            if i < last:
-                np.maximum(x, 0.0, out=x)
-        return x
+        """``Q [7]`` of this agent's network for one observation ``[5]`` (the kernel of NumpyPolicy's, 2-D)."""
+        return stacked_forward(self._layers, np.asarray(obs, dtype=np.float32))
 
     def describe(self) -> str:
         return f"{self.path.name} (agent {self.agent_index} of {self.n_agents})"

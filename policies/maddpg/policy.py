@@ -20,6 +20,7 @@ import numpy as np
 
 from ..checkpoint import CheckpointError, network_sizes, read_metadata, read_stacked, stacked_layers, write_stacked
 from ..mdp import AgentSpec
+from ..stacked import fleet_batch, from_fleet_batch, stacked_forward
 
 __all__ = ["KIND", "MaddpgPolicy", "actor_forward", "load_maddpg", "policy_kind", "save_maddpg", "step_moves"]
 
@@ -29,14 +30,8 @@ FORMAT_VERSION = 1
 
 def actor_forward(layers: list[tuple[np.ndarray, np.ndarray]], obs: np.ndarray, max_move_m: float) -> np.ndarray:
     """Moves ``[..., N, 2]`` in metres for observations ``[..., N, in]`` through stacked layers ``[N, in, out]``."""
-    n = layers[0][0].shape[0]
-    lead = obs.shape[:-2]
-    x = np.moveaxis(np.asarray(obs, dtype=np.float32).reshape(-1, n, obs.shape[-1]), 1, 0)  # [N, batch, in]
-    last = len(layers) - 1
-    for i, (w, b) in enumerate(layers):
-        x = np.matmul(x, w) + b[:, None, :]
-        x = np.maximum(x, 0.0) if i < last else np.tanh(x)
-    move = np.moveaxis(x, 0, 1).reshape(*lead, n, 2) * np.float32(max_move_m)
+    x, lead = fleet_batch(obs, layers[0][0].shape[0])
+    move = from_fleet_batch(stacked_forward(layers, x, np.tanh), lead) * np.float32(max_move_m)
     return clip_length(move, max_move_m)
 
 
