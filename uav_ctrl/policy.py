@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from policies.checkpoint import CheckpointError, NumpyPolicy, load_policy, shipped_policy_path
+from policies.flight import FlightSpec, flight_spec
 from policies.mdp import AgentSpec
 from policies.stacked import stacked_forward
 
@@ -34,6 +35,7 @@ class AgentPolicy:
     n_agents: int
     network: NumpyPolicy  # a fleet of one: agent_index's weights
     metadata: dict[str, Any]
+    flight: FlightSpec  # what flying it needs from its training world, typed
 
     @property
     def spec(self) -> AgentSpec:
@@ -45,24 +47,20 @@ class AgentPolicy:
 
     @property
     def start_altitude_m(self) -> float:
-        return float(self.scenario["uav"]["initial_altitude_m"])
+        return self.flight.start_altitude_m
 
     @property
     def dt_s(self) -> float:
-        return float(self.scenario["episode"]["dt_s"])
+        return self.flight.dt_s
 
     @property
     def physics_rate_hz(self) -> float:
-        return float(self.scenario["kinematics"]["physics_rate_hz"])
+        return self.flight.physics_rate_hz
 
     @property
     def area_origin_deg(self) -> tuple[float, float] | None:
         """Latitude and longitude of the area's corner in the stored scenario (None in a scenario without one)."""
-        v = self.scenario.get("vehicle")
-        try:
-            return float(v["home_lat_deg"]), float(v["home_lon_deg"])
-        except (KeyError, TypeError, ValueError):
-            return None
+        return self.flight.area_origin_deg
 
     @functools.cached_property
     def _layers(self) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -90,15 +88,7 @@ def load_agent_policy(path: str | Path, agent_index: int) -> AgentPolicy:
         raise CheckpointError(f"{path}: agent index {agent_index} is outside this {fleet.n_agents}-agent policy "
                               f"(allowed 0..{fleet.n_agents - 1})")
     meta = fleet.metadata
-    try:
-        s = meta["scenario"]
-        values = (s["uav"]["initial_altitude_m"], s["episode"]["dt_s"], s["kinematics"]["physics_rate_hz"])
-        if not all(np.isfinite(float(v)) and float(v) > 0 for v in values):
-            raise ValueError(f"non-positive value in {values}")
-    except (KeyError, TypeError, ValueError) as exc:
-        raise CheckpointError(f"{path}: the stored scenario lacks a usable start altitude, step or physics rate "
-                              f"({exc})") from exc
-    return AgentPolicy(path, agent_index, fleet.n_agents, fleet.agent(agent_index), meta)
+    return AgentPolicy(path, agent_index, fleet.n_agents, fleet.agent(agent_index), meta, flight_spec(meta, str(path)))
 
 
 def check_swap(flying: AgentPolicy, new: AgentPolicy) -> None:
