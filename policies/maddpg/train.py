@@ -21,7 +21,6 @@ import contextlib
 import csv
 import dataclasses
 import logging
-import os
 import signal
 import sys
 import time
@@ -315,7 +314,7 @@ def _parser() -> argparse.ArgumentParser:
                  "actor_lr", "critic_lr", "warmup", "replay_capacity"):
         p.add_argument("--" + name.replace("_", "-"), type=type(getattr(d, name)), default=getattr(d, name))
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE")
-    p.add_argument("--threads", type=int, default=1, help="torch threads (the machine has 2 shared cores)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads [1]")
     return p
 
 
@@ -335,8 +334,6 @@ def _stop_on_signals(trainer: MaddpgTrainer):
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     args = _parser().parse_args(argv)
-    if os.nice(0) < 10:  # training shares two cores with other runs: never above nice 10
-        os.nice(10 - os.nice(0))
     torch.set_num_threads(args.threads)
     fields = {f.name for f in dataclasses.fields(MaddpgConfig)}
     config = MaddpgConfig(**{k: v for k, v in vars(args).items() if k in fields})
