@@ -26,26 +26,19 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from mavlink_common.energy import EnergyMeter
 from mavlink_common.geodesy import FlatEarth
 from mavlink_common.link import LinkAddress, MavLink
+from mavlink_common.modes import COPTER_MODES, mode_name
 
 __all__ = ["CommandRefused", "CommandTimeout", "EnergyMeter", "Telemetry", "Vehicle", "mode_name", "result_name",
            "COPTER_MODES", "POSITION_ONLY_MASK"]
 
 log = logging.getLogger(__name__)
 
-# ArduPilot Copter's custom_mode numbers.
-COPTER_MODES = {"STABILIZE": 0, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9,
-                "POSHOLD": 16, "BRAKE": 17, "SMART_RTL": 21}
-_MODE_NAMES = {v: k for k, v in COPTER_MODES.items()}
 # SET_POSITION_TARGET type_mask: ignore velocity, acceleration, yaw and yaw rate (position only) = 0x0DF8.
 POSITION_ONLY_MASK = 3576
 # What this facade reads; other streams are not decoded.
 _READ = ("HEARTBEAT", "LOCAL_POSITION_NED", "GPS_GLOBAL_ORIGIN", "SYS_STATUS", "NAMED_VALUE_INT",
          "EXTENDED_SYS_STATE", "COMMAND_ACK", "STATUSTEXT")
 AUTOPILOT_COMPONENT = mavlink.MAV_COMP_ID_AUTOPILOT1  # its clock is the vehicle's; other components only talk
-
-
-def mode_name(custom_mode: int | None) -> str:
-    return "?" if custom_mode is None else _MODE_NAMES.get(custom_mode, f"MODE{custom_mode}")
 
 
 def result_name(result: int) -> str:
