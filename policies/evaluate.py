@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from mavlink_common.outputs import OutputError, check_output_file
+from mavlink_common.version import add_version_argument
 from sim_bridge.world import (
     Scenario,
     ScenarioError,
@@ -132,6 +133,7 @@ def _parser() -> argparse.ArgumentParser:
         prog="uav-eval",
         description="Evaluate a fleet policy over Monte-Carlo episodes and print its energy efficiency.",
     )
+    add_version_argument(p)
     add_scenario_arguments(p)
     p.add_argument("--policy", default="random", choices=sorted(BASELINES) + list(SHIPPED_RECIPES),
                    help="a baseline, or mad-ddqn (the shipped policy of the project's recipe for the fleet size) or "

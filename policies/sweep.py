@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from mavlink_common.outputs import check_output_file, check_output_folder
+from mavlink_common.version import add_version_argument
 from sim_bridge.world import Scenario, ScenarioError, load_scenario, parse_override
 from sim_bridge.world.scenario import SETUPS
 
@@ -215,6 +216,7 @@ def _versions() -> dict[str, str]:
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m policies.sweep", description="The Monte-Carlo grid of Fig. 3.")
+    add_version_argument(p)
     p.add_argument("--policy", help="comma-separated policies (default: mad-ddqn,random,hover,grid,kmeans,maddpg, "
                                     "or only --checkpoint's): baselines, mad-ddqn, mad-ddqn-letter, maddpg, or files")
     p.add_argument("--checkpoint", type=Path, help="a policy file, added to --policy (as uav-eval's option)")

@@ -37,6 +37,7 @@ import numpy as np
 import torch
 
 from mavlink_common.outputs import check_output_folder
+from mavlink_common.version import add_version_argument
 from sim_bridge.world import (
     Scenario,
     ScenarioError,
@@ -335,6 +336,7 @@ def tune_malloc() -> None:
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uav-train", description="Train MAD-DDQN agents for a UAV fleet.")
+    add_version_argument(p)
     add_scenario_arguments(p)
     p.add_argument("--recipe", default="letter", choices=sorted(RECIPES),
                    help="training recipe (policies.recipes): letter, the letter's as published [default]; "

@@ -19,6 +19,7 @@ import sys
 from pathlib import Path
 
 from mavlink_common.outputs import check_output_file
+from mavlink_common.version import add_version_argument
 from sim_bridge.mavlink import FleetError, SimFleet
 from sim_bridge.mavlink.fleet import check_sysids
 from sim_bridge.world import ScenarioError, add_scenario_arguments, positive_seconds, scenario_from_args, world_seed
@@ -65,6 +66,7 @@ def _sysids(text: str) -> list[int]:
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uav-sim", description="Simulated ArduPilot-like quadrotors over MAVLink/UDP, "
                                 "flying in the MAD-DDQN world.")
+    add_version_argument(p)
     add_scenario_arguments(p, "number of vehicles")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on [127.0.0.1]")
     p.add_argument("--base-port", type=int, default=14560, help="UDP port of the first vehicle [14560]")

@@ -12,6 +12,7 @@ from urllib.parse import urlsplit
 
 from mavlink_common.link import LinkError, parse_address, read_signing_key
 from mavlink_common.outputs import check_output_file
+from mavlink_common.version import add_version_argument
 
 from .agent import Agent, AgentOptions
 from .bus import DEFAULT_FLEET, check_fleet, open_bus, read_bus_key
@@ -68,6 +69,7 @@ def _join_negative_values(argv: list[str], options: tuple[str, ...] = ("--origin
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uav-agent", description="MAD-DDQN agent of one UAV: flies its vehicle over "
                                 "MAVLink with a DDQN policy and shares its connectivity with its neighbours.")
+    add_version_argument(p)
     p.add_argument("--connect", required=True, metavar="ADDRESS",
                    help="vehicle address as pymavlink writes it: udpout:HOST:PORT, udpin:HOST:PORT or tcp:HOST:PORT")
     p.add_argument("--policy", type=Path, help="checkpoint (.safetensors); default: the shipped one for --fleet-size")

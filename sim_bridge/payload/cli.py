@@ -21,6 +21,7 @@ from pathlib import Path
 
 from mavlink_common.link import LinkError, parse_address, read_signing_key
 from mavlink_common.outputs import check_output_file
+from mavlink_common.version import add_version_argument
 from sim_bridge.world import ScenarioError, add_scenario_arguments, positive_seconds, scenario_from_args, world_seed
 
 from .sitl import write_sitl_parameters
@@ -35,6 +36,7 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uav-payload", description="The MAD-DDQN world (users, radio, metrics) as the "
                                 "radio payload of autopilots whose physics runs elsewhere (ArduPilot SITL, real "
                                 "drones): reads their positions and batteries, sends each its users served.")
+    add_version_argument(p)
     add_scenario_arguments(p, "number of vehicles")
     p.add_argument("--vehicles", required=True, metavar="ADDRESS,...",
                    help="one MAVLink address per UAV: udpin:HOST:PORT, udpout:HOST:PORT or tcp:HOST:PORT")

@@ -23,6 +23,7 @@ from typing import Any
 
 from mavlink_common.link import LinkError, parse_address, read_signing_key
 from mavlink_common.outputs import OutputError, check_output_folder
+from mavlink_common.version import add_version_argument
 from policies.checkpoint import CheckpointError, shipped_policy_path
 
 from ..bus import check_fleet, open_bus, read_bus_key
@@ -96,6 +97,7 @@ class FleetPlan:
 # -- options ---------------------------------------------------------------------------------------------------
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uav-fleet", description="Fly a fleet of MAD-DDQN agents over MAVLink.")
+    add_version_argument(p)
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     up = sub.add_parser("up", help="start the vehicles (uav-sim) and one uav-agent per UAV, show the fleet, keep "
                         "the run folder", description="Fly a fleet: uav-sim and one uav-agent per UAV, a live "
