@@ -24,6 +24,8 @@ __all__ = ["main", "options_from_args", "parse_args"]
 
 log = logging.getLogger("uav-agent")
 
+DEFAULT_UAVS = 6  # the fleet size of the shipped checkpoint flown without --policy or --uavs
+
 
 def _origin(text: str) -> tuple[float, float]:
     try:
@@ -72,8 +74,11 @@ def _parser() -> argparse.ArgumentParser:
     add_version_argument(p)
     p.add_argument("--connect", required=True, metavar="ADDRESS",
                    help="vehicle address as pymavlink writes it: udpout:HOST:PORT, udpin:HOST:PORT or tcp:HOST:PORT")
-    p.add_argument("--policy", type=Path, help="checkpoint (.safetensors); default: the shipped one for --fleet-size")
-    p.add_argument("--fleet-size", type=int, default=6, help="fleet size of the shipped checkpoint to fly [6]")
+    p.add_argument("--policy", type=Path, metavar="FILE",
+                   help="checkpoint (.safetensors) [the shipped one for --uavs]")
+    p.add_argument("--uavs", type=int, metavar="N",
+                   help=f"fleet size of the shipped checkpoint to fly [{DEFAULT_UAVS}]")
+    p.add_argument("--fleet-size", type=int, metavar="N", help="old name of --uavs (deprecated)")
     p.add_argument("--agent-index", type=int, help="network of the stacked checkpoint to fly [system id - 1]")
     p.add_argument("--sysid", type=int, help="fly only the vehicle with this system id [the first autopilot heard]")
     p.add_argument("--bus", default="udp", metavar="URL",
@@ -153,8 +158,9 @@ def options_from_args(args: argparse.Namespace) -> AgentOptions:
 def _checked_policy(args: argparse.Namespace) -> Path:
     """The policy file, loaded as the agent will fly it (network 0; --agent-index checked against its fleet): a
     damaged one is refused now, not after the vehicle's heartbeat."""
-    with naming("--policy" if args.policy is not None else f"--fleet-size {args.fleet_size}"):
-        policy = resolve_policy_path(args.policy, args.fleet_size)
+    option, uavs = _uavs_option(args)
+    with naming("--policy" if args.policy is not None else f"{option} {uavs}"):
+        policy = resolve_policy_path(args.policy, uavs)
         if not policy.is_file():
             raise CheckpointError(f"{policy}: no such file")
         n = load_agent_policy(policy, 0).n_agents
@@ -162,6 +168,18 @@ def _checked_policy(args: argparse.Namespace) -> Path:
         raise OptionError(f"--agent-index {args.agent_index}: agent index {args.agent_index} is outside this "
                           f"{n}-agent policy {policy} (allowed 0..{n - 1})")
     return policy
+
+
+def _uavs_option(args: argparse.Namespace) -> tuple[str, int]:
+    """The fleet size and the option that gave it: --uavs, or its old name --fleet-size, or the default."""
+    if args.uavs is not None:
+        if args.fleet_size is not None and args.fleet_size != args.uavs:
+            raise OptionError(f"--uavs {args.uavs} and --fleet-size {args.fleet_size} (its old name) disagree: give "
+                              "--uavs only")
+        return "--uavs", args.uavs
+    if args.fleet_size is not None:
+        return "--fleet-size", args.fleet_size
+    return "--uavs", DEFAULT_UAVS
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -176,8 +194,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         opts = options_from_args(args)
     except (LinkError, CheckpointError, ValueError, OSError) as exc:
-        print(f"uav-agent: {exc}", file=sys.stderr)
+        print(f"uav-agent: {exc}", file=sys.stderr)  # one line: a refusal says only what is wrong
         return 2
+    if args.fleet_size is not None:
+        log.warning("--fleet-size is deprecated: it is --uavs now (the same fleet size as uav-fleet and uav-sim)")
     try:
         return asyncio.run(Agent(opts).run())
     except KeyboardInterrupt:

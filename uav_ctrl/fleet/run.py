@@ -196,7 +196,7 @@ class FleetRun:
         secret = [self.broker.password] if self.broker else [urlsplit(plan.bus).password or ""]
         for j, address in enumerate(self.addresses):
             argv = [sys.executable, "-m", "uav_ctrl", "--connect", address, "--policy", str(plan.policy),
-                    "--fleet-size", str(plan.uavs), "--agent-index", str(j), "--bus", self.bus_url,
+                    "--uavs", str(plan.uavs), "--agent-index", str(j), "--bus", self.bus_url,
                     "--fleet", plan.fleet, "--bus-key", str(self.bus_key),
                     "--log", str(self.decision_log(j)), "--summary", str(self.agent_summary(j))]
             argv += ["--bus-password-file", str(self.bus_password_file)] if self.bus_password_file else []
