@@ -1,6 +1,6 @@
 """The agent daemon: decision latency, memory, and how many UAVs this machine flies in real time.
 
-    python benchmarks/bench_agent.py                      # writes benchmarks/results/agent.json
+    python benchmarks/bench_agent.py                      # writes runs/bench-*/agent.json (or --update)
     python benchmarks/bench_agent.py --sizes 10,30,50 --episode-steps 60
 
 Every figure comes from real processes on loopback: one ``uav-sim`` and one ``uav-agent`` per UAV, flying a 6-UAV
@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import write  # noqa: E402
+from _common import parse_args, write  # noqa: E402
 
 from policies.checkpoint import load_policy, shipped_policy_path  # noqa: E402
 
@@ -128,7 +128,7 @@ def main() -> None:
     p.add_argument("--episode-steps", type=int, default=60, help="world steps per real-time run [60]")
     p.add_argument("--climb-mps", type=float, default=30.0,
                    help="take-off climb rate of the simulated vehicles (only shortens the wait) [30]")
-    args = p.parse_args()
+    args = parse_args(p)
     runs = []
     shipped, letter = shipped_policy_path(6), shipped_policy_path(6, "mad_ddqn_letter")
     with tempfile.TemporaryDirectory(prefix="bench-agent-") as tmp:

@@ -1,6 +1,6 @@
 """Our learner side by side with the authors' code, 4 UAVs, the paper's values (issue 10, speed: target 6x).
 
-    python benchmarks/bench_authors.py --authors-dir DIR    # writes benchmarks/results/authors.json
+    python benchmarks/bench_authors.py --authors-dir DIR    # writes runs/bench-*/authors.json (or --update)
 
 DIR holds the authors' DDQAgent.py, DeepQNetwork.py and replay_memory.py (tunjiomoniwa/DMARL, folder
 "MAD_DDQN and CMAD_DDQN_Collaborative_Variants"); their code is never part of this repository. A ``shims.py`` in
@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import write  # noqa: E402
+from _common import parse_args, write  # noqa: E402
 
 from policies.config import TrainConfig  # noqa: E402
 from policies.env import BatchedFleetEnv  # noqa: E402
@@ -131,7 +131,7 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=1, help="torch threads [1]")
     p.add_argument("--rounds", type=int, default=9, help="alternating timing rounds")
     p.add_argument("--steps", type=int, default=40, help="steps per side and round")
-    args = p.parse_args()
+    args = parse_args(p)
     torch.set_num_threads(args.threads)
     tune_malloc()
     fill, data = transitions(CAPACITY, 0), transitions(args.steps, 1)

@@ -1,9 +1,9 @@
 """Environment throughput: PettingZoo ParallelEnv steps/s and batched world steps/s (issue: foundation).
 
-    python benchmarks/bench_env.py            # writes benchmarks/results/env.json
+    python benchmarks/bench_env.py            # writes runs/bench-*/env.json (or --update)
     git show REV:sim_bridge/world/radio.py > /tmp/radio_rev.py
     python benchmarks/bench_env.py --radio-baseline /tmp/radio_rev.py   # only the radio against REV's, interleaved
-                                                                         # (writes benchmarks/results/env_radio_ab.json)
+                                                                         # (writes env_radio_ab.json)
 
 Targets on the 2-core reference machine: 10,000 ParallelEnv steps/s (N = 6, 400 users) and 100,000 world-steps/s
 batched over 2,000 worlds (N = 6). Prints figures and ratios; asserts nothing about time.
@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import best_rate, write  # noqa: E402
+from _common import best_rate, parse_args, write  # noqa: E402
 
 from policies.env import BatchedFleetEnv, parallel_env  # noqa: E402
 from sim_bridge.world import World, load_scenario  # noqa: E402
@@ -95,7 +95,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="fewer steps (a smoke run, figures less stable)")
     p.add_argument("--radio-baseline", type=Path, help="an older sim_bridge/world/radio.py to compare against")
-    args = p.parse_args()
+    args = parse_args(p)
     k = 5 if args.quick else 1
     if args.radio_baseline is not None:
         ab = radio_ab(args.radio_baseline, 10 // k, 20)

@@ -1,6 +1,6 @@
 """Learner throughput: the stacked fleet learner against a plain per-agent loop (issue: MAD-DDQN training).
 
-    python benchmarks/bench_learner.py [--threads T]     # writes benchmarks/results/learner[_tT].json
+    python benchmarks/bench_learner.py [--threads T]     # writes runs/bench-*/learner[_tT].json (or --update)
 
 For N = 4, 6 and 12 agents with the paper's network (5-128-64-7) and batch (1024), both learners run on the same
 sampled batches in one process. Reported: learning steps/s of each and their ratio; the floating-point work of
@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import best_rate, write  # noqa: E402
+from _common import best_rate, parse_args, write  # noqa: E402
 
 from policies.config import TrainConfig  # noqa: E402
 from policies.env import BatchedFleetEnv  # noqa: E402
@@ -96,7 +96,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--threads", type=int, default=torch.get_num_threads(), help="torch threads")
     p.add_argument("--steps", type=int, default=60, help="learning steps per timing run")
-    args = p.parse_args()
+    args = parse_args(p)
     torch.set_num_threads(args.threads)
     tune_malloc()
     config = TrainConfig()

@@ -1,6 +1,6 @@
 """The learner's update, hand-written backward and RMSprop against autograd and torch.optim.RMSprop (issue 10, speed).
 
-    python benchmarks/bench_learner_ab.py [--threads 1,2]     # writes benchmarks/results/learner_ab.json
+    python benchmarks/bench_learner_ab.py [--threads 1,2]     # writes runs/bench-*/learner_ab.json (or --update)
 
 Both sides hold the same stacked parameters (weights ``[N, in, out]``, biases ``[N, 1, out]``, ``bmm`` per layer),
 compute the same Double DQN target and the same loss (sum over agents of each agent's mean squared TD error), and
@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import write  # noqa: E402
+from _common import parse_args, write  # noqa: E402
 
 from policies.config import TrainConfig  # noqa: E402
 from policies.learner import StackedDDQN, StackedQNetwork  # noqa: E402
@@ -127,7 +127,7 @@ def main() -> None:
     p.add_argument("--threads", default="1,2", help="torch thread counts, comma-separated")
     p.add_argument("--rounds", type=int, default=9, help="alternating timing rounds per N and thread count")
     p.add_argument("--steps", type=int, default=30, help="learning steps per side and round")
-    args = p.parse_args()
+    args = parse_args(p)
     tune_malloc()
     config = TrainConfig()
     figures: dict[str, object] = {

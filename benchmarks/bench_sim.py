@@ -1,7 +1,7 @@
 """uav-sim capacity: vehicles kept in real time with full telemetry on one core, and the speed-up for 12.
 
-    python benchmarks/bench_sim.py            # writes benchmarks/results/sim.json
-    python benchmarks/bench_sim.py --tlog-ab  # only the tlog A/B: writes benchmarks/results/sim_tlog_ab.json
+    python benchmarks/bench_sim.py            # writes runs/bench-*/sim.json (or --update)
+    python benchmarks/bench_sim.py --tlog-ab  # only the tlog A/B: writes runs/bench-*/sim_tlog_ab.json (or --update)
 
 Each run hosts N vehicles in one process (asyncio, one core) with every default telemetry stream going to a
 UDP sink on loopback (through the fleet's ground-station endpoint), and runs its clock unthrottled for a fixed
@@ -16,6 +16,7 @@ time). Prints figures; asserts nothing about time.
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 import os
 import socket
@@ -26,7 +27,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import write  # noqa: E402
+from _common import parse_args, write  # noqa: E402
 
 from sim_bridge.mavlink import SimFleet  # noqa: E402
 from sim_bridge.world import load_scenario  # noqa: E402
@@ -101,7 +102,11 @@ def tlog_write_us(packets: int = 200_000) -> float:
 
 
 def main() -> None:
-    if "--tlog-ab" in sys.argv[1:]:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--tlog-ab", action="store_true",
+                   help="only the tlog A/B: the same fleet without and with tlogs (sim_tlog_ab.json)")
+    args = parse_args(p)
+    if args.tlog_ab:
         figures: dict[str, object] = {"load_average_1min_before": os.getloadavg()[0]}  # the machine may be shared
         for n, span, rounds in ((12, 120.0, 11), (50, 30.0, 9)):
             print(f"tlog A/B, {n} vehicles, full telemetry:")

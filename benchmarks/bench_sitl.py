@@ -1,6 +1,6 @@
 """How many ArduCopter SITL UAVs (each with its agent, and the payload world) this machine keeps on time.
 
-    python benchmarks/bench_sitl.py                       # writes benchmarks/results/sitl.json
+    python benchmarks/bench_sitl.py                       # writes runs/bench-*/sitl.json (or --update)
     python benchmarks/bench_sitl.py --sitl PATH --speedups 10 --sizes 2,4 --duration 60
 
 Each configuration is one real ``uav-fleet up --sitl PATH --uavs N --speedup X`` (N SITL processes, the payload
@@ -22,7 +22,7 @@ import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import write  # noqa: E402
+from _common import parse_args, write  # noqa: E402
 from _fleet import find_sitl, fly  # noqa: E402
 
 
@@ -41,12 +41,12 @@ def main() -> int:
     p.add_argument("--speedups", default="10,1", help="speed-ups to try [10,1]")
     p.add_argument("--sizes", default="2,4,6,8,10,12", help="fleet sizes with a shipped policy, in order")
     p.add_argument("--duration", type=float, default=100.0, help="vehicle seconds of each episode [100]")
-    p.add_argument("--out", default="sitl", help="results/NAME.json [sitl]")
-    args = p.parse_args()
+    p.add_argument("--name", default="sitl", help="the result's file name, NAME.json [sitl]")
+    args = parse_args(p)
     sitl = find_sitl(args.sitl)
     if sitl is None:
         print("bench_sitl: no ArduCopter SITL binary (--sitl PATH or $ARDUCOPTER_SITL): not measured")
-        write(args.out, {"measured": False, "reason": "no SITL binary"})
+        write(args.name, {"measured": False, "reason": "no SITL binary"})
         return 0
     sizes = [int(x) for x in args.sizes.split(",")]
     figures: dict = {"sitl": str(sitl), "duration_s": args.duration, "runs": [], "kept_on_time": {}, "kept_pace": {}}
@@ -77,7 +77,7 @@ def main() -> int:
             figures["kept_pace"][f"{speedup:g}"] = pace
     print(f"largest fleet per speed-up, of those tried: on time {figures['kept_on_time']}, pace kept "
           f"{figures['kept_pace']}")
-    print(f"wrote {write(args.out, figures)}")
+    print(f"wrote {write(args.name, figures)}")
     return 0
 
 

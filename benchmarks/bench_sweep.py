@@ -1,7 +1,7 @@
 """The Monte-Carlo grid's throughput: world steps per second in the batched evaluation, per policy and fleet size,
 and the projected wall time of the letter's full grid (6 fleet sizes 2..12, 7 policies, 2000 trials of 1500 steps).
 
-    python benchmarks/bench_sweep.py            # writes benchmarks/results/sweep.json
+    python benchmarks/bench_sweep.py            # writes runs/bench-*/sweep.json (or --update)
 
 Each policy is stepped through policies.sweep's own loop (policy_step) on ``--worlds`` worlds for ``--steps`` steps
 at 2, 6 and 12 UAVs; 4, 8 and 10 are interpolated linearly in N (the radio's work grows with N). Networks get random
@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import write  # noqa: E402
+from _common import parse_args, write  # noqa: E402
 
 from policies.baselines import GridPolicy, HoverPolicy, KMeansPolicy, RandomPolicy  # noqa: E402
 from policies.checkpoint import NumpyPolicy  # noqa: E402
@@ -69,7 +69,7 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=100, help="at least 50: k-means replans every 50 steps")
     p.add_argument("--trials", type=int, default=2000)
     p.add_argument("--episode-steps", type=int, default=1500)
-    args = p.parse_args()
+    args = parse_args(p)
     print(f"one OpenBLAS thread: {limit_blas_threads(1)} (as policies.sweep runs)")
     measured = {}
     for name in dict.fromkeys(FULL_POLICIES.values()):

@@ -1,6 +1,6 @@
 """Shipped MAD-DDQN policies (both recipes) against the baselines on the same Monte-Carlo worlds.
 
-    python benchmarks/eval_shipped.py [--episodes 200] [--steps 1500]   # writes benchmarks/results/shipped.json
+    python benchmarks/eval_shipped.py [--episodes 200] [--steps 1500]   # writes runs/bench-*/shipped.json (or --update)
 
 Per fleet size with a shipped policy: the project's recipe (``mad_ddqn_nN``), the letter's (``mad_ddqn_letter_nN``),
 random, hover, climb, the grid at 350 m (the issue's) and the grid at its best altitude for N
@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import write  # noqa: E402
+from _common import parse_args, write  # noqa: E402
 
 from policies.baselines import ClimbPolicy, GridPolicy, HoverPolicy, RandomPolicy  # noqa: E402
 from policies.baselines.grid import TUNED_ALTITUDE_M  # noqa: E402
@@ -49,7 +49,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--episodes", type=int, default=200)
     p.add_argument("--steps", type=int, default=1500)
-    args = p.parse_args()
+    args = parse_args(p)
     figures: dict[str, object] = {"episodes": args.episodes, "steps": args.steps, "seed": SEED}
     rng = np.random.default_rng(0)
     grid = [(n, load_scenario(None, {"uav.count": n})) for n in fleet_sizes()]

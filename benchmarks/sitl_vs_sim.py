@@ -1,6 +1,6 @@
 """The same policy on both kinds of vehicle, side by side: the built-in ``uav-sim`` and ArduCopter SITL.
 
-    python benchmarks/sitl_vs_sim.py                     # writes benchmarks/results/sitl_vs_sim.json, prints a table
+    python benchmarks/sitl_vs_sim.py                  # writes runs/bench-*/sitl_vs_sim.json (or --update); a table
     python benchmarks/sitl_vs_sim.py --sizes 2 --duration 100
 
 For each fleet size, two real ``uav-fleet up`` runs with the shipped policy, the same world and seed (users, start
@@ -28,7 +28,7 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 frames, as the vehicles speak
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy as np  # noqa: E402
-from _common import write  # noqa: E402
+from _common import parse_args, write  # noqa: E402
 from _fleet import ENV, REPO, find_sitl, fly  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
@@ -135,7 +135,7 @@ def main() -> int:
     p.add_argument("--duration", type=float, default=300.0, help="vehicle seconds of each episode [300]")
     p.add_argument("--speedup", type=float, default=10.0, help="speed-up of both kinds of vehicle [10]")
     p.add_argument("--seed", type=int, default=0, help="world seed of both [0]")
-    args = p.parse_args()
+    args = parse_args(p)
     sitl = find_sitl(args.sitl)
     if sitl is None:
         print("sitl_vs_sim: no ArduCopter SITL binary (--sitl PATH or $ARDUCOPTER_SITL): not measured")

@@ -25,6 +25,9 @@ __all__ = ["fig3", "fig4", "main", "training_curves"]
 
 log = logging.getLogger(__name__)
 
+# The committed figures (README, docs/reproduction.md): written by --update only.
+FIGURES = Path(__file__).resolve().parents[1] / "docs" / "figures"
+
 _FAMILIES = (("mad_ddqn_letter", "MAD-DDQN (letter's recipe)"),
              ("mad_ddqn_letter_authors", "MAD-DDQN (letter's recipe, authors' set-up)"),
              ("mad_ddqn", "MAD-DDQN"), ("maddpg", "MADDPG"))
@@ -172,14 +175,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("dir", type=Path, help="a sweep folder (results.json)")
     p.add_argument("--checkpoints", type=Path, default=Path(str(resources.files("policies").joinpath("checkpoints"))),
                    help="folder of policy files and their *_metrics.csv (default: the shipped ones)")
-    p.add_argument("--out", type=Path, help="where the PNGs go (default: DIR)")
+    p.add_argument("--out", type=Path, metavar="DIR", help="where the PNGs go (default: DIR, the sweep folder)")
+    p.add_argument("--update", action="store_true",
+                   help="write the committed figures, docs/figures/fig3.png and fig4.png, instead")
     args = p.parse_args(argv)
+    if args.update and args.out is not None:
+        p.error("--update writes docs/figures; give --out DIR or --update, not both")
     results_path = args.dir / "results.json"
     if not results_path.is_file():
         print(f"figures: no results.json in {args.dir}; run python -m policies.sweep --out {args.dir} first",
               file=sys.stderr)
         return 2
-    out = args.out or args.dir
+    out = FIGURES if args.update else (args.out or args.dir)
     out.mkdir(parents=True, exist_ok=True)
     log.info("wrote %s", fig3(json.loads(results_path.read_text()), out / "fig3.png"))
     curves = training_curves(args.checkpoints)

@@ -9,6 +9,7 @@ metadata names no recipe.
 
 from __future__ import annotations
 
+import argparse
 import shutil
 import sys
 from pathlib import Path
@@ -37,5 +38,24 @@ def ship(run: Path, name: str) -> Path:
     return target
 
 
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m policies.study.ship", description=__doc__.splitlines()[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("run", type=Path, metavar="RUN_DIR",
+                   help="a uav-train --out folder (policy.safetensors, policy.json, metrics.csv)")
+    p.add_argument("name", metavar="NAME", help="the shipped policy's file name, e.g. mad_ddqn_n6")
+    args = p.parse_args(argv)
+    missing = [f for f in ("policy.safetensors", "policy.json", "metrics.csv") if not (args.run / f).is_file()]
+    if missing:
+        print(f"ship: {args.run} is not a training run folder: no {', '.join(missing)}", file=sys.stderr)
+        return 2
+    try:
+        print(ship(args.run, args.name))
+    except (ValueError, OSError) as exc:
+        print(f"ship: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
 if __name__ == "__main__":
-    print(ship(Path(sys.argv[1]), sys.argv[2]))
+    sys.exit(main())
