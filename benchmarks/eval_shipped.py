@@ -85,7 +85,8 @@ def report(n: int, runs: dict, policies: dict, figures: dict, rng: np.random.Gen
     entry: dict[str, object] = {"grid_tuned_altitude_m": TUNED_ALTITUDE_M.get(n, 350.0)}
     for name, r in runs.items():
         row = {k: r[k] for k in ("ee_bpj", "ee_bpj_sem", "outage", "energy_j", "jain")}
-        row["ee_bpj_ci95"] = [r["ee_bpj"] - 1.96 * r["ee_bpj_sem"], r["ee_bpj"] + 1.96 * r["ee_bpj_sem"]]
+        # The 95 % interval of the mean (Student t), as uav-eval prints it (+-) and the sweep's table.
+        row["ee_bpj_ci95"] = [r["ee_bpj"] - r["ee_bpj_ci95"], r["ee_bpj"] + r["ee_bpj_ci95"]]
         for ref in REFERENCES:
             row[f"x_{ref}"] = float(per[name].mean() / per[ref].mean())
             row[f"x_{ref}_ci95"] = ratio_interval(per[name], per[ref], rng)
@@ -97,7 +98,8 @@ def report(n: int, runs: dict, policies: dict, figures: dict, rng: np.random.Gen
     figures[f"n{n}"] = entry
     for name, row in entry.items():
         if isinstance(row, dict):
-            print(f"N={n:2d} {name:16s} EE {row['ee_bpj'] / 1e6:6.3f} +- {1.96 * row['ee_bpj_sem'] / 1e6:5.3f} "
+            half = (row["ee_bpj_ci95"][1] - row["ee_bpj"]) / 1e6
+            print(f"N={n:2d} {name:16s} EE {row['ee_bpj'] / 1e6:6.3f} +- {half:5.3f} (95 %) "
                   f"Mbit/J  x random {row['x_random']:.2f} [{row['x_random_ci95'][0]:.2f}, "
                   f"{row['x_random_ci95'][1]:.2f}]  x grid350 {row['x_grid_350m']:.2f}  x grid_tuned "
                   f"{row['x_grid_tuned']:.2f} [{row['x_grid_tuned_ci95'][0]:.2f}, "

@@ -1,8 +1,9 @@
 """Monte-Carlo evaluation of a fleet policy through the batched environment, and the ``uav-eval`` command.
 
 Every policy is run on the same seeded worlds, so policies can be compared episode for episode. Reported (means
-over the episodes, with standard errors): episode energy efficiency (total bits / total joules, bit/J), the mean
-of per-step EE (eq. 6-7), outage, total energy, Jain's fairness of the users' bits.
+over the episodes, with standard errors and the 95 % intervals of the mean, Student t, that it prints as +-):
+episode energy efficiency (total bits / total joules, bit/J), the mean of per-step EE (eq. 6-7), outage, total
+energy, Jain's fairness of the users' bits.
 
 The worlds and a baseline's own draws come from independent streams of the one ``--seed``
 (:mod:`policies.seeding`): seeded with the same integer, the random baseline would replay the world's draws.
@@ -24,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from mavlink_common.outputs import OutputError, check_output_file
+from mavlink_common.outputs import OutputError, check_output_file, check_output_folder
 from mavlink_common.version import add_version_argument
 from sim_bridge.world import (
     Scenario,
@@ -40,7 +41,7 @@ from .mdp import AgentSpec
 from .progress import StepProgress
 from .seeding import derive_seed
 
-__all__ = ["SHIPPED_RECIPES", "evaluate", "main", "policy_spec", "shipped_prefix"]
+__all__ = ["SHIPPED_RECIPES", "evaluate", "main", "policy_spec", "shipped_prefix", "t975"]
 
 # --policy names of the shipped checkpoints and their file prefix in policies/checkpoints/.
 SHIPPED_RECIPES = {"mad-ddqn": "mad_ddqn", "mad-ddqn-letter": "mad_ddqn_letter"}
@@ -53,6 +54,15 @@ def shipped_prefix(name: str, setup: str = "letter") -> str:
     return f"{prefix}_authors" if setup == "authors" and name == "mad-ddqn-letter" else prefix
 
 log = logging.getLogger(__name__)
+
+# Student t quantiles t(0.975, df) for df 1..29; the normal's 1.96 beyond (within 2 % from df 30).
+_T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131,
+         2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045)
+
+
+def t975(df: int) -> float:
+    """t(0.975, df): a mean's 95 % interval is +- t975(n - 1) standard errors (uav-eval and the sweep alike)."""
+    return _T975[df - 1] if 1 <= df <= len(_T975) else 1.96
 
 
 def evaluate(
@@ -90,6 +100,7 @@ def evaluate(
     for key, values in per_episode.items():
         result[key] = float(values.mean())
         result[f"{key}_sem"] = float(values.std(ddof=1) / np.sqrt(episodes)) if episodes > 1 else 0.0
+        result[f"{key}_ci95"] = t975(episodes - 1) * result[f"{key}_sem"]  # half-width of the 95 % interval
     result["per_episode_ee_bpj"] = ep.ee_bpj.tolist()
     return result
 
@@ -128,23 +139,38 @@ def _spec_differences(own: AgentSpec, scenario_spec: AgentSpec) -> list[str]:
             if name not in ("version", "neighbour_slots") and getattr(own, name) != getattr(scenario_spec, name)]
 
 
+GRID_EPILOG = """\
+grid mode (a Monte-Carlo grid of policies x fleet sizes, policies.sweep):
+  uav-eval grid [OPTIONS]          the grid's own options: uav-eval grid --help
+  uav-eval --policy A,B --uavs 2,4 ...   a comma in --policy or --uavs, --quick or --batch, or a policy that reads
+                                   the world (kmeans, maddpg) runs the grid too
+  Its table's +- is the same 95 % interval of the mean; uav-eval grid --out DIR writes DIR/cells/,
+  DIR/results.csv and DIR/results.json.
+"""
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="uav-eval",
-        description="Evaluate a fleet policy over Monte-Carlo episodes and print its energy efficiency.",
+        description="Evaluate a fleet policy over Monte-Carlo episodes and print its energy efficiency with the\n"
+                    "95 % interval of the mean (+-).",
+        epilog=GRID_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_version_argument(p)
     add_scenario_arguments(p)
     p.add_argument("--policy", default="random", choices=sorted(BASELINES) + list(SHIPPED_RECIPES),
                    help="a baseline, or mad-ddqn (the shipped policy of the project's recipe for the fleet size) or "
-                        "mad-ddqn-letter (the letter's recipe); see --checkpoint")
-    p.add_argument("--grid-altitude", type=float, default=350.0, help="altitude of the grid baseline's cells, m")
-    p.add_argument("--checkpoint", type=Path, help="a policy file from uav-train (implies --policy mad-ddqn)")
-    p.add_argument("--episodes", type=int, default=16, help="Monte-Carlo episodes, stepped together")
-    p.add_argument("--steps", type=int, help="steps per episode (default: the scenario's episode.max_steps)")
-    p.add_argument("--seed", type=int, default=0,
-                   help="seed of the worlds and (an independent stream of it) of a random baseline")
-    p.add_argument("--json", type=Path, help="also write the result as JSON to this file")
+                        "mad-ddqn-letter (the letter's recipe); see --checkpoint [random]")
+    p.add_argument("--grid-altitude", type=float, default=350.0, metavar="M",
+                   help="altitude of the grid baseline's cells, m [350]")
+    p.add_argument("--checkpoint", type=Path, metavar="FILE",
+                   help="a policy file from uav-train (implies --policy mad-ddqn)")
+    p.add_argument("--episodes", type=int, default=16, metavar="N", help="Monte-Carlo episodes, stepped together [16]")
+    p.add_argument("--steps", type=int, metavar="N", help="steps per episode [the scenario's episode.max_steps]")
+    p.add_argument("--seed", type=int, default=0, metavar="S",
+                   help="seed of the worlds and (an independent stream of it) of a random baseline [0]")
+    p.add_argument("--out", type=Path, metavar="DIR", help="folder for the result: DIR/result.json [none]")
+    p.add_argument("--json", type=Path, metavar="FILE", help="also write the result as JSON to this file [none]")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (on stderr)")
     return p
 
@@ -173,10 +199,12 @@ def _policy_from_args(args: argparse.Namespace, scenario: Scenario) -> Any:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    if _wants_grid(argv):  # lists, --out, or a policy that reads the world: the Monte-Carlo grid of policies.sweep
+    if argv[:1] == ["grid"] or _wants_grid(argv):  # the Monte-Carlo grid of policies.sweep
         from .sweep import main as sweep_main
 
-        return sweep_main((["--episodes", "16"] if "--episodes" not in argv else []) + argv)
+        if argv[:1] == ["grid"]:
+            return sweep_main(argv[1:], prog="uav-eval grid")
+        return sweep_main((["--episodes", "16"] if "--episodes" not in argv else []) + argv, prog="uav-eval")
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     args = _parser().parse_args(argv)
     if args.episodes < 1 or (args.steps is not None and args.steps < 1):
@@ -195,12 +223,14 @@ def main(argv: list[str] | None = None) -> int:
     except (CheckpointError, ValueError) as exc:
         print(f"uav-eval: {exc}", file=sys.stderr)
         return 2
-    if args.json is not None:
-        try:
-            check_output_file(args.json, "--json")  # now, not after the episodes
-        except OutputError as exc:
-            print(f"uav-eval: {exc}", file=sys.stderr)
-            return 2
+    try:  # now, not after the episodes
+        if args.out is not None:
+            check_output_file(check_output_folder(args.out, "--out") / "result.json", "--out")
+        if args.json is not None:
+            check_output_file(args.json, "--json")
+    except OutputError as exc:
+        print(f"uav-eval: {exc}", file=sys.stderr)
+        return 2
     started = time.perf_counter()
     steps = scenario.episode.max_steps if args.steps is None else args.steps
     with StepProgress(args.episodes * steps, "eval", enabled=not args.no_progress) as bar:
@@ -209,19 +239,24 @@ def main(argv: list[str] | None = None) -> int:
     result["setup"] = args.setup
     result["wall_s"] = round(time.perf_counter() - started, 3)
     print(_format(result))
-    if args.json:
-        args.json.write_text(json.dumps(result, indent=2) + "\n")
+    text = json.dumps(result, indent=2) + "\n"
+    if args.out is not None:
+        (args.out / "result.json").write_text(text)
+        print(f"wrote {args.out / 'result.json'}")
+    if args.json is not None:
+        args.json.write_text(text)
     return 0
 
 
 def _wants_grid(argv: list[str]) -> bool:
-    """A comma in --policy or --uavs, an --out, kmeans, maddpg or a maddpg checkpoint: policies.sweep's job."""
+    """A comma in --policy or --uavs, --quick or --batch (the grid's own), kmeans, maddpg or a maddpg checkpoint:
+    policies.sweep's job. (An --out alone is the single policy's result folder.)"""
     values = {}
     for i, arg in enumerate(argv):
         name, eq, value = arg.partition("=")
-        if name in ("--policy", "--uavs", "--checkpoint", "--out"):
+        if name in ("--policy", "--uavs", "--checkpoint", "--quick", "--batch"):
             values[name] = value if eq else (argv[i + 1] if i + 1 < len(argv) else "")
-    if "--out" in values or "," in values.get("--policy", "") + values.get("--uavs", ""):
+    if {"--quick", "--batch"} & set(values) or "," in values.get("--policy", "") + values.get("--uavs", ""):
         return True
     if values.get("--policy") in ("kmeans", "maddpg"):
         return True
@@ -240,11 +275,12 @@ def _format(r: Mapping[str, Any]) -> str:
     return (
         f"policy {r['policy']}: {r['uavs']} UAVs, {r['episodes']} episodes x {r['steps']} steps "
         f"(seed {r['seed']}, {r['wall_s']} s)\n"
-        f"  energy efficiency   {r['ee_bpj'] / 1e6:10.3f} Mbit/J  (+- {r['ee_bpj_sem'] / 1e6:.3f}, standard error)\n"
-        f"  mean per-step EE    {r['mean_step_ee_bpj'] / 1e6:10.3f} Mbit/J\n"
-        f"  outage              {100 * r['outage']:10.2f} %\n"
-        f"  energy per episode  {r['energy_j'] / 1e3:10.1f} kJ\n"
-        f"  Jain fairness       {r['jain']:10.3f}"
+        f"  energy efficiency   {r['ee_bpj'] / 1e6:10.3f} Mbit/J +- {r['ee_bpj_ci95'] / 1e6:.3f}\n"
+        f"  mean per-step EE    {r['mean_step_ee_bpj'] / 1e6:10.3f} Mbit/J +- {r['mean_step_ee_bpj_ci95'] / 1e6:.3f}\n"
+        f"  outage              {100 * r['outage']:10.2f} %      +- {100 * r['outage_ci95']:.2f}\n"
+        f"  energy per episode  {r['energy_j'] / 1e3:10.1f} kJ     +- {r['energy_j_ci95'] / 1e3:.1f}\n"
+        f"  Jain fairness       {r['jain']:10.3f}        +- {r['jain_ci95']:.3f}\n"
+        f"  (+-: 95 % interval of the mean over the episodes, Student t; the same as uav-eval grid's table)"
     )
 
 

@@ -47,7 +47,7 @@ from sim_bridge.world.scenario import SETUPS
 from .baselines import BASELINES, WORLD_BASELINES, make_baseline
 from .checkpoint import CheckpointError, load_policy, shipped_policy_path
 from .env import BatchedFleetEnv
-from .evaluate import SHIPPED_RECIPES, policy_spec, shipped_prefix
+from .evaluate import SHIPPED_RECIPES, policy_spec, shipped_prefix, t975
 from .maddpg.policy import KIND as MADDPG_KIND
 from .maddpg.policy import load_maddpg, policy_kind, step_moves
 from .mdp import AgentSpec
@@ -61,17 +61,10 @@ log = logging.getLogger(__name__)
 METRICS = ("ee_bpj", "outage", "energy_j", "mean_step_ee_bpj")
 REFERENCE = "mad-ddqn"
 QUICK = {"episodes": 16, "steps": 200}
-# Student t quantiles t(0.975, df) for df 1..29; the normal's 1.96 beyond (within 2 % from df 30).
-_T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131,
-         2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045)
 
 
 class Unavailable(Exception):
     """A policy that does not exist for a fleet size (no checkpoint): the cell is skipped with this note."""
-
-
-def t975(df: int) -> float:
-    return _T975[df - 1] if 1 <= df <= len(_T975) else 1.96
 
 
 def maddpg_path(n_uavs: int) -> Path:
@@ -214,28 +207,35 @@ def _versions() -> dict[str, str]:
     return out
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m policies.sweep", description="The Monte-Carlo grid of Fig. 3.")
+def _parser(prog: str = "python -m policies.sweep") -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=prog, description="The Monte-Carlo grid of Fig. 3: policies x fleet sizes on "
+                                "the same seeded worlds; +- is the 95 % interval of the mean (Student t).")
     add_version_argument(p)
-    p.add_argument("--policy", help="comma-separated policies (default: mad-ddqn,random,hover,grid,kmeans,maddpg, "
-                                    "or only --checkpoint's): baselines, mad-ddqn, mad-ddqn-letter, maddpg, or files")
-    p.add_argument("--checkpoint", type=Path, help="a policy file, added to --policy (as uav-eval's option)")
-    p.add_argument("--uavs", help="comma-separated fleet sizes (default: the scenario's uav.count)")
-    p.add_argument("--episodes", type=int, help="Monte-Carlo episodes per cell (default 200; --quick 16)")
-    p.add_argument("--steps", type=int, help="steps per episode (default: the scenario's; --quick 200)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--batch", type=int, default=500, help="worlds stepped together")
-    p.add_argument("--out", type=Path, help="folder of cells/, results.csv and results.json (none: print only)")
+    p.add_argument("--policy", metavar="NAME,...",
+                   help="comma-separated policies: baselines, mad-ddqn, mad-ddqn-letter, maddpg, or files "
+                        "[mad-ddqn,random,hover,grid,kmeans,maddpg, or only --checkpoint's]")
+    p.add_argument("--checkpoint", type=Path, metavar="FILE", help="a policy file, added to --policy (as uav-eval's "
+                   "option)")
+    p.add_argument("--uavs", metavar="N,...", help="comma-separated fleet sizes [the scenario's uav.count]")
+    p.add_argument("--episodes", type=int, metavar="N", help="Monte-Carlo episodes per cell [200; --quick 16]")
+    p.add_argument("--steps", type=int, metavar="N", help="steps per episode [the scenario's; --quick 200]")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="seed of the worlds and the baselines [0]")
+    p.add_argument("--batch", type=int, default=500, metavar="N", help="worlds stepped together [500]")
+    p.add_argument("--out", type=Path, metavar="DIR",
+                   help="folder of cells/, results.csv and results.json [none: print only]")
     p.add_argument("--quick", action="store_true", help=f"a small grid: {QUICK['episodes']} episodes of "
                                                         f"{QUICK['steps']} steps unless given")
     p.add_argument("--setup", default="letter", choices=list(SETUPS),
                    help="set-up of SPEC.md: letter [default] or authors (their fixed map, static users, fixed starts; "
                         "mad-ddqn-letter is then the letter recipe trained in that set-up)")
-    p.add_argument("--scenario", type=Path)
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE")
-    p.add_argument("--grid-altitude", type=float, default=350.0, help="altitude of the grid baseline's cells, m")
-    p.add_argument("--json", type=Path, help="also write results.json here")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--scenario", type=Path, metavar="FILE",
+                   help="scenario YAML [sim_bridge/scenarios/default.yaml]")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override one scenario value, e.g. --set radio.tx_power_dbm=23 (repeatable)")
+    p.add_argument("--grid-altitude", type=float, default=350.0, metavar="M",
+                   help="altitude of the grid baseline's cells, m [350]")
+    p.add_argument("--json", type=Path, metavar="FILE", help="also write results.json to this file")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (on stderr)")
     return p
 
 
@@ -254,9 +254,9 @@ def _cell_path(out: Path, name: str, n: int) -> Path:
     return out / "cells" / f"{safe}_n{n}.json"
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, prog: str = "python -m policies.sweep") -> int:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    args = _parser().parse_args(argv)
+    args = _parser(prog).parse_args(argv)
     limit_blas_threads(1)
     try:
         default = "" if args.checkpoint else "mad-ddqn,random,hover,grid,kmeans,maddpg"
@@ -355,6 +355,8 @@ def _table(rows: list[dict[str, Any]]) -> str:
                      f"{r['ee_bpj_mean'] / 1e6:>8.3f} +- {r['ee_bpj_ci95'] / 1e6:<6.3f}{ratio:>15} "
                      f"{100 * r['outage_mean']:>6.2f} +- {100 * r['outage_ci95']:<4.2f}"
                      f"{r['energy_j_mean'] / 1e3:>8.1f} +- {r['energy_j_ci95'] / 1e3:<5.1f}")
+    lines.append("(+-: 95 % interval of the mean, Student t; x MAD-DDQN: the ratio of means with a paired 95 % "
+                 "interval on the same worlds)")
     return "\n".join(lines)
 
 

@@ -28,10 +28,12 @@ def add_scenario_arguments(parser: argparse.ArgumentParser, uavs_help: str = "fl
                         help="set-up of SPEC.md: letter (users and starts drawn anew each episode, mobile users) "
                              "[default] or authors (the authors' code: one fixed map of static users, fixed starts, "
                              "tie worth 0, the 3 nearest UAVs as neighbourhood; sim_bridge/scenarios/authors.yaml)")
-    parser.add_argument("--scenario", type=Path, help="scenario YAML (defaults: sim_bridge/scenarios/default.yaml)")
+    parser.add_argument("--scenario", type=Path, metavar="FILE",
+                        help="scenario YAML [the defaults: sim_bridge/scenarios/default.yaml]")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
                         help="override one scenario value, e.g. --set radio.tx_power_dbm=23 (repeatable)")
-    parser.add_argument("--uavs", type=int, help=f"{uavs_help} (same as --set uav.count=N)")
+    parser.add_argument("--uavs", type=int, metavar="N",
+                        help=f"{uavs_help} (same as --set uav.count=N) [the scenario's uav.count]")
 
 
 def scenario_from_args(args: argparse.Namespace, extra: Mapping[str, Any] | None = None) -> Scenario:
