@@ -13,9 +13,12 @@ from __future__ import annotations
 import argparse
 import errno
 import ipaddress
+import json
 import math
 import os
 import socket
+import subprocess
+import sys
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
@@ -122,6 +125,14 @@ def parser() -> argparse.ArgumentParser:
     up.add_argument("--signing-key", type=Path, metavar="FILE", help="MAVLink 2 signing key of every link")
     up.add_argument("--policy", type=Path, metavar="FILE", help="checkpoint to fly [the shipped one for --uavs]")
     up.add_argument("--seed", type=int, metavar="S", help="seed of the simulated world [0]")
+    up.add_argument("--setup", metavar="letter|authors",
+                    help="set-up overlay of the world the vehicles fly (authors: one fixed map of static users, fixed "
+                         "starts) [none: the policy's stored scenario]")
+    up.add_argument("--scenario", type=Path, metavar="FILE",
+                    help="scenario YAML applied over the policy's stored scenario [none]")
+    up.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="one value of the world, e.g. --set radio.tx_power_dbm=23 (repeatable); a world the policy "
+                         "cannot fly (another uav.count, bounds outside its own, another step) is refused")
     up.add_argument("--out", type=Path, metavar="DIR", help="run folder [runs/fleet-YYYYmmdd-HHMMSS]")
     up.add_argument("--base-port", type=int, metavar="PORT",
                     help=f"UDP port of uav-sim's first vehicle, +{PORT_STRIDE} per vehicle [{DEFAULT_BASE_PORT}, or "
@@ -390,6 +401,11 @@ def make_plan(args: argparse.Namespace) -> FleetPlan:
         raise OptionError(f"--payload names {len(payload)} links but the fleet has {n} UAVs; name one per vehicle")
 
     scenario = dict(policy.scenario)  # the agents' loader checked it: a mapping with what they need
+    if args.setup is not None or args.scenario is not None or args.overrides:
+        if vehicles is not None and payload is None:
+            raise OptionError("--setup, --scenario and --set shape the world of the built-in vehicles or the payload "
+                              "world; with --vehicles alone there is none (give --payload too)")
+        scenario = _resolve_world(policy_path, args.setup, args.scenario, args.overrides)
     dt_s = policy.dt_s
     if duration_s < dt_s:
         raise OptionError(f"--duration {duration_s:g}: shorter than one decision step ({dt_s:g} s)")
@@ -410,6 +426,25 @@ def make_plan(args: argparse.Namespace) -> FleetPlan:
                      gcs=gcs, sitl=sitl, sitl_defaults=sitl_defaults,
                      payload=payload, take_over=args.take_over, fleet=fleet,
                      base_port_auto=args.base_port is None and base_port is not None, web=web)
+
+
+def _resolve_world(policy: Path, setup: str | None, scenario: Path | None, overrides: list[str]) -> dict[str, Any]:
+    """The policy's scenario with --setup, --scenario and --set applied, checked by the world's own code and against
+    the policy (``python -m policies.fleet_world``, a process: uav_ctrl does not import the world's code)."""
+    argv = [sys.executable, "-m", "policies.fleet_world", "--policy", str(policy)]
+    argv += ["--setup", setup] if setup is not None else []
+    argv += ["--scenario", str(scenario)] if scenario is not None else []
+    for text in overrides:
+        argv += ["--set", text]
+    try:
+        done = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+    except (OSError, subprocess.SubprocessError) as exc:
+        raise OptionError(f"--setup/--scenario/--set: the world could not be checked: {exc}") from None
+    if done.returncode != 0:
+        lines = [line for line in done.stderr.splitlines() if line.strip()]
+        why = lines[-1].removeprefix("python -m policies.fleet_world: error: ") if lines else "refused"
+        raise OptionError(f"--setup/--scenario/--set: {why}")
+    return json.loads(done.stdout)
 
 
 def _agents_policy(path: Path) -> AgentPolicy:

@@ -252,7 +252,8 @@ class FleetRun:
         scenario = {k: dict(v) if isinstance(v, dict) else v for k, v in plan.scenario.items()}
         scenario.setdefault("uav", {})["count"] = plan.uavs
         path = self.root / "scenario.yaml"
-        path.write_text("# the world of this run: the policy's training scenario, uav.count from --uavs\n"
+        path.write_text("# the world of this run: the policy's training scenario (with --setup, --scenario and --set "
+                        "applied), uav.count from --uavs\n"
                         + yaml.safe_dump(scenario, sort_keys=False))
         return ["--scenario", str(path)]
 
