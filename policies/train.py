@@ -343,17 +343,21 @@ def _parser() -> argparse.ArgumentParser:
                         "difference (difference reward of the fleet's EE, neighbours in view, 16 worlds per step); "
                         "neighbours (difference's set-up with the letter's reward); batched (the letter's, over 16 "
                         "worlds per step for 16 episodes, a validation snapshot every episode)")
-    p.add_argument("--episodes", type=int, help=TrainConfig.help_of("episodes") + " [the recipe's: 250 or 16]")
-    p.add_argument("--steps", type=int, help="steps per episode: the environment's truncation (same as --set "
+    p.add_argument("--episodes", type=int, metavar="N",
+                   help=TrainConfig.help_of("episodes") + " [the recipe's: 250 or 16]")
+    p.add_argument("--steps", type=int, metavar="N",
+                   help="steps per episode: the environment's truncation (same as --set "
                    "episode.max_steps=N) [1500]")
-    p.add_argument("--seed", type=int, help=TrainConfig.help_of("seed") + " [0]")
-    p.add_argument("--target-update-every", type=int, help=TrainConfig.help_of("target_update_every") + " [100]")
+    p.add_argument("--seed", type=int, metavar="S", help=TrainConfig.help_of("seed") + " [0]")
+    p.add_argument("--target-update-every", type=int, metavar="N",
+                   help=TrainConfig.help_of("target_update_every") + " [100]")
     p.add_argument("--config", dest="config_overrides", action="append", default=[], metavar="FIELD=VALUE",
                    help="any other training configuration field, e.g. --config batch_size=256 (repeatable)")
-    p.add_argument("--out", type=Path, required=True, help="folder for the policy, training state and logs")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR",
+                   help="folder for the policy, training state and logs (required)")
     p.add_argument("--restart", action="store_true", help="ignore a training state in --out and start over")
-    p.add_argument("--save-every", type=int, default=10, help="episodes between policy snapshots [10]")
-    p.add_argument("--threads", type=int, help="torch threads (default: torch's choice, one per core)")
+    p.add_argument("--save-every", type=int, default=10, metavar="N", help="episodes between policy snapshots [10]")
+    p.add_argument("--threads", type=int, metavar="N", help="torch threads [torch's choice, one per core]")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 

@@ -68,25 +68,30 @@ def _parser() -> argparse.ArgumentParser:
                                 "flying in the MAD-DDQN world.")
     add_version_argument(p)
     add_scenario_arguments(p, "number of vehicles")
-    p.add_argument("--host", default="127.0.0.1", help="address to listen on [127.0.0.1]")
-    p.add_argument("--base-port", type=int, default=14560, help="UDP port of the first vehicle [14560]")
-    p.add_argument("--port-stride", type=_stride, default=10, help="port step between vehicles, as SITL [10]")
-    p.add_argument("--sysid-base", type=int, default=1, help="system id of the first vehicle [1]")
-    p.add_argument("--sysids", type=_sysids, help="explicit comma-separated system ids, one per vehicle")
+    p.add_argument("--host", default="127.0.0.1", metavar="ADDRESS", help="address to listen on [127.0.0.1]")
+    p.add_argument("--base-port", type=int, default=14560, metavar="PORT", help="UDP port of the first vehicle [14560]")
+    p.add_argument("--port-stride", type=_stride, default=10, metavar="N",
+                   help="port step between vehicles, as SITL [10]")
+    p.add_argument("--sysid-base", type=int, default=1, metavar="ID", help="system id of the first vehicle [1]")
+    p.add_argument("--sysids", type=_sysids, metavar="ID,...",
+                   help="explicit comma-separated system ids, one per vehicle [--sysid-base on]")
     p.add_argument("--gcs", action="append", type=_udp, default=[], metavar="udp:HOST:PORT",
                    help="a ground station listening at this address (QGroundControl: 14550): the whole fleet streams "
                    "there from one socket, which routes its replies to the vehicles they name; repeatable")
     p.add_argument("--out", action="append", type=_udp, default=[], metavar="udp:HOST:PORT",
-                   help="old name of --gcs (deprecated)")
+                   help="old name of --gcs (deprecated); not a folder")
     p.add_argument("--tlog-dir", type=Path, metavar="DIR",
                    help="write each vehicle's MAVLink stream, sent and received, to DIR/vehicle-J.tlog")
-    p.add_argument("--speedup", type=_speedup, default=1.0, help="vehicle time per wall second [1]")
+    p.add_argument("--speedup", type=_speedup, default=1.0, metavar="X", help="vehicle time per wall second [1]")
     p.add_argument("--lockstep", action="store_true",
                    help="advance one world step when every controller has sent its target (or on timeout)")
-    p.add_argument("--signing-key", type=Path, help="file holding the 32-byte MAVLink 2 signing key (raw, or hex)")
-    p.add_argument("--record", type=Path, help="write one JSON line per world step to this file")
-    p.add_argument("--duration", type=positive_seconds, help="stop after this many seconds of vehicle time")
-    p.add_argument("--seed", type=world_seed, default=0, help="seed of the world (start positions, users) [0]")
+    p.add_argument("--signing-key", type=Path, metavar="FILE",
+                   help="file holding the 32-byte MAVLink 2 signing key (raw, or hex) [none: unsigned]")
+    p.add_argument("--record", type=Path, metavar="FILE", help="write one JSON line per world step to this file [none]")
+    p.add_argument("--duration", type=positive_seconds, metavar="SECONDS",
+                   help="stop after this many seconds of vehicle time [until stopped]")
+    p.add_argument("--seed", type=world_seed, default=0, metavar="S",
+                   help="seed of the world (start positions, users) [0]")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 

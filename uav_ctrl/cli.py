@@ -79,27 +79,32 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--uavs", type=int, metavar="N",
                    help=f"fleet size of the shipped checkpoint to fly [{DEFAULT_UAVS}]")
     p.add_argument("--fleet-size", type=int, metavar="N", help="old name of --uavs (deprecated)")
-    p.add_argument("--agent-index", type=int, help="network of the stacked checkpoint to fly [system id - 1]")
-    p.add_argument("--sysid", type=int, help="fly only the vehicle with this system id [the first autopilot heard]")
+    p.add_argument("--agent-index", type=int, metavar="N",
+                   help="network of the stacked checkpoint to fly [system id - 1]")
+    p.add_argument("--sysid", type=int, metavar="ID",
+                   help="fly only the vehicle with this system id [the first autopilot heard]")
     p.add_argument("--bus", default="udp", metavar="URL",
                    help="neighbour bus: udp (multicast 239.255.76.68:14499 on loopback), udp://GROUP:PORT[?iface=IP]"
                         " or mqtt://[USER:PASSWORD@]HOST:PORT [udp]")
     p.add_argument("--fleet", default=DEFAULT_FLEET, metavar="NAME",
                    help="the fleet this agent belongs to on the bus: messages of other fleets are dropped (and "
                         "counted); uav-fleet up gives every run its own [default]")
-    p.add_argument("--bus-key", type=Path, help="file with the key that signs neighbour messages (HMAC-SHA256); "
-                   "without it the bus is open to any local process (a warning says so)")
+    p.add_argument("--bus-key", type=Path, metavar="FILE",
+                   help="file with the key that signs neighbour messages (HMAC-SHA256); "
+                   "without it the bus is open to any local process (a warning says so) [none]")
     p.add_argument("--bus-max-age", type=_positive, default=DEFAULT_MAX_AGE_S, metavar="SECONDS",
                    help="neighbour messages sent longer ago (or further ahead, by the senders' clocks) are refused "
                         f"as expired: replays; hosts need synchronised clocks [{DEFAULT_MAX_AGE_S:g}]")
-    p.add_argument("--bus-user", help="MQTT user name (or in the URL)")
-    p.add_argument("--bus-password-file", type=Path, help="MQTT password, read from this file (or in the URL)")
-    p.add_argument("--neighbour-timeout", type=_positive, default=2.0,
+    p.add_argument("--bus-user", metavar="NAME", help="MQTT user name (or in the URL) [none]")
+    p.add_argument("--bus-password-file", type=Path, metavar="FILE",
+                   help="MQTT password, read from this file (or in the URL) [none]")
+    p.add_argument("--neighbour-timeout", type=_positive, default=2.0, metavar="SECONDS",
                    help="seconds (wall clock) after which a silent neighbour is dropped [2]")
     p.add_argument("--neighbour-wait", type=_positive, default=0.020, metavar="SECONDS",
                    help="a policy that observes its neighbours (spec 2) waits at most this long (wall clock) for "
                         "their messages of the step, and never past the vehicle's next physics tick [0.02]")
-    p.add_argument("--signing-key", type=Path, help="MAVLink 2 signing key file (32 bytes raw, or 64 hex digits)")
+    p.add_argument("--signing-key", type=Path, metavar="FILE",
+                   help="MAVLink 2 signing key file (32 bytes raw, or 64 hex digits) [none: unsigned]")
     p.add_argument("--origin", type=_origin, metavar="LAT,LON",
                    help="latitude,longitude of the area's corner (negative values allowed: --origin -35.36,149.16); "
                         "the vehicle's GPS_GLOBAL_ORIGIN is placed in the area from it [the policy scenario's "
@@ -111,11 +116,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--decide-on", choices=("served", "time"), default="served",
                    help="what closes a world step: the radio payload's SERVED message, or the vehicle clock alone "
                         "(a vehicle without the payload) [served]")
-    p.add_argument("--heartbeat-timeout", type=_positive, default=5.0, help="seconds per heartbeat wait [5]")
-    p.add_argument("--connect-tries", type=_tries, default=0,
+    p.add_argument("--heartbeat-timeout", type=_positive, default=5.0, metavar="SECONDS",
+                   help="seconds per heartbeat wait [5]")
+    p.add_argument("--connect-tries", type=_tries, default=0, metavar="N",
                    help="heartbeat waits (and refused TCP connects) before giving up (0: forever) [0]")
-    p.add_argument("--log", type=Path, help="decision log: one JSON line per decision and event")
-    p.add_argument("--summary", type=Path, help="JSON summary, refreshed every few seconds and written at exit")
+    p.add_argument("--log", type=Path, metavar="FILE", help="decision log: one JSON line per decision and event [none]")
+    p.add_argument("--summary", type=Path, metavar="FILE",
+                   help="JSON summary, refreshed every few seconds and written at exit [none]")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 

@@ -40,11 +40,13 @@ def _parser() -> argparse.ArgumentParser:
     add_scenario_arguments(p, "number of vehicles")
     p.add_argument("--vehicles", required=True, metavar="ADDRESS,...",
                    help="one MAVLink address per UAV: udpin:HOST:PORT, udpout:HOST:PORT or tcp:HOST:PORT")
-    p.add_argument("--seed", type=world_seed, default=0, help="seed of the world (start positions, users) [0]")
-    p.add_argument("--record", type=Path, help="write one JSON line per world step to this file")
-    p.add_argument("--duration", type=positive_seconds,
-                   help="stop after this many seconds of vehicle time from the release")
-    p.add_argument("--signing-key", type=Path, help="MAVLink 2 signing key file (32 bytes raw, or 64 hex digits)")
+    p.add_argument("--seed", type=world_seed, default=0, metavar="S",
+                   help="seed of the world (start positions, users) [0]")
+    p.add_argument("--record", type=Path, metavar="FILE", help="write one JSON line per world step to this file [none]")
+    p.add_argument("--duration", type=positive_seconds, metavar="SECONDS",
+                   help="stop after this many seconds of vehicle time from the release [until stopped]")
+    p.add_argument("--signing-key", type=Path, metavar="FILE",
+                   help="MAVLink 2 signing key file (32 bytes raw, or 64 hex digits) [none: unsigned]")
     p.add_argument("--anywhere", action="store_true",
                    help="the vehicles' homes are not the environment's starts: the episode starts when all are "
                         "in GUIDED at the start altitude, wherever they are")
