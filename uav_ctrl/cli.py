@@ -12,6 +12,7 @@ from urllib.parse import urlsplit
 
 from mavlink_common.link import LinkError, parse_address, read_signing_key
 from mavlink_common.outputs import check_output_file
+from mavlink_common.version import add_version_argument
 
 from .agent import Agent, AgentOptions
 from .bus import DEFAULT_FLEET, check_fleet, open_bus, read_bus_key
@@ -22,6 +23,8 @@ from .policy import CheckpointError, load_agent_policy, resolve_policy_path
 __all__ = ["main", "options_from_args", "parse_args"]
 
 log = logging.getLogger("uav-agent")
+
+DEFAULT_UAVS = 6  # the fleet size of the shipped checkpoint flown without --policy or --uavs
 
 
 def _origin(text: str) -> tuple[float, float]:
@@ -68,31 +71,40 @@ def _join_negative_values(argv: list[str], options: tuple[str, ...] = ("--origin
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uav-agent", description="MAD-DDQN agent of one UAV: flies its vehicle over "
                                 "MAVLink with a DDQN policy and shares its connectivity with its neighbours.")
+    add_version_argument(p)
     p.add_argument("--connect", required=True, metavar="ADDRESS",
                    help="vehicle address as pymavlink writes it: udpout:HOST:PORT, udpin:HOST:PORT or tcp:HOST:PORT")
-    p.add_argument("--policy", type=Path, help="checkpoint (.safetensors); default: the shipped one for --fleet-size")
-    p.add_argument("--fleet-size", type=int, default=6, help="fleet size of the shipped checkpoint to fly [6]")
-    p.add_argument("--agent-index", type=int, help="network of the stacked checkpoint to fly [system id - 1]")
-    p.add_argument("--sysid", type=int, help="fly only the vehicle with this system id [the first autopilot heard]")
+    p.add_argument("--policy", type=Path, metavar="FILE",
+                   help="checkpoint (.safetensors) [the shipped one for --uavs]")
+    p.add_argument("--uavs", type=int, metavar="N",
+                   help=f"fleet size of the shipped checkpoint to fly [{DEFAULT_UAVS}]")
+    p.add_argument("--fleet-size", type=int, metavar="N", help="old name of --uavs (deprecated)")
+    p.add_argument("--agent-index", type=int, metavar="N",
+                   help="network of the stacked checkpoint to fly [system id - 1]")
+    p.add_argument("--sysid", type=int, metavar="ID",
+                   help="fly only the vehicle with this system id [the first autopilot heard]")
     p.add_argument("--bus", default="udp", metavar="URL",
                    help="neighbour bus: udp (multicast 239.255.76.68:14499 on loopback), udp://GROUP:PORT[?iface=IP]"
                         " or mqtt://[USER:PASSWORD@]HOST:PORT [udp]")
     p.add_argument("--fleet", default=DEFAULT_FLEET, metavar="NAME",
                    help="the fleet this agent belongs to on the bus: messages of other fleets are dropped (and "
                         "counted); uav-fleet up gives every run its own [default]")
-    p.add_argument("--bus-key", type=Path, help="file with the key that signs neighbour messages (HMAC-SHA256); "
-                   "without it the bus is open to any local process (a warning says so)")
+    p.add_argument("--bus-key", type=Path, metavar="FILE",
+                   help="file with the key that signs neighbour messages (HMAC-SHA256); "
+                   "without it the bus is open to any local process (a warning says so) [none]")
     p.add_argument("--bus-max-age", type=_positive, default=DEFAULT_MAX_AGE_S, metavar="SECONDS",
                    help="neighbour messages sent longer ago (or further ahead, by the senders' clocks) are refused "
                         f"as expired: replays; hosts need synchronised clocks [{DEFAULT_MAX_AGE_S:g}]")
-    p.add_argument("--bus-user", help="MQTT user name (or in the URL)")
-    p.add_argument("--bus-password-file", type=Path, help="MQTT password, read from this file (or in the URL)")
-    p.add_argument("--neighbour-timeout", type=_positive, default=2.0,
+    p.add_argument("--bus-user", metavar="NAME", help="MQTT user name (or in the URL) [none]")
+    p.add_argument("--bus-password-file", type=Path, metavar="FILE",
+                   help="MQTT password, read from this file (or in the URL) [none]")
+    p.add_argument("--neighbour-timeout", type=_positive, default=2.0, metavar="SECONDS",
                    help="seconds (wall clock) after which a silent neighbour is dropped [2]")
     p.add_argument("--neighbour-wait", type=_positive, default=0.020, metavar="SECONDS",
                    help="a policy that observes its neighbours (spec 2) waits at most this long (wall clock) for "
                         "their messages of the step, and never past the vehicle's next physics tick [0.02]")
-    p.add_argument("--signing-key", type=Path, help="MAVLink 2 signing key file (32 bytes raw, or 64 hex digits)")
+    p.add_argument("--signing-key", type=Path, metavar="FILE",
+                   help="MAVLink 2 signing key file (32 bytes raw, or 64 hex digits) [none: unsigned]")
     p.add_argument("--origin", type=_origin, metavar="LAT,LON",
                    help="latitude,longitude of the area's corner (negative values allowed: --origin -35.36,149.16); "
                         "the vehicle's GPS_GLOBAL_ORIGIN is placed in the area from it [the policy scenario's "
@@ -104,11 +116,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--decide-on", choices=("served", "time"), default="served",
                    help="what closes a world step: the radio payload's SERVED message, or the vehicle clock alone "
                         "(a vehicle without the payload) [served]")
-    p.add_argument("--heartbeat-timeout", type=_positive, default=5.0, help="seconds per heartbeat wait [5]")
-    p.add_argument("--connect-tries", type=_tries, default=0,
+    p.add_argument("--heartbeat-timeout", type=_positive, default=5.0, metavar="SECONDS",
+                   help="seconds per heartbeat wait [5]")
+    p.add_argument("--connect-tries", type=_tries, default=0, metavar="N",
                    help="heartbeat waits (and refused TCP connects) before giving up (0: forever) [0]")
-    p.add_argument("--log", type=Path, help="decision log: one JSON line per decision and event")
-    p.add_argument("--summary", type=Path, help="JSON summary, refreshed every few seconds and written at exit")
+    p.add_argument("--log", type=Path, metavar="FILE", help="decision log: one JSON line per decision and event [none]")
+    p.add_argument("--summary", type=Path, metavar="FILE",
+                   help="JSON summary, refreshed every few seconds and written at exit [none]")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -151,8 +165,9 @@ def options_from_args(args: argparse.Namespace) -> AgentOptions:
 def _checked_policy(args: argparse.Namespace) -> Path:
     """The policy file, loaded as the agent will fly it (network 0; --agent-index checked against its fleet): a
     damaged one is refused now, not after the vehicle's heartbeat."""
-    with naming("--policy" if args.policy is not None else f"--fleet-size {args.fleet_size}"):
-        policy = resolve_policy_path(args.policy, args.fleet_size)
+    option, uavs = _uavs_option(args)
+    with naming("--policy" if args.policy is not None else f"{option} {uavs}"):
+        policy = resolve_policy_path(args.policy, uavs)
         if not policy.is_file():
             raise CheckpointError(f"{policy}: no such file")
         n = load_agent_policy(policy, 0).n_agents
@@ -160,6 +175,18 @@ def _checked_policy(args: argparse.Namespace) -> Path:
         raise OptionError(f"--agent-index {args.agent_index}: agent index {args.agent_index} is outside this "
                           f"{n}-agent policy {policy} (allowed 0..{n - 1})")
     return policy
+
+
+def _uavs_option(args: argparse.Namespace) -> tuple[str, int]:
+    """The fleet size and the option that gave it: --uavs, or its old name --fleet-size, or the default."""
+    if args.uavs is not None:
+        if args.fleet_size is not None and args.fleet_size != args.uavs:
+            raise OptionError(f"--uavs {args.uavs} and --fleet-size {args.fleet_size} (its old name) disagree: give "
+                              "--uavs only")
+        return "--uavs", args.uavs
+    if args.fleet_size is not None:
+        return "--fleet-size", args.fleet_size
+    return "--uavs", DEFAULT_UAVS
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -174,8 +201,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         opts = options_from_args(args)
     except (LinkError, CheckpointError, ValueError, OSError) as exc:
-        print(f"uav-agent: {exc}", file=sys.stderr)
+        print(f"uav-agent: {exc}", file=sys.stderr)  # one line: a refusal says only what is wrong
         return 2
+    if args.fleet_size is not None:
+        log.warning("--fleet-size is deprecated: it is --uavs now (the same fleet size as uav-fleet and uav-sim)")
     try:
         return asyncio.run(Agent(opts).run())
     except KeyboardInterrupt:

@@ -21,6 +21,7 @@ from pathlib import Path
 
 from mavlink_common.link import LinkError, parse_address, signing_key_option
 from mavlink_common.outputs import check_output_file
+from mavlink_common.version import add_version_argument
 from sim_bridge.world import ScenarioError, add_scenario_arguments, positive_seconds, scenario_from_args, world_seed
 
 from .sitl import write_sitl_parameters
@@ -35,14 +36,17 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uav-payload", description="The MAD-DDQN world (users, radio, metrics) as the "
                                 "radio payload of autopilots whose physics runs elsewhere (ArduPilot SITL, real "
                                 "drones): reads their positions and batteries, sends each its users served.")
+    add_version_argument(p)
     add_scenario_arguments(p, "number of vehicles")
     p.add_argument("--vehicles", required=True, metavar="ADDRESS,...",
                    help="one MAVLink address per UAV: udpin:HOST:PORT, udpout:HOST:PORT or tcp:HOST:PORT")
-    p.add_argument("--seed", type=world_seed, default=0, help="seed of the world (start positions, users) [0]")
-    p.add_argument("--record", type=Path, help="write one JSON line per world step to this file")
-    p.add_argument("--duration", type=positive_seconds,
-                   help="stop after this many seconds of vehicle time from the release")
-    p.add_argument("--signing-key", type=Path, help="MAVLink 2 signing key file (32 bytes raw, or 64 hex digits)")
+    p.add_argument("--seed", type=world_seed, default=0, metavar="S",
+                   help="seed of the world (start positions, users) [0]")
+    p.add_argument("--record", type=Path, metavar="FILE", help="write one JSON line per world step to this file [none]")
+    p.add_argument("--duration", type=positive_seconds, metavar="SECONDS",
+                   help="stop after this many seconds of vehicle time from the release [until stopped]")
+    p.add_argument("--signing-key", type=Path, metavar="FILE",
+                   help="MAVLink 2 signing key file (32 bytes raw, or 64 hex digits) [none: unsigned]")
     p.add_argument("--anywhere", action="store_true",
                    help="the vehicles' homes are not the environment's starts: the episode starts when all are "
                         "in GUIDED at the start altitude, wherever they are")
