@@ -1,8 +1,8 @@
 """Named training recipes: a reward and the training values that go with it, selected with ``uav-train --recipe``.
 
 - ``letter``: the letter's MAD-DDQN as published (eq. 10-11 reward, one world per step, table I values). Kept
-  unchanged to reproduce the paper; its reward does not rank policies by EE in this world (``study/results.md``).
-- ``difference``: the project's recipe (measured in ``policies/study/results.md``). The reward is the difference
+  unchanged to reproduce the paper; its reward does not rank policies by EE in this world (``research/results.md``).
+- ``difference``: the project's recipe (measured in ``research/results.md``). The reward is the difference
   reward of the fleet's energy efficiency (:func:`policies.rewards.fleet_ee_difference`, computed by the
   simulator: centralised training, decentralised execution); each agent also observes its 3 nearest neighbours
   within broadcast range (offset and users served: the fields of their bus messages, spec version 2); discount
@@ -19,7 +19,7 @@
   snapshot every episode: measured best at 6 UAVs (5 seeds: 2.49x random, sd 0.03; 1.13x the grid at 350 m) and at
   4 (3 seeds: 1.01x the grid on average, the best on validation 1.04x), against 1.2-1.3x random for the
   one-world, last-network run of the paper's budget. Training the letter's reward longer moves the greedy policy
-  away from EE (``study/results.md``): fewer learning steps per transition and model selection are what it needs.
+  away from EE (``research/results.md``): fewer learning steps per transition and model selection are what it needs.
 
 A recipe gives defaults; ``--config FIELD=VALUE`` still overrides any of them, and the checkpoint records both the
 recipe's name and every value used.
@@ -53,11 +53,11 @@ RECIPES: dict[str, dict[str, Any]] = {
 }
 
 
-# Measured after the difference recipe (policies/study/results.md, section 5): the letter's reward in the same
+# Measured after the difference recipe (research/results.md, section 5): the letter's reward in the same
 # set-up (neighbours in view, discount 0.99, lr 5e-4, 16 worlds per step) learns as well or better: 2.25x random
 # at 6 UAVs over 2 seeds, 2.70x at 4. The neighbour information, not the reward, is what made the agents learn.
 RECIPES["neighbours"] = {**RECIPES["difference"], "reward": "letter"}
-# Measured last (policies/study/results.md, section 7): the letter's recipe, batched over 16 worlds and selected.
+# Measured last (research/results.md, section 7): the letter's recipe, batched over 16 worlds and selected.
 RECIPES["batched"] = {"n_worlds": 16, "episodes": 16, "validate_every": 1}
 
 

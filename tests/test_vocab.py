@@ -82,7 +82,7 @@ def test_benchmarks_write_a_run_folder_unless_update(tmp_path, monkeypatch):
 
 def test_ship_parses_its_arguments(tmp_path):
     def run(*args):
-        return subprocess.run([sys.executable, "-m", "policies.study.ship", *args], capture_output=True, text=True,
+        return subprocess.run([sys.executable, "-m", "research.ship", *args], capture_output=True, text=True,
                               timeout=60, cwd=REPO)
 
     assert run("--help").returncode == 0

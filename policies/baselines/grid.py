@@ -19,7 +19,7 @@ from ..mdp import ACTION_NAMES, AgentSpec
 __all__ = ["TUNED_ALTITUDE_M", "GridPolicy", "grid_cells_m", "grid_shape"]
 
 # The grid's best altitude per fleet size on the default scenario, on a 20 m grid from 210 m (16 worlds, seed 5:
-# policies/study/results.md, section 2). A reference, not a default: the grid is at 350 m.
+# research/results.md, section 2). A reference, not a default: the grid is at 350 m.
 TUNED_ALTITUDE_M = {2: 390.0, 4: 370.0, 6: 330.0, 8: 230.0, 10: 230.0, 12: 230.0}
 
 HOVER = ACTION_NAMES.index("hover")

@@ -1,6 +1,6 @@
 """Spread over training seeds: each run's chosen policy, frozen and greedy, on the same unseen worlds.
 
-    python -m policies.study.seeds runs/recipe/ship/difference_n6_s*  [--episodes 100]
+    python -m research.seeds runs/recipe/ship/difference_n6_s*  [--episodes 100]
 
 Prints each run's EE (with its standard error over the worlds), its ratio to random and to the grid at 350 m and
 at its best altitude, then the mean and the sample standard deviation over the runs. The worlds are those of
@@ -16,11 +16,11 @@ import numpy as np
 
 from sim_bridge.world import load_scenario
 
-from ..baselines import GridPolicy, RandomPolicy
-from ..baselines.grid import TUNED_ALTITUDE_M
-from ..checkpoint import load_policy
-from ..evaluate import evaluate
-from ..mdp import AgentSpec
+from policies.baselines import GridPolicy, RandomPolicy
+from policies.baselines.grid import TUNED_ALTITUDE_M
+from policies.checkpoint import load_policy
+from policies.evaluate import evaluate
+from policies.mdp import AgentSpec
 
 TEST_SEED = 20_220_808
 

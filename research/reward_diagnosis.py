@@ -1,6 +1,6 @@
 """Does the letter's reward rank policies by energy efficiency? Its terms under fixed policies, frozen and greedy.
 
-    python -m policies.study.reward_diagnosis [--uavs 2,4,6] [--worlds 32] [--steps 1500] [--seed 7]
+    python -m research.reward_diagnosis [--uavs 2,4,6] [--worlds 32] [--steps 1500] [--seed 7]
 
 For each policy (random, hover, climb, grid, the shipped checkpoints) on the same seeded worlds: the episode EE, the
 mean reward of eq. 10-11 and of each of its three terms after the fleet is deployed (steps after ``--settle``), the
@@ -19,11 +19,11 @@ import numpy as np
 
 from sim_bridge.world import load_scenario
 
-from ..baselines import make_baseline
-from ..checkpoint import CheckpointError, load_policy, shipped_policy_path
-from ..env import BatchedFleetEnv
-from ..mdp import N_ACTIONS
-from ..seeding import derive_seed
+from policies.baselines import make_baseline
+from policies.checkpoint import CheckpointError, load_policy, shipped_policy_path
+from policies.env import BatchedFleetEnv
+from policies.mdp import N_ACTIONS
+from policies.seeding import derive_seed
 
 
 def reward_terms(env: BatchedFleetEnv, policy, steps: int, settle: int, seed: int) -> dict[str, float]:

@@ -1,6 +1,6 @@
 """Copy a training run into ``policies/checkpoints/`` as a shipped policy, with its metrics and learning curve.
 
-    python -m policies.study.ship RUN_DIR NAME     # e.g. runs/recipe/difference_n6_s0 mad_ddqn_n6
+    python -m research.ship RUN_DIR NAME     # e.g. runs/recipe/difference_n6_s0 mad_ddqn_n6
 
 Writes ``NAME.safetensors`` (+ ``.json``) from the run's ``policy.safetensors`` (the snapshot chosen on the
 validation worlds), ``NAME_metrics.csv``, ``NAME_validation.csv`` and ``NAME_curve.svg``. It refuses a file whose
@@ -14,8 +14,8 @@ import shutil
 import sys
 from pathlib import Path
 
-from ..checkpoint import load_policy
-from ..curves import learning_curve_svg
+from policies.checkpoint import load_policy
+from policies.curves import learning_curve_svg
 
 CHECKPOINTS = Path(__file__).resolve().parents[1] / "checkpoints"
 
@@ -39,7 +39,7 @@ def ship(run: Path, name: str) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m policies.study.ship", description=__doc__.splitlines()[0],
+    p = argparse.ArgumentParser(prog="python -m research.ship", description=__doc__.splitlines()[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("run", type=Path, metavar="RUN_DIR",
                    help="a uav-train --out folder (policy.safetensors, policy.json, metrics.csv)")
