@@ -17,13 +17,12 @@ from pathlib import Path
 
 import numpy as np
 
-from sim_bridge.world import load_scenario
-
 from policies.baselines import make_baseline
 from policies.checkpoint import CheckpointError, load_policy, shipped_policy_path
 from policies.env import BatchedFleetEnv
 from policies.mdp import N_ACTIONS
 from policies.seeding import derive_seed
+from sim_bridge.world import load_scenario
 
 
 def reward_terms(env: BatchedFleetEnv, policy, steps: int, settle: int, seed: int) -> dict[str, float]:

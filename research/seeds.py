@@ -14,13 +14,12 @@ from pathlib import Path
 
 import numpy as np
 
-from sim_bridge.world import load_scenario
-
 from policies.baselines import GridPolicy, RandomPolicy
 from policies.baselines.grid import TUNED_ALTITUDE_M
 from policies.checkpoint import load_policy
 from policies.evaluate import evaluate
 from policies.mdp import AgentSpec
+from sim_bridge.world import load_scenario
 
 TEST_SEED = 20_220_808
 

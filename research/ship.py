@@ -17,7 +17,7 @@ from pathlib import Path
 from policies.checkpoint import load_policy
 from policies.curves import learning_curve_svg
 
-CHECKPOINTS = Path(__file__).resolve().parents[1] / "checkpoints"
+CHECKPOINTS = Path(__file__).resolve().parents[1] / "policies" / "checkpoints"  # the repository's, not an install
 
 
 def ship(run: Path, name: str) -> Path:
