@@ -51,6 +51,7 @@ __all__ = [
     "nearest_neighbours",
     "neighbourhood_connectivity",
     "neighbourhood_totals",
+    "own_neighbourhood_totals",
     "reward",
 ]
 
@@ -306,6 +307,19 @@ def neighbourhood_totals(
         return neighbourhood_connectivity(pos_m, served_now, spec.broadcast_range_m, active), total_prev
     mask = nearest_neighbours(pos_m, spec.neighbourhood_nearest, active)
     return (np.einsum("...ij,...j->...i", mask, served_now), np.einsum("...ij,...j->...i", mask, served_prev))
+
+
+def own_neighbourhood_totals(
+    spec: AgentSpec, pos_m: np.ndarray, served: float, others_pos_m: np.ndarray, others_served_now: np.ndarray,
+    others_served_prev: np.ndarray, total_prev: float,
+) -> tuple[float, float]:
+    """:func:`neighbourhood_totals` of one UAV from its own view (what an agent heard): its position and users
+    served, the others' positions and served now and a step earlier, and its own total of a step earlier."""
+    pos = np.vstack([np.reshape(pos_m, (1, 3)), np.reshape(others_pos_m, (-1, 3))]).astype(float)
+    now = np.concatenate([[served], np.ravel(others_served_now)]).astype(float)
+    prev = np.concatenate([[served], np.ravel(others_served_prev)]).astype(float)  # own: never its own neighbour
+    total, before = neighbourhood_totals(spec, pos, now, prev, np.full(now.shape, total_prev))
+    return float(total[0]), float(before[0])
 
 
 def reward(

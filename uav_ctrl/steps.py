@@ -32,7 +32,7 @@ from policies.mdp import (
     action_targets,
     encode_neighbour_observation,
     encode_observation,
-    neighbourhood_connectivity,
+    own_neighbourhood_totals,
     reward,
 )
 
@@ -67,6 +67,17 @@ class _Step:
     published: bool  # its neighbour message went out before the decision (spec 2)
 
 
+@dataclass
+class _Waiting:
+    """Spec 2: a decision waiting for the neighbours' messages of its step."""
+
+    t_s: float
+    rx_ns: int
+    sysids: set[int]  # the neighbours still to tell their state of this step
+    timer: asyncio.TimerHandle  # the deadline: decide with what was heard
+    step: int | None  # the world's step index, if the vehicle tells it
+
+
 class StepLoop:
     """The decisions of one agent; the agent sets ``policy`` and ``bus`` and turns it on with :meth:`begin`."""
 
@@ -93,7 +104,7 @@ class StepLoop:
         self._prev: tuple[int, float, float] | None = None  # (served, neighbourhood, energy) of the last step
         self._served_of: dict[int, int] = {}  # users served each neighbour reported at the last step (by sysid)
         self._pending: _Step | None = None  # the decision whose bus message, reward and log are still to come
-        self._waiting: tuple | None = None  # spec 2: (t_s, rx_ns, sysids still to tell, deadline timer, step)
+        self._waiting: _Waiting | None = None
         self._clock: tuple[float, float] | None = None  # (wall, vehicle) of the last step, for the clock rate
 
     def begin(self, hold_m: np.ndarray) -> None:
@@ -111,7 +122,7 @@ class StepLoop:
 
     def stop(self) -> None:
         if self._waiting is not None:
-            self._waiting[3].cancel()
+            self._waiting.timer.cancel()
             self._waiting = None
         self._finish_step()
         self.commanding = False
@@ -147,23 +158,23 @@ class StepLoop:
             return
         # At most until the vehicle's next physics tick (a later target would miss it) or neighbour_wait_s.
         timer = asyncio.get_running_loop().call_later(self.neighbour_wait_s, self._decide_waiting, True)
-        self._waiting = (t_s, rx_ns, waiting, timer, step)
+        self._waiting = _Waiting(t_s, rx_ns, waiting, timer, step)
 
     def on_neighbour(self, n: Any) -> None:
         w = self._waiting
-        if w is not None and _same_step(n, w[0], w[4]):
-            w[2].discard(n.sysid)
-            if not w[2]:
+        if w is not None and _same_step(n, w.t_s, w.step):
+            w.sysids.discard(n.sysid)
+            if not w.sysids:
                 self._decide_waiting(False)
 
     def _decide_waiting(self, timed_out: bool) -> None:
         w, self._waiting = self._waiting, None
         if w is None:
             return
-        w[3].cancel()
+        w.timer.cancel()
         if timed_out:
             self.counters["neighbour_waits_timed_out"] += 1
-        self._decide(w[0], w[1], published=True)
+        self._decide(w.t_s, w.rx_ns, published=True)
 
     def _step_of(self, t_s: float) -> int | None:
         """The world's step index of the step closed at vehicle time ``t_s`` (its STEP came just before SERVED),
@@ -178,7 +189,7 @@ class StepLoop:
         self.seq += 1
 
     def on_position(self, t_s: float, rx_ns: int) -> None:
-        if self._waiting is not None and t_s > self._waiting[0] + 1e-6:
+        if self._waiting is not None and t_s > self._waiting.t_s + 1e-6:
             self._decide_waiting(True)  # the vehicle's clock moved on: decide with what we heard
         if self._pending is not None and t_s >= self._pending.t_s + self._publish_delay_s - 1e-6:
             self._finish_step()
@@ -280,27 +291,7 @@ class StepLoop:
         pos, served = step.pos_m, step.served
         if not step.published:
             self._publish(step.t_s, step.world_step, pos, served)
-        spec = p.spec
-        k = spec.neighbourhood_nearest
-        # The reward of policies.mdp as this UAV can compute it from what it heard (logged, never acted on).
-        heard = [n for n in step.heard if k or n.distance_m(pos) <= spec.broadcast_range_m]
-        if k:  # the k nearest others now, against what the same UAVs reported at this UAV's previous step
-            heard = sorted(heard, key=lambda n: (n.distance_m(pos), n.sysid))[:k]
-            neighbourhood = float(sum(n.served for n in heard))
-            before = float(sum(self._served_of.get(n.sysid, n.served) for n in heard))
-        else:
-            positions = np.array([pos] + [n.pos_m for n in heard], dtype=float)
-            counts = np.array([served] + [n.served for n in heard], dtype=float)
-            neighbourhood = float(neighbourhood_connectivity(positions, counts, spec.broadcast_range_m)[0])
-            before = self._prev[1] if self._prev is not None else neighbourhood
-        r = None
-        if step.contiguous and self._prev is not None:
-            s_prev, _, e_prev = self._prev
-            r = float(reward(np.float64(served), np.float64(s_prev), np.float64(neighbourhood), np.float64(before),
-                             np.float64(step.energy_j), np.float64(e_prev), spec.coop_tie))
-        self._prev = (served, neighbourhood, step.energy_j)
-        if k:
-            self._served_of = {n.sysid: n.served for n in step.heard}
+        r, neighbourhood, heard = self._logged_reward(step)
         if self.write_log is not None:
             self.write_log({
                 "type": "decision", "t_s": round(step.t_s, 3), "step": self.counters["decisions"] - 1,
@@ -313,6 +304,31 @@ class StepLoop:
                 "neighbours": [_neighbour(n) for n in heard],
                 **({"observed_neighbours": [_neighbour(n) for n in step.observed]} if step.observed else {}),
                 "latency_ms": round(step.latency_ms, 4)})
+
+    def _logged_reward(self, step: _Step) -> tuple[float | None, float, list]:
+        """The reward of policies.mdp as this UAV can compute it from what it heard (logged, never acted on):
+        ``(reward or None, neighbourhood total, the neighbours it counts)``."""
+        spec, pos, served = self.policy.spec, step.pos_m, step.served
+        k = spec.neighbourhood_nearest
+        heard = [n for n in step.heard if k or n.distance_m(pos) <= spec.broadcast_range_m]
+        if k:  # the k nearest others now, against what the same UAVs reported at this UAV's previous step
+            heard = sorted(heard, key=lambda n: (n.distance_m(pos), n.sysid))[:k]
+        neighbourhood, before = own_neighbourhood_totals(
+            spec, pos, served, np.array([n.pos_m for n in heard], dtype=float),
+            np.array([n.served for n in heard], dtype=float),
+            np.array([self._served_of.get(n.sysid, n.served) for n in heard], dtype=float),
+            self._prev[1] if self._prev is not None else math.nan)
+        if not k and self._prev is None:
+            before = neighbourhood
+        r = None
+        if step.contiguous and self._prev is not None:
+            s_prev, _, e_prev = self._prev
+            r = float(reward(np.float64(served), np.float64(s_prev), np.float64(neighbourhood), np.float64(before),
+                             np.float64(step.energy_j), np.float64(e_prev), spec.coop_tie))
+        self._prev = (served, neighbourhood, step.energy_j)
+        if k:
+            self._served_of = {n.sysid: n.served for n in step.heard}
+        return r, neighbourhood, heard
 
 
 def _same_step(n: Any, t_s: float, step: int | None) -> bool:
