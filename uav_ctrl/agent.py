@@ -1,21 +1,28 @@
 """The per-drone MAD-DDQN agent: start-up, one decision per world step, guest behaviour, safety, hot swap.
 
-Life of the agent (one asyncio task supervises, decisions run on the receive path):
+Life of the agent, in phases (:class:`Phase`; one asyncio task supervises, decisions run on the receive path;
+``Agent._enter`` is the one place the phase changes, logging and writing the event where there is one):
 
-1. Connect: wait for the autopilot's heartbeat (a log line per timeout), check it is an ArduPilot quadrotor, open
-   the neighbour bus, pick this agent's network of the checkpoint (``--agent-index``, default system id - 1).
-2. Start-up: ask for the streams it needs (SET_MESSAGE_INTERVAL: position and SYS_STATUS at the physics rate),
-   GUIDED, arm, NAV_TAKEOFF to the checkpoint scenario's start altitude, wait until it is reached, then hold there
-   (a position target) until the first world step. A vehicle already flying in GUIDED is taken over where it is.
-3. Decide, once per ``dt`` of vehicle time, on the datagram that closes the world step (:mod:`uav_ctrl.steps`):
-   observation with :mod:`policies.mdp`, the network, exactly one position target, the neighbour message, the
-   step's reward and its log line.
-4. Guest: out of GUIDED (pilot, ground station, failsafe) it stops commanding and says so; back in GUIDED it
-   resumes. Telemetry silent for ``silence_s``: stop commanding, reconnect. A reboot (``time_boot_ms`` jumps back)
-   gets the start-up again. SIGHUP or a changed checkpoint file
-   swaps the policy between two decisions after validating it; a bad file, or one for another fleet size, step
-   length or physics rate, is refused and the old one flies on.
-   SIGTERM/SIGINT leave the vehicle in BRAKE (or LAND) and end the run.
+- CONNECTING: wait for the autopilot's heartbeat (a log line per timeout), check it is an ArduPilot quadrotor, open
+  the neighbour bus, pick this agent's network of the checkpoint (``--agent-index``, default system id - 1).
+- STARTUP, TAKING_OFF: ask for the streams it needs (SET_MESSAGE_INTERVAL: position and SYS_STATUS at the physics
+  rate), GUIDED, arm, NAV_TAKEOFF to the checkpoint scenario's start altitude (TAKING_OFF), wait until it is reached
+  and hover one step. ``_startup`` returns its outcome (:class:`Startup`): airborne or taken over (a vehicle already
+  flying in GUIDED) -> COMMANDING; flying in another mode, or the take-off interrupted in flight -> GUEST; a refused
+  or unanswered command, or the take-off interrupted on the ground -> STARTUP again.
+- COMMANDING: hold the start position (a target) until the first world step ("holding"), then decide once per
+  ``dt`` of vehicle time on the datagram that closes the world step (:mod:`uav_ctrl.steps`): observation with
+  :mod:`policies.mdp`, the network, exactly one position target, the neighbour message, the step's reward and its
+  log line.
+- GUEST: out of GUIDED (pilot, ground station, failsafe) it stops commanding and says so; back in GUIDED (and
+  airborne) -> COMMANDING where the vehicle is.
+- SILENT: telemetry silent for ``silence_s``: stop commanding, reconnect; then GUEST for a vehicle still flying
+  (COMMANDING as soon as it is in GUIDED), else STARTUP. A reboot (``time_boot_ms`` jumps back) -> STARTUP from
+  any phase.
+- STOPPING: SIGTERM/SIGINT (or the vehicle gone for good) leave the vehicle in BRAKE (or LAND) and end the run.
+
+In any phase, SIGHUP or a changed checkpoint file swaps the policy between two decisions after validating it; a bad
+file, or one for another fleet size, step length or physics rate, is refused and the old one flies on.
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ import signal
 import time
 from collections import Counter
 from dataclasses import dataclass
+from enum import Enum
 from pathlib import Path
 from typing import IO, Any
 
@@ -41,10 +49,31 @@ from .policy import AgentPolicy, CheckpointError, PolicyFile, check_swap, load_a
 from .steps import StepLoop
 from .vehicle import CommandRefused, CommandTimeout, Vehicle, result_name
 
-__all__ = ["Agent", "AgentOptions", "AgentExit"]
+__all__ = ["Agent", "AgentOptions", "AgentExit", "Phase"]
 
 log = logging.getLogger("uav-agent")
 
+
+class Phase(Enum):
+    """Where the agent is in its life (module docstring)."""
+
+    CONNECTING = "connecting"
+    STARTUP = "start-up"
+    TAKING_OFF = "taking-off"
+    COMMANDING = "commanding"  # holding until the first world step, then one decision per step
+    GUEST = "guest"
+    SILENT = "silent"
+    STOPPING = "stopping"
+
+
+class Startup(Enum):
+    """How a try at the start-up ended."""
+
+    AIRBORNE = "airborne"  # took off and hovered one step: command from the start altitude
+    TAKEN_OVER = "taken-over"  # found flying in GUIDED: command from where it is
+    WAITING_FOR_GUIDED = "waiting-for-guided"  # found flying in another mode: guest until GUIDED
+    INTERRUPTED = "interrupted"  # the take-off left GUIDED: guest if still armed, else start-up again
+    RETRY = "retry"  # a command refused or unanswered, the settle cut short, telemetry silent: try again
 
 
 class AgentExit(Exception):
@@ -95,8 +124,8 @@ class Agent:
         self.stopping = asyncio.Event()
         self._reload = False
         self._log: IO[str] | None = None
-        self.guest = False
-        self.needs_startup = True
+        self.phase = Phase.CONNECTING
+        self._takeoff_alt_m = math.nan  # the altitude the last take-off asked for
         self._origin_warned = False
 
     # The policy and the bus live with the decisions; the agent loads, swaps and opens them.
@@ -115,37 +144,21 @@ class Agent:
     # -- the run ---------------------------------------------------------------------------------------------
     async def run(self) -> int:
         loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, self.stopping.set)
-        loop.add_signal_handler(signal.SIGHUP, self._request_reload)
+        signals = {signal.SIGINT: self.stopping.set, signal.SIGTERM: self.stopping.set,
+                   signal.SIGHUP: self._request_reload}
+        for sig, handler in signals.items():
+            loop.add_signal_handler(sig, handler)
         if self.opts.log_path is not None:
             self.opts.log_path.parent.mkdir(parents=True, exist_ok=True)
             self._log = open(self.opts.log_path, "a", buffering=1 << 16)
         try:
             if not await self._connect():
                 return 0 if self.stopping.is_set() else 1
+            self._enter(Phase.STARTUP)
             self._check_vehicle()
             self._load_initial_policy()
             gc.freeze()  # what start-up made lives as long as the agent: keep it out of every later collection
-            t = self.vehicle.t
-            if self.opts.bus_key is None:
-                log.warning("the neighbour bus is not signed (no --bus-key): any process that reaches %s can "
-                            "pose as a neighbour and steer this agent; uav-fleet up signs its bus with a key per run",
-                            self.opts.bus_url.split("@")[-1])
-            async with open_bus(self.opts.bus_url, own_sysid=t.sysid, key=self.opts.bus_key,
-                                stale_s=self.opts.bus_stale_s, username=self.opts.bus_username,
-                                password=self.opts.bus_password, fleet=self.opts.fleet,
-                                max_age_s=self.opts.bus_max_age_s, limits=world_limits(self.policy.scenario)) as bus:
-                self.steps.bus = bus
-                bus.table.on_accept = self.steps.on_neighbour
-                loops = [asyncio.create_task(self._supervise(), name="supervise"),
-                         asyncio.create_task(self._housekeeping(), name="housekeeping")]
-                stop = asyncio.create_task(self.stopping.wait(), name="stop")
-                await asyncio.wait([stop, loops[0]], return_when=asyncio.FIRST_COMPLETED)
-                await self._leave_vehicle()
-                for task in [*loops, stop]:
-                    task.cancel()
-                await asyncio.gather(*loops, stop, return_exceptions=True)
+            await self._fly()
         except AgentExit as exc:
             log.error("%s", exc)
             return 2
@@ -154,7 +167,32 @@ class Agent:
             if self._log is not None:
                 self._log.close()
             self.vehicle.close()
+            for sig in signals:  # last: a signal during the clean-up must not end it half-way
+                loop.remove_signal_handler(sig)
         return 0
+
+    async def _fly(self) -> None:
+        """With the bus open, supervise and keep house until a stop signal or the vehicle is gone for good."""
+        t = self.vehicle.t
+        if self.opts.bus_key is None:
+            log.warning("the neighbour bus is not signed (no --bus-key): any process that reaches %s can "
+                        "pose as a neighbour and steer this agent; uav-fleet up signs its bus with a key per run",
+                        self.opts.bus_url.split("@")[-1])
+        async with open_bus(self.opts.bus_url, own_sysid=t.sysid, key=self.opts.bus_key,
+                            stale_s=self.opts.bus_stale_s, username=self.opts.bus_username,
+                            password=self.opts.bus_password, fleet=self.opts.fleet,
+                            max_age_s=self.opts.bus_max_age_s, limits=world_limits(self.policy.scenario)) as bus:
+            self.steps.bus = bus
+            bus.table.on_accept = self.steps.on_neighbour
+            async with asyncio.TaskGroup() as tasks:
+                supervise = tasks.create_task(self._supervise(), name="supervise")
+                housekeeping = tasks.create_task(self._housekeeping(), name="housekeeping")
+                stop = tasks.create_task(self.stopping.wait(), name="stop")
+                await asyncio.wait([stop, supervise], return_when=asyncio.FIRST_COMPLETED)
+                self._enter(Phase.STOPPING)
+                await self._leave_vehicle()
+                for task in (supervise, housekeeping, stop):
+                    task.cancel()
 
     async def _open_link(self) -> bool:
         """Open the link; a TCP vehicle that is not listening yet (SITL boots after us as often as not), or a
@@ -241,96 +279,86 @@ class Agent:
         """One look at the vehicle; False when the agent must end (the vehicle is gone for good)."""
         v = self.vehicle
         if time.monotonic() - v.t.last_rx_wall_s > self.opts.silence_s:
-            if self.steps.commanding or not self.needs_startup:
-                self._event("silent", f"telemetry silent for {self.opts.silence_s:.1f} s: stop commanding, reconnect",
-                            level=logging.WARNING)
-            self.steps.stop()
-            self.counters["reconnects"] += 1
-            v.close()
-            if not await self._connect():
-                return False
-            self._resume_or_restart()
-        elif self.needs_startup:
-            await self._startup()
-        elif self.guest and v.t.in_guided and not v.t.on_ground:
-            self.guest = False
-            self._event("resume", f"vehicle back in GUIDED at t={v.t.time_boot_s:.1f} s: commanding again")
-            self._take_control(np.array(v.t.pos_m))
+            return await self._reconnect()
+        if self.phase in (Phase.STARTUP, Phase.TAKING_OFF):
+            self._act_on(await self._startup())
+        elif self.phase is Phase.GUEST and v.t.in_guided and not v.t.on_ground:
+            self._take_control(np.array(v.t.pos_m), "resume",
+                               f"vehicle back in GUIDED at t={v.t.time_boot_s:.1f} s: commanding again")
         else:
-            if not self.guest and self.steps.commanding and not v.t.in_guided:
+            if self.phase is Phase.COMMANDING and not v.t.in_guided:
                 self._enter_guest()
             await asyncio.sleep(0.1)  # a fixed pace: waking on every message would cost more than the decisions
         return True
 
-    def _resume_or_restart(self) -> None:
+    async def _reconnect(self) -> bool:
+        """Telemetry silent: stop commanding, reconnect and resume (False if the vehicle is gone for good)."""
+        # Silence before the start-up is done is the start-up's to retry: no event.
+        said = "" if self.phase in (Phase.STARTUP, Phase.TAKING_OFF) else \
+            f"telemetry silent for {self.opts.silence_s:.1f} s: stop commanding, reconnect"
+        self._enter(Phase.SILENT, "silent", said, level=logging.WARNING)
+        self.counters["reconnects"] += 1
+        self.vehicle.close()
+        if not await self._connect():
+            return False
         t = self.vehicle.t
         if t.armed and not t.on_ground and (t.in_guided or not self.opts.take_over):
-            self.needs_startup = False
-            self.guest = True  # resumes (and says so) as soon as it sees GUIDED
-            if not t.in_guided:
-                self._say_waiting_for_guided()
+            # Resumes (and says so) as soon as it sees GUIDED.
+            self._enter(Phase.GUEST, "guest", "" if t.in_guided else self._waiting_for_guided())
         else:
-            self.needs_startup = True
+            self._enter(Phase.STARTUP)
+        return True
 
-    def _say_waiting_for_guided(self) -> None:
-        self._event("guest", f"vehicle flying in {self.vehicle.t.mode}: waiting for GUIDED (a pilot or ground station "
-                    "switches it; --take-over lets this agent do it)")
+    def _act_on(self, outcome: Startup) -> None:
+        """The phase a try at the start-up leads to."""
+        t = self.vehicle.t
+        if outcome is Startup.AIRBORNE:
+            hold_m = np.array(t.pos_m)
+            hold_m[2] = self._takeoff_alt_m  # the altitude asked for (a policy swapped in since may say another)
+            self._take_control(hold_m, "airborne", f"at {_fmt(t.pos_m)}: holding until the first world step")
+        elif outcome is Startup.TAKEN_OVER:
+            self._take_control(np.array(t.pos_m), "startup",
+                               f"vehicle already flying in GUIDED: taking over at {_fmt(t.pos_m)}")
+        elif outcome is Startup.WAITING_FOR_GUIDED:
+            self._enter(Phase.GUEST, "guest", self._waiting_for_guided())
+        elif outcome is Startup.INTERRUPTED:
+            self._enter(Phase.GUEST if t.armed else Phase.STARTUP, "guest",
+                        f"take-off interrupted: vehicle in {t.mode}")
+        else:
+            self._enter(Phase.STARTUP)
+
+    def _enter(self, phase: Phase, event: str = "", why: str = "", level: int = logging.INFO) -> None:
+        """The one place the phase changes; ``why``, where given, is logged and written as ``event``. Every phase
+        but COMMANDING stops the decisions."""
+        if phase is not Phase.COMMANDING:
+            self.steps.stop()
+        self.phase = phase
+        if why:
+            self._event(event, why, level=level)
+
+    def _waiting_for_guided(self) -> str:
+        return (f"vehicle flying in {self.vehicle.t.mode}: waiting for GUIDED (a pilot or ground station switches "
+                "it; --take-over lets this agent do it)")
 
     def _enter_guest(self) -> None:
-        self.steps.stop()
-        self.guest = True
         self.counters["guest_periods"] += 1
-        self._event("guest", f"vehicle left GUIDED for {self.vehicle.t.mode}: not commanding until it is back")
+        self._enter(Phase.GUEST, "guest", f"vehicle left GUIDED for {self.vehicle.t.mode}: not commanding until "
+                    "it is back")
 
     def _on_reboot(self, old_t_s: float, new_t_s: float) -> None:
-        self.steps.stop()
-        self.guest = False
-        self.needs_startup = True
         self.counters["reboots"] += 1
-        self._event("reboot", f"vehicle clock went back from {old_t_s:.1f} s to {new_t_s:.1f} s: start-up again")
+        self._enter(Phase.STARTUP, "reboot",
+                    f"vehicle clock went back from {old_t_s:.1f} s to {new_t_s:.1f} s: start-up again")
 
-    async def _startup(self) -> None:
-        v, t, p = self.vehicle, self.vehicle.t, self.policy
-        assert p is not None
+    def _take_control(self, hold_m: np.ndarray, event: str, why: str) -> None:
+        self._enter(Phase.COMMANDING, event, why)
+        self.steps.begin(hold_m)
+
+    async def _startup(self) -> Startup:
+        """One try at the start-up (the commands may be refused or go unanswered: a retry after a pause)."""
         self.counters["startups"] += 1
         try:
-            heartbeats = t.heartbeats
-            await self._request_streams()
-            # A fresh heartbeat first: after a reboot the one we hold may describe the vehicle before it.
-            await v.wait_until(lambda: t.heartbeats > heartbeats, 3.0)
-            if t.armed and not t.on_ground:
-                await self._learn_local_origin()
-                if not t.in_guided and self.opts.take_over:
-                    self._event("startup", f"vehicle flying in {t.mode}: --take-over switches it to GUIDED")
-                    await v.set_mode("GUIDED")
-                self.needs_startup = False
-                if t.in_guided:
-                    self._event("startup", f"vehicle already flying in GUIDED: taking over at {_fmt(t.pos_m)}")
-                    self._take_control(np.array(t.pos_m))
-                else:
-                    self.guest = True
-                    self._say_waiting_for_guided()
-                return
-            alt = p.start_altitude_m
-            self._event("startup", f"GUIDED, arm, take off to {alt:.1f} m")
-            await v.set_mode("GUIDED")
-            await v.arm()
-            # Send NAV_TAKEOFF right after the arm is accepted, or ArduPilot disarms itself; the local origin (set
-            # by the EKF before arming is allowed) is asked for once the climb is under way.
-            await v.takeoff(alt)
-            await self._learn_local_origin()
-            if not await self._wait_takeoff(alt):
-                return
-            # Settle: hover one step at the start before taking control, so that the first observation's energy
-            # is a hover step, as the training environment's episodes begin.
-            reached_s = t.time_boot_s
-            if not await v.wait_until(lambda: t.time_boot_s >= reached_s + p.dt_s or not t.in_guided, 30.0):
-                return
-            pos = np.array(t.pos_m)
-            pos[2] = alt
-            self.needs_startup = False
-            self._event("airborne", f"at {_fmt(t.pos_m)}: holding until the first world step")
-            self._take_control(pos)
+            return await self._try_startup()
         except CommandRefused as exc:
             self.counters["refused_commands"] += 1
             log.warning("start-up: %s (MAV_RESULT %d %s); retrying in 2 s", exc, exc.result, result_name(exc.result))
@@ -338,6 +366,39 @@ class Agent:
         except CommandTimeout as exc:
             log.warning("start-up: %s; retrying", exc)
             await self._sleep(1.0)
+        return Startup.RETRY
+
+    async def _try_startup(self) -> Startup:
+        v, t, p = self.vehicle, self.vehicle.t, self.policy
+        assert p is not None
+        heartbeats = t.heartbeats
+        await self._request_streams()
+        # A fresh heartbeat first: after a reboot the one we hold may describe the vehicle before it.
+        await v.wait_until(lambda: t.heartbeats > heartbeats, 3.0)
+        if t.armed and not t.on_ground:
+            await self._learn_local_origin()
+            if not t.in_guided and self.opts.take_over:
+                self._event("startup", f"vehicle flying in {t.mode}: --take-over switches it to GUIDED")
+                await v.set_mode("GUIDED")
+            return Startup.TAKEN_OVER if t.in_guided else Startup.WAITING_FOR_GUIDED
+        alt = self._takeoff_alt_m = p.start_altitude_m
+        self._event("startup", f"GUIDED, arm, take off to {alt:.1f} m")
+        await v.set_mode("GUIDED")
+        await v.arm()
+        # Send NAV_TAKEOFF right after the arm is accepted, or ArduPilot disarms itself; the local origin (set
+        # by the EKF before arming is allowed) is asked for once the climb is under way.
+        await v.takeoff(alt)
+        self._enter(Phase.TAKING_OFF)
+        await self._learn_local_origin()
+        reached = await self._wait_takeoff(alt)
+        if reached is not Startup.AIRBORNE:
+            return reached
+        # Settle: hover one step at the start before taking control, so that the first observation's energy
+        # is a hover step, as the training environment's episodes begin.
+        reached_s = t.time_boot_s
+        if not await v.wait_until(lambda: t.time_boot_s >= reached_s + p.dt_s or not t.in_guided, 30.0):
+            return Startup.RETRY
+        return Startup.AIRBORNE
 
     async def _learn_local_origin(self) -> None:
         """Ask for GPS_GLOBAL_ORIGIN, which places the vehicle's local frame in the area (see :mod:`.vehicle`)."""
@@ -367,26 +428,19 @@ class Agent:
             except CommandRefused as exc:
                 log.warning("stream of message %d at %.3f s refused: %s", msg_id, interval, exc)
 
-    async def _wait_takeoff(self, alt_m: float) -> bool:
-        """Until the vehicle is within the tolerance of ``alt_m`` (False if it left GUIDED or we are stopping)."""
+    async def _wait_takeoff(self, alt_m: float) -> Startup:
+        """Until the vehicle is within the tolerance of ``alt_m`` (AIRBORNE), left GUIDED (INTERRUPTED), or telemetry
+        went silent or we are stopping (RETRY)."""
         t = self.vehicle.t
         while not self.stopping.is_set():
             if t.pos_m is not None and t.pos_m[2] >= alt_m - self.opts.takeoff_tolerance_m:
-                return True
+                return Startup.AIRBORNE
             if not t.in_guided:
-                self.needs_startup = not t.armed
-                if t.armed:
-                    self.guest = True
-                self._event("guest", f"take-off interrupted: vehicle in {t.mode}")
-                return False
+                return Startup.INTERRUPTED
             if time.monotonic() - t.last_rx_wall_s > self.opts.silence_s:
-                return False
+                return Startup.RETRY
             await self.vehicle.wait_change(0.5)
-        return False
-
-    def _take_control(self, hold_m: np.ndarray) -> None:
-        self.guest = False
-        self.steps.begin(hold_m)
+        return Startup.RETRY
 
     async def _sleep(self, seconds: float) -> None:
         try:
@@ -434,7 +488,6 @@ class Agent:
         return True
 
     async def _leave_vehicle(self) -> None:
-        self.steps.stop()
         t = self.vehicle.t
         if not t.armed or t.on_ground:
             return
@@ -482,20 +535,19 @@ class Agent:
         }
 
     def control_state(self) -> str:
-        """What the agent is doing with its vehicle, in one word: connecting, start-up, taking-off, holding (airborne,
-        before the first world step), commanding, guest (the vehicle is in another mode) or silent (no telemetry)."""
-        t = self.vehicle.t
-        if t.heartbeats == 0:
+        """What the agent is doing with its vehicle, in one word (the launcher's table and summary read it):
+        connecting, start-up, taking-off, holding (airborne, before the first world step), commanding, guest (the
+        vehicle is in another mode), silent (no telemetry) or idle (stopped: the vehicle is left to itself)."""
+        t, phase = self.vehicle.t, self.phase
+        if phase is Phase.CONNECTING:
             return "connecting"
         if time.monotonic() - t.last_rx_wall_s > self.opts.silence_s:
-            return "silent"
-        if self.guest:
-            return "guest"
-        if self.needs_startup:
+            return "silent"  # at once, before the supervisor's next look
+        if phase in (Phase.STARTUP, Phase.TAKING_OFF):
             return "taking-off" if t.armed and not t.on_ground else "start-up"
-        if self.steps.commanding:
+        if phase is Phase.COMMANDING:
             return "commanding" if math.isfinite(self.steps.last_step_t_s) else "holding"
-        return "idle"
+        return "idle" if phase is Phase.STOPPING else phase.value
 
     def _vehicle_view(self) -> dict[str, Any]:
         t = self.vehicle.t
