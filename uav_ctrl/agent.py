@@ -43,6 +43,8 @@ from typing import IO, Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from policies.flight import FlightSpec
+
 from .bus import DEFAULT_FLEET, WorldLimits, open_bus
 from .bus.table import DEFAULT_MAX_AGE_S
 from .policy import AgentPolicy, CheckpointError, PolicyFile, check_swap, load_agent_policy
@@ -181,7 +183,7 @@ class Agent:
         async with open_bus(self.opts.bus_url, own_sysid=t.sysid, key=self.opts.bus_key,
                             stale_s=self.opts.bus_stale_s, username=self.opts.bus_username,
                             password=self.opts.bus_password, fleet=self.opts.fleet,
-                            max_age_s=self.opts.bus_max_age_s, limits=world_limits(self.policy.scenario)) as bus:
+                            max_age_s=self.opts.bus_max_age_s, limits=world_limits(self.policy.flight)) as bus:
             self.steps.bus = bus
             bus.table.on_accept = self.steps.on_neighbour
             async with asyncio.TaskGroup() as tasks:
@@ -190,8 +192,11 @@ class Agent:
                 stop = tasks.create_task(self.stopping.wait(), name="stop")
                 await asyncio.wait([stop, supervise], return_when=asyncio.FIRST_COMPLETED)
                 self._enter(Phase.STOPPING)
-                await self._leave_vehicle()
-                for task in (supervise, housekeeping, stop):
+                # The supervisor first: a start-up finishing now must not take control back while we leave.
+                supervise.cancel()
+                await asyncio.gather(supervise, return_exceptions=True)
+                await self._leave_vehicle()  # the housekeeping's heartbeats go on meanwhile
+                for task in (housekeeping, stop):
                     task.cancel()
 
     async def _open_link(self) -> bool:
@@ -565,17 +570,14 @@ class Agent:
         tmp.replace(path)
 
 
-def world_limits(scenario: dict[str, Any]) -> WorldLimits | None:
+def world_limits(flight: FlightSpec) -> WorldLimits | None:
     """What a neighbour in the policy's world can report (None for a scenario that does not say: no checks)."""
-    try:
-        users = scenario["users"]
-        return WorldLimits(size_x_m=float(scenario["area"]["size_x_m"]), size_y_m=float(scenario["area"]["size_y_m"]),
-                           max_altitude_m=float(scenario["uav"]["h_max_m"]),
-                           max_served=int(users["static_count"]) + int(users["mobile_count"]))
-    except (KeyError, TypeError, ValueError):
+    if flight.area_size_m is None or flight.max_altitude_m is None or flight.users is None:
         log.warning("the policy's scenario lacks the area, altitude or user counts: neighbour messages are not "
                     "checked against the world")
         return None
+    return WorldLimits(size_x_m=flight.area_size_m[0], size_y_m=flight.area_size_m[1],
+                       max_altitude_m=flight.max_altitude_m, max_served=flight.users)
 
 
 def _fmt(pos: Any) -> str:
