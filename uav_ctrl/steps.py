@@ -43,6 +43,7 @@ from .vehicle import Vehicle
 __all__ = ["StepLoop"]
 
 HOVER = ACTION_NAMES.index("hover")
+KEEPALIVE_DELAY_S = 0.005  # wall s a due keepalive target waits for a SERVED of the same tick
 _LATENCY_KEEP = 200_000
 
 
@@ -98,7 +99,7 @@ class StepLoop:
         self.last_step_t_s = -math.inf
         self.last_target_m: np.ndarray | None = None
         self.last_target_t_s = -math.inf
-        self._keepalive_due_t_s: float | None = None  # vehicle time a keepalive target fell due (sent one report later)
+        self._keepalive_timer: asyncio.TimerHandle | None = None  # a keepalive target about to go out
         self.latencies_ms: list[float] = []
         self.clock_rate = 1.0  # vehicle seconds per wall second, measured
         self._prev: tuple[int, float, float] | None = None  # (served, neighbourhood, energy) of the last step
@@ -124,6 +125,9 @@ class StepLoop:
         if self._waiting is not None:
             self._waiting.timer.cancel()
             self._waiting = None
+        if self._keepalive_timer is not None:
+            self._keepalive_timer.cancel()
+            self._keepalive_timer = None
         self._finish_step()
         self.commanding = False
         self._prev = None
@@ -200,19 +204,23 @@ class StepLoop:
             if t_s >= self.last_step_t_s + dt - 1e-6:
                 self._decide(t_s, rx_ns)
             return
-        # Before the first world step (or when steps stop coming), keep the vehicle controlled with the last target:
-        # on the report after the one that made it due, since that tick's SERVED (sent after its position) may be on
-        # its way, and a lockstep world would take the repeated target for the step's decision.
+        # Before the first world step (or when steps stop coming), keep the vehicle controlled with the last target;
+        # not at once: the tick's SERVED (sent after its position report) may be on its way, and a lockstep world
+        # would take a repeated target for the step's decision. It goes out KEEPALIVE_DELAY_S later unless a SERVED
+        # of this tick came meanwhile (then the decision sends the target).
         due = self.last_target_m is not None and t_s - self.last_target_t_s >= 1.5 * dt and self.vehicle.t.in_guided
-        if not due:
-            self._keepalive_due_t_s = None
-        elif self._keepalive_due_t_s is None:
-            self._keepalive_due_t_s = t_s
-        elif t_s > self._keepalive_due_t_s + 1e-6:
-            self._keepalive_due_t_s = None
-            self.counters["keepalive_targets"] += 1
-            self._send_target(self.last_target_m, t_s)
-            self._announce()
+        if due and self._keepalive_timer is None:
+            self._keepalive_timer = asyncio.get_running_loop().call_later(KEEPALIVE_DELAY_S, self._keepalive, t_s)
+
+    def _keepalive(self, t_s: float) -> None:
+        self._keepalive_timer = None
+        t = self.vehicle.t
+        if (not self.commanding or self.last_target_m is None or not t.in_guided or self._waiting is not None
+                or t.served_t_s >= t_s - 1e-6 or self.last_target_t_s >= t_s - 1e-6):
+            return
+        self.counters["keepalive_targets"] += 1
+        self._send_target(self.last_target_m, t_s)
+        self._announce()
 
     def _send_target(self, target_m: np.ndarray, t_s: float) -> int:
         self.last_target_m, self.last_target_t_s = target_m, t_s
