@@ -5,7 +5,7 @@
 Prints the scenario as JSON on stdout: the policy's stored scenario (over the defaults), then the set-up's
 overlay, then the file, then each ``--set``; the world's own checks apply (a bad value is refused naming its key).
 Refused too, with exit status 2 and one line on stderr, is a world the policy cannot fly: another ``uav.count`` than
-its fleet, UAV bounds outside the ones it was trained in (:func:`policies.evaluate.policy_spec`), or another step
+its fleet, UAV bounds outside the ones it was trained in (:func:`policies.judging.policy_spec`), or another step
 length, physics rate or start altitude than its own, which its agents keep whatever the world says.
 
 The launcher (:mod:`uav_ctrl.fleet.plan`) runs this as a process: ``uav_ctrl`` does not import the world's code
@@ -34,7 +34,7 @@ from sim_bridge.world.scenario import (
 )
 
 from .checkpoint import CheckpointError, load_policy
-from .evaluate import policy_spec
+from .judging import policy_spec
 
 __all__ = ["fleet_world", "main"]
 

@@ -47,7 +47,7 @@ from sim_bridge.world.scenario import SETUPS
 from .baselines import BASELINES, WORLD_BASELINES, make_baseline
 from .checkpoint import CheckpointError, load_policy, shipped_policy_path
 from .env import BatchedFleetEnv
-from .evaluate import SHIPPED_RECIPES, policy_spec, shipped_prefix, t975
+from .judging import SHIPPED_RECIPES, policy_spec, shipped_prefix, t975
 from .maddpg.policy import KIND as MADDPG_KIND
 from .maddpg.policy import load_maddpg, policy_kind, step_moves
 from .mdp import AgentSpec
