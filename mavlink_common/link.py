@@ -45,6 +45,7 @@ __all__ = ["LinkAddress", "LinkError", "MavLink", "parse_address", "parse_udp_en
 log = logging.getLogger(__name__)
 
 _AUTOPILOT_COMPONENT = mavlink.MAV_COMP_ID_AUTOPILOT1
+RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024  # a UDP link's socket buffer (see _grow_receive_buffer)
 
 
 class LinkError(ValueError):
@@ -175,6 +176,8 @@ class MavLink:
             self._source = None
             self._transport, _ = await loop.create_datagram_endpoint(lambda: _DatagramProtocol(self),
                                                                      local_addr=(a.host, a.port))
+        if a.kind != "tcp":
+            _grow_receive_buffer(self._transport.get_extra_info("socket"))
 
     def close(self) -> None:
         if self._transport is not None:
@@ -294,6 +297,18 @@ def _is_loopback(host: str) -> bool:
         return ipaddress.ip_address(host).is_loopback
     except ValueError:
         return host == "localhost"
+
+
+def _grow_receive_buffer(sock: socket.socket | None) -> None:
+    """A receive buffer of RECEIVE_BUFFER_BYTES (the kernel caps it at net.core.rmem_max): a vehicle streams
+    hundreds of datagrams a second at a speed-up, and the default ~200 kB (about 250 datagrams of kernel
+    bookkeeping) overflows when the agent is held up for half a second: a world step's SERVED would be lost."""
+    if sock is None:
+        return
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
+    except OSError:
+        pass  # best effort: the default still works on an idle machine
 
 
 def _single_frame_id(data: bytes) -> int | None:
