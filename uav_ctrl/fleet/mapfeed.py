@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -131,28 +133,26 @@ class RunFeed:
             self._set_world(None)
 
     def _set_world(self, path: Path | None) -> None:
-        from sim_bridge.world import RadioModel, ScenarioError, load_scenario
-
-        note = None
-        try:
-            scenario = load_scenario(path)
-        except ScenarioError as exc:
-            scenario, note = load_scenario(), f"{exc}: the default world is shown"
+        # The simulator's world numbers come from a process (python -m policies.map_world): uav_ctrl never imports
+        # sim_bridge.
+        done = subprocess.run([sys.executable, "-m", "policies.map_world", *([str(path)] if path else [])],
+                              capture_output=True, text=True, timeout=60)
+        w = json.loads(done.stdout)
+        note = w["note"]
         if path is None:
             note = "the run folder has no scenario.yaml: the default world's area and antenna are shown"
         self._world_from_file = path is not None  # read once, even if refused: it will not get better
-        self._ratio = RadioModel.from_scenario(scenario).footprint_ratio
-        self._range_m = scenario.agent.broadcast_range_m
-        self._capacity_j = scenario.battery.capacity_j
-        a = scenario.antenna
+        self._ratio = w["footprint_ratio"]
+        self._range_m = w["broadcast_range_m"]
+        self._capacity_j = w["capacity_j"]
         self.world = {
             "run": self.root.resolve().name,
-            "area": {"size_x_m": scenario.area.size_x_m, "size_y_m": scenario.area.size_y_m},
-            "antenna": {"pattern": a.pattern, "cone_half_angle_deg": a.cone_half_angle_deg,
+            "area": {"size_x_m": w["size_x_m"], "size_y_m": w["size_y_m"]},
+            "antenna": {"pattern": w["pattern"], "cone_half_angle_deg": w["cone_half_angle_deg"],
                         "footprint_ratio": self._ratio},
             "broadcast_range_m": self._range_m,
-            "dt_s": scenario.episode.dt_s,
-            "users": {"static_count": scenario.users.static_count, "mobile_count": scenario.users.mobile_count},
+            "dt_s": w["dt_s"],
+            "users": {"static_count": w["static_count"], "mobile_count": w["mobile_count"]},
             "uavs": self.uavs,
             "target_steps": self.target_steps,
             "note": note,
