@@ -12,7 +12,8 @@ batch of 1024 (theirs: 4 DoubleDQAgent, one network, optimiser and memory each; 
 ReplayMemory). Both memories are first filled to their 10,000 transitions with the same random data. The sides run
 in alternating rounds; the figure is the median over rounds of ms per step and of the paired ratio authors / ours.
 A second figure times our whole training step (act, environment step, store, learn: the pieces of
-policies.train's loop) on the letter's world with 4 UAVs, against the same authors' store + learn, which leaves out
+policies.training.train's loop) on the letter's world with 4 UAVs, against the same authors' store + learn, which
+leaves out
 their environment, so that ratio understates theirs. Asserts nothing about time.
 """
 
@@ -32,12 +33,12 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import parse_args, write  # noqa: E402
 
-from policies.config import TrainConfig  # noqa: E402
 from policies.env import BatchedFleetEnv  # noqa: E402
-from policies.learner import StackedDDQN  # noqa: E402
-from policies.replay import ReplayMemory  # noqa: E402
-from policies.setups import setup_training  # noqa: E402
-from policies.train import tune_malloc  # noqa: E402
+from policies.training.config import TrainConfig  # noqa: E402
+from policies.training.learner import StackedDDQN  # noqa: E402
+from policies.training.replay import ReplayMemory  # noqa: E402
+from policies.training.setups import setup_training  # noqa: E402
+from policies.training.train import tune_malloc  # noqa: E402
 from sim_bridge.world import load_scenario  # noqa: E402
 
 N_UAVS, OBS_DIM, N_ACTIONS, CAPACITY, BATCH = 4, 5, 7, 10_000, 1024
@@ -53,7 +54,8 @@ def transitions(steps: int, seed: int) -> list[tuple[np.ndarray, ...]]:
 
 
 class Ours:
-    """Store + learn of our fleet learner, and (``whole_step``) act + env step + store + learn as policies.train."""
+    """Store + learn of our fleet learner, and (``whole_step``) act + env step + store + learn as
+    policies.training.train."""
 
     def __init__(self, fill: list[tuple[np.ndarray, ...]]):
         config = TrainConfig(**setup_training("authors"))  # their target copy (1000) and RMSprop eps (0.01)
@@ -145,8 +147,9 @@ def main() -> None:
     figures: dict[str, object] = {
         "measured": "ms per fleet step, 4 UAVs, batch 1024, memories full (10,000): store the 4 transitions, then "
                     "learn once per agent. ours_whole_step adds acting and the environment step (letter's world, 4 "
-                    "UAVs, 1 world), as policies.train's loop; the authors' figure leaves out their environment and "
-                    "their per-step log() (tensorboard). Medians over alternating rounds; ratios paired per round.",
+                    "UAVs, 1 world), as policies.training.train's loop; the authors' figure leaves out their "
+                    "environment and their per-step log() (tensorboard). Medians over alternating rounds; ratios "
+                    "paired per round.",
         "threads": args.threads, "rounds": args.rounds, "steps_per_round": args.steps,
         "target_ratio_authors_to_ours": 6.0, "issue_figures": {"authors_ms": 15.3, "ours_ms": 4.0, "ratio": 3.8}}
     for name, v in times.items():

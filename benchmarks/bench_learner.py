@@ -22,11 +22,11 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import best_rate, parse_args, write  # noqa: E402
 
-from policies.config import TrainConfig  # noqa: E402
 from policies.env import BatchedFleetEnv  # noqa: E402
-from policies.learner import PerAgentDDQN, StackedDDQN, layer_sizes  # noqa: E402
-from policies.replay import ReplayMemory  # noqa: E402
-from policies.train import tune_malloc  # noqa: E402
+from policies.training.config import TrainConfig  # noqa: E402
+from policies.training.learner import PerAgentDDQN, StackedDDQN, layer_sizes  # noqa: E402
+from policies.training.replay import ReplayMemory  # noqa: E402
+from policies.training.train import tune_malloc  # noqa: E402
 from sim_bridge.world import load_scenario  # noqa: E402
 
 

@@ -24,10 +24,10 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import parse_args, write  # noqa: E402
 
-from policies.config import TrainConfig  # noqa: E402
-from policies.learner import StackedDDQN, StackedQNetwork  # noqa: E402
-from policies.replay import ReplayBatch, ReplayMemory  # noqa: E402
-from policies.train import tune_malloc  # noqa: E402
+from policies.training.config import TrainConfig  # noqa: E402
+from policies.training.learner import StackedDDQN, StackedQNetwork  # noqa: E402
+from policies.training.replay import ReplayBatch, ReplayMemory  # noqa: E402
+from policies.training.train import tune_malloc  # noqa: E402
 
 
 def _forward(weights: list[torch.Tensor], biases: list[torch.Tensor], x: torch.Tensor) -> torch.Tensor:

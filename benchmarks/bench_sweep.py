@@ -3,7 +3,8 @@ and the projected wall time of the letter's full grid (6 fleet sizes 2..12, 7 po
 
     python benchmarks/bench_sweep.py            # writes runs/bench-*/sweep.json (or --update)
 
-Each policy is stepped through policies.sweep's own loop (policy_step) on ``--worlds`` worlds for ``--steps`` steps
+Each policy is stepped through policies.evaluation.grid's own loop (policy_step) on ``--worlds`` worlds for
+``--steps`` steps
 at 2, 6 and 12 UAVs; 4, 8 and 10 are interpolated linearly in N (the radio's work grows with N). Networks get random
 weights of the shipped shapes, so every size is measured whether or not a checkpoint exists. Target: the full grid
 under 30 minutes on this machine. Prints figures and ratios; asserts nothing about time.
@@ -24,9 +25,9 @@ from _common import parse_args, write  # noqa: E402
 from policies.baselines import GridPolicy, HoverPolicy, KMeansPolicy, RandomPolicy  # noqa: E402
 from policies.checkpoint import NumpyPolicy  # noqa: E402
 from policies.env import BatchedFleetEnv  # noqa: E402
+from policies.evaluation.grid import limit_blas_threads, policy_step  # noqa: E402
 from policies.maddpg import MaddpgPolicy  # noqa: E402
 from policies.mdp import AgentSpec  # noqa: E402
-from policies.sweep import limit_blas_threads, policy_step  # noqa: E402
 from sim_bridge.world import load_scenario  # noqa: E402
 
 MEASURED_SIZES = (2, 6, 12)
@@ -70,7 +71,7 @@ def main() -> None:
     p.add_argument("--trials", type=int, default=2000)
     p.add_argument("--episode-steps", type=int, default=1500)
     args = parse_args(p)
-    print(f"one OpenBLAS thread: {limit_blas_threads(1)} (as policies.sweep runs)")
+    print(f"one OpenBLAS thread: {limit_blas_threads(1)} (as policies.evaluation.grid runs)")
     measured = {}
     for name in dict.fromkeys(FULL_POLICIES.values()):
         for n in MEASURED_SIZES:

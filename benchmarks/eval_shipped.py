@@ -23,7 +23,7 @@ from _common import parse_args, write  # noqa: E402
 from policies.baselines import ClimbPolicy, GridPolicy, HoverPolicy, RandomPolicy  # noqa: E402
 from policies.baselines.grid import TUNED_ALTITUDE_M  # noqa: E402
 from policies.checkpoint import load_policy  # noqa: E402
-from policies.evaluate import evaluate  # noqa: E402
+from policies.evaluation.evaluate import evaluate  # noqa: E402
 from policies.mdp import AgentSpec  # noqa: E402
 from policies.progress import StepProgress  # noqa: E402
 from sim_bridge.world import load_scenario  # noqa: E402

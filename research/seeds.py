@@ -17,7 +17,7 @@ import numpy as np
 from policies.baselines import GridPolicy, RandomPolicy
 from policies.baselines.grid import TUNED_ALTITUDE_M
 from policies.checkpoint import load_policy
-from policies.evaluate import evaluate
+from policies.evaluation.evaluate import evaluate
 from policies.mdp import AgentSpec
 from sim_bridge.world import load_scenario
 

@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 from policies.checkpoint import load_policy
-from policies.curves import learning_curve_svg
+from policies.training.curves import learning_curve_svg
 
 CHECKPOINTS = Path(__file__).resolve().parents[1] / "policies" / "checkpoints"  # the repository's, not an install
 

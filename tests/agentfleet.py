@@ -21,8 +21,8 @@ from policies.mdp import AgentSpec
 def write_checkpoint(path: Path, scenario, n_agents: int, seed: int = 0, scale: float = 1.0,
                      neighbour_slots: int = 0) -> Path:
     """A real policy file of ``n_agents`` networks with seeded weights (what uav-train writes, untrained)."""
-    from policies.config import TrainConfig
-    from policies.learner import StackedDDQN
+    from policies.training.config import TrainConfig
+    from policies.training.learner import StackedDDQN
 
     spec = AgentSpec.from_scenario(scenario, neighbour_slots=neighbour_slots)
     learner = StackedDDQN(n_agents, spec.obs_dim, 7, TrainConfig(seed=seed))

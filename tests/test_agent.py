@@ -451,8 +451,8 @@ def test_uav_ctrl_imports_neither_the_simulator_nor_torch():
 def test_the_agents_numpy_network_gives_the_torch_networks_actions(tmp_path):
     import torch
 
-    from policies.config import TrainConfig
-    from policies.learner import StackedDDQN
+    from policies.training.config import TrainConfig
+    from policies.training.learner import StackedDDQN
     from uav_ctrl.policy import load_agent_policy
 
     scenario = load_scenario()

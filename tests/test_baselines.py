@@ -7,7 +7,7 @@ import pytest
 from policies.baselines import BASELINES, ClimbPolicy, GridPolicy, grid_shape, make_baseline
 from policies.baselines.grid import grid_cells_m
 from policies.env import BatchedFleetEnv
-from policies.evaluate import evaluate, main
+from policies.evaluation.evaluate import evaluate, main
 from policies.mdp import ACTION_NAMES
 
 HOVER = ACTION_NAMES.index("hover")

@@ -12,9 +12,9 @@ import torch
 from safetensors.numpy import save_file
 
 from policies.checkpoint import CheckpointError, load_policy, save_policy
-from policies.config import TrainConfig
-from policies.learner import StackedDDQN
 from policies.mdp import AgentSpec
+from policies.training.config import TrainConfig
+from policies.training.learner import StackedDDQN
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -124,7 +124,7 @@ def test_the_agent_side_loads_and_acts_without_torch(policy_file):
 def test_a_short_training_run_through_uav_train_writes_a_policy_that_loads_and_acts(tmp_path):
     out = tmp_path / "run"
     exe = Path(sys.executable).parent / "uav-train"
-    cmd = [str(exe) if exe.exists() else sys.executable, *([] if exe.exists() else ["-m", "policies.train"]),
+    cmd = [str(exe) if exe.exists() else sys.executable, *([] if exe.exists() else ["-m", "policies.training.train"]),
            "--uavs", "3", "--episodes", "2", "--steps", "150", "--config", "batch_size=64", "--out", str(out),
            "--no-progress", "--threads", "1"]
     env = {**os.environ, "PYTHONPATH": str(REPO)}

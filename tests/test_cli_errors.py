@@ -26,7 +26,8 @@ from safetensors.numpy import load_file, save_file
 from policies.checkpoint import read_metadata, shipped_policy_path
 
 MAINS = {"uav-agent": "uav_ctrl.cli", "uav-fleet": "uav_ctrl.fleet", "uav-sim": "sim_bridge.sim",
-         "uav-payload": "sim_bridge.payload.cli", "uav-train": "policies.train", "uav-eval": "policies.evaluate"}
+         "uav-payload": "sim_bridge.payload.cli", "uav-train": "policies.training.train",
+         "uav-eval": "policies.evaluation.evaluate"}
 # The agent never waits long for a vehicle: a case that got as far as the network ends within a second.
 AGENT = "--connect udpout:127.0.0.1:9 --connect-tries 1 --heartbeat-timeout 0.2"
 TRAIN = "--episodes 1 --steps 2 --no-progress --threads 1"

@@ -7,10 +7,10 @@ import pytest
 
 from policies.baselines import HoverPolicy
 from policies.checkpoint import NumpyPolicy, load_policy, save_policy
-from policies.config import TrainConfig
-from policies.evaluate import _parser, _policy_from_args, evaluate, main
-from policies.learner import StackedDDQN
+from policies.evaluation.evaluate import _parser, _policy_from_args, evaluate, main
 from policies.mdp import ACTION_NAMES, AgentSpec
+from policies.training.config import TrainConfig
+from policies.training.learner import StackedDDQN
 from sim_bridge.world import World
 
 HOVER = ACTION_NAMES.index("hover")

@@ -110,9 +110,10 @@ def test_summary_figures_and_plots_come_from_a_real_uav_sim_record(tmp_path):
     for path in plots.values():
         _assert_png(path)
 
-    # The baselines' world is this one: policies.same_world's users walk as uav-sim's did (0.1 m: the record's
+    # The baselines' world is this one: policies.fleet_queries.same_world's users walk as uav-sim's did (0.1 m: the
+    # record's
     # rounding), so the EE plot compares the fleet with random and grid on the same users.
-    from policies.same_world import main as same_world
+    from policies.fleet_queries.same_world import main as same_world
 
     out = tmp_path / "baselines.json"
     assert same_world(["--steps", "20", "--json", str(out)]) == 0

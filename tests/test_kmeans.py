@@ -4,8 +4,8 @@ import pytest
 from policies.baselines import WORLD_BASELINES, KMeansPolicy, RandomPolicy
 from policies.baselines.kmeans import assign_min_distance, kmeans_centres
 from policies.env import BatchedFleetEnv
-from policies.evaluate import main as uav_eval
-from policies.sweep import policy_step
+from policies.evaluation.evaluate import main as uav_eval
+from policies.evaluation.grid import policy_step
 
 
 def _run(policy, n_uavs=4, worlds=6, steps=250, seed=11):

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import torch
 
-from policies.config import TrainConfig
-from policies.learner import PerAgentDDQN, StackedDDQN, greedy_epsilon_actions
-from policies.replay import ReplayMemory
+from policies.training.config import TrainConfig
+from policies.training.learner import PerAgentDDQN, StackedDDQN, greedy_epsilon_actions
+from policies.training.replay import ReplayMemory
 
 
 def filled_memory(n_agents, size, seed=0):
@@ -67,7 +67,7 @@ def test_double_dqn_target_uses_online_argmax_and_target_value():
     q_target_next = learner.target(torch.from_numpy(s2))[0, 0]
     q_now = learner.online(torch.from_numpy(s))[0, 0, 3]
     y = 1.0 + 0.5 * q_target_next[q_online_next.argmax()]
-    from policies.replay import ReplayBatch
+    from policies.training.replay import ReplayBatch
     batch = ReplayBatch(s, np.array([[3]]), np.array([[1.0]], np.float32), s2, np.array([[0.0]], np.float32))
     loss = learner.update(batch)
     assert loss == pytest.approx(float((q_now - y) ** 2), rel=1e-5)
@@ -147,9 +147,9 @@ def test_a_briefly_trained_policy_beats_random_on_held_out_seeds(tmp_path):
     """Real training on a small fixed scenario, then paired Monte-Carlo evaluation on seeds never trained on."""
     from policies.baselines import RandomPolicy
     from policies.checkpoint import load_policy
-    from policies.evaluate import evaluate
+    from policies.evaluation.evaluate import evaluate
     from policies.seeding import derive_seed
-    from policies.train import Trainer, episode_seed
+    from policies.training.train import Trainer, episode_seed
     from sim_bridge.world import load_scenario
 
     scenario = load_scenario(overrides={"uav.count": 2, "users.static_count": 150, "users.mobile_count": 50,

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from policies.checkpoint import CheckpointError, load_policy, shipped_policy_path
-from policies.evaluate import main as uav_eval
+from policies.evaluation.evaluate import main as uav_eval
 from policies.maddpg import load_maddpg, policy_kind
 from policies.maddpg.policy import clip_length
 from policies.maddpg.train import MaddpgConfig, MaddpgTrainer

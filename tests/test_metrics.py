@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from policies.baselines import HoverPolicy, RandomPolicy
-from policies.evaluate import evaluate, main
+from policies.evaluation.evaluate import evaluate, main
 from sim_bridge.world import EpisodeMetrics, StepMetrics, jain_index
 
 
@@ -60,7 +60,7 @@ def test_uav_eval_refuses_a_bad_override_with_the_reason(capsys):
 def test_learning_curve_svg_draws_every_episode(tmp_path):
     import xml.dom.minidom
 
-    from policies.curves import learning_curve_svg
+    from policies.training.curves import learning_curve_svg
 
     csv_path = tmp_path / "metrics.csv"
     rows = "".join(f"{i},{1 - i / 20},{1e6 + 1e5 * i}\n" for i in range(1, 21))

@@ -10,11 +10,11 @@ import pytest
 from policies.baselines import make_baseline
 from policies.checkpoint import NumpyPolicy, load_policy
 from policies.env import BatchedFleetEnv
-from policies.evaluate import evaluate
-from policies.learner import StackedDDQN
-from policies.recipes import RECIPES, recipe_config
+from policies.evaluation.evaluate import evaluate
 from policies.rewards import fleet_ee_difference
-from policies.train import main
+from policies.training.learner import StackedDDQN
+from policies.training.recipes import RECIPES, recipe_config
+from policies.training.train import main
 from sim_bridge.world import World, load_scenario
 
 HOVER_J = 168.48  # J, a hover step of the default propulsion model (SPEC.md: P(0) = 168.48 W)
@@ -177,7 +177,7 @@ def test_every_shipped_policy_loads_names_its_recipe_and_beats_random_on_a_fixed
 
 
 def test_uav_eval_finds_both_recipes_shipped_policies(capsys):
-    from policies.evaluate import main as uav_eval
+    from policies.evaluation.evaluate import main as uav_eval
 
     assert uav_eval(["--policy", "mad-ddqn-letter", "--uavs", "2", "--episodes", "1", "--steps", "3"]) == 0
     assert uav_eval(["--policy", "mad-ddqn", "--uavs", "6", "--episodes", "1", "--steps", "3"]) == 0

@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 
 from policies.checkpoint import load_policy
-from policies.config import TrainConfig
 from policies.env import BatchedFleetEnv
-from policies.recipes import recipe_config
-from policies.train import main
+from policies.training.config import TrainConfig
+from policies.training.recipes import recipe_config
+from policies.training.train import main
 from sim_bridge.world import World, load_scenario
 from sim_bridge.world.scenario import ScenarioError
 

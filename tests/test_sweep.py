@@ -4,10 +4,10 @@ import json
 import numpy as np
 import pytest
 
-from policies.evaluate import main as uav_eval
-from policies.figures import main as figures_main
-from policies.sweep import main as sweep_main
-from policies.sweep import summarise
+from policies.evaluation.evaluate import main as uav_eval
+from policies.evaluation.figures import main as figures_main
+from policies.evaluation.grid import main as sweep_main
+from policies.evaluation.grid import summarise
 
 TINY = ["--episodes", "4", "--steps", "15", "--batch", "3", "--seed", "5", "--no-progress"]
 

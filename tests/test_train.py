@@ -10,10 +10,10 @@ import pytest
 import torch
 
 from policies.checkpoint import load_policy
-from policies.config import TrainConfig
-from policies.learner import StackedDDQN
 from policies.seeding import STREAMS, derive_seed
-from policies.train import STATE_FILE, Trainer, main
+from policies.training.config import TrainConfig
+from policies.training.learner import StackedDDQN
+from policies.training.train import STATE_FILE, Trainer, main
 from sim_bridge.world import load_scenario
 
 BATCH = 16

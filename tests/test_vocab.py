@@ -13,7 +13,8 @@ import pytest
 from mavsim import REPO
 
 MAINS = {"uav-agent": "uav_ctrl.cli", "uav-fleet": "uav_ctrl.fleet", "uav-sim": "sim_bridge.sim",
-         "uav-payload": "sim_bridge.payload.cli", "uav-train": "policies.train", "uav-eval": "policies.evaluate"}
+         "uav-payload": "sim_bridge.payload.cli", "uav-train": "policies.training.train",
+         "uav-eval": "policies.evaluation.evaluate"}
 
 
 @pytest.mark.parametrize("tool", sorted(MAINS))
@@ -25,7 +26,7 @@ def test_every_console_script_prints_its_version(tool, capsys):
 
 
 def test_uav_eval_out_is_the_result_folder_and_says_what_its_intervals_are(tmp_path, capsys):
-    from policies.evaluate import main
+    from policies.evaluation.evaluate import main
 
     assert main(["--episodes", "3", "--steps", "5", "--uavs", "2", "--no-progress", "--out", str(tmp_path / "r"),
                  "--json", str(tmp_path / "r.json")]) == 0
@@ -37,7 +38,7 @@ def test_uav_eval_out_is_the_result_folder_and_says_what_its_intervals_are(tmp_p
 
 
 def test_uav_eval_help_shows_the_grid_mode(capsys):
-    from policies.evaluate import main
+    from policies.evaluation.evaluate import main
 
     with pytest.raises(SystemExit):
         main(["--help"])

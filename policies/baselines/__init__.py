@@ -33,7 +33,7 @@ def make_baseline(name: str, seed: int | None = None, spec: AgentSpec | None = N
         raise ValueError(f"baseline {name!r} takes no options, got {sorted(options)}")
     return cls(seed)
 
-# Baselines that read the world, not only observations (evaluation only: uav-eval and policies.sweep give them
+# Baselines that read the world, not only observations (evaluation only: uav-eval and policies.evaluation.grid give them
 # the environment through bind(env) / act(obs, env)); kept out of BASELINES, whose members act on observations.
 from .kmeans import KMeansPolicy  # noqa: E402
 

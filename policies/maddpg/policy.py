@@ -63,7 +63,7 @@ class MaddpgPolicy:
 
     def act(self, obs: np.ndarray, env: Any = None) -> np.ndarray:
         raise TypeError("maddpg moves continuously: step it with policies.maddpg.step_moves(env, policy.moves_m(obs), "
-                        "policy.altitude_m), as policies.sweep does")
+                        "policy.altitude_m), as policies.evaluation.grid does")
 
 
 def step_moves(env: Any, moves_m: np.ndarray, altitude_m: float) -> np.ndarray:

@@ -23,7 +23,7 @@ __all__ = ["SETUPS", "Scenario", "ScenarioError", "load_scenario", "default_scen
            "setup_scenario_text"]
 
 # The named set-ups of SPEC.md ("Two set-ups to reproduce"): the world part of each is a scenario overlay in
-# sim_bridge/scenarios/ (None: the defaults are that set-up). The training part lives in policies.setups.
+# sim_bridge/scenarios/ (None: the defaults are that set-up). The training part lives in policies.training.setups.
 SETUPS: dict[str, str | None] = {"letter": None, "authors": "authors.yaml"}
 
 

@@ -133,10 +133,10 @@ class RunFeed:
             self._set_world(None)
 
     def _set_world(self, path: Path | None) -> None:
-        # The simulator's world numbers come from a process (python -m policies.map_world): uav_ctrl never imports
-        # sim_bridge.
-        done = subprocess.run([sys.executable, "-m", "policies.map_world", *([str(path)] if path else [])],
-                              capture_output=True, text=True, timeout=60)
+        # The simulator's world numbers come from a process (python -m policies.fleet_queries.map_world): uav_ctrl
+        # never imports sim_bridge.
+        done = subprocess.run([sys.executable, "-m", "policies.fleet_queries.map_world",
+                               *([str(path)] if path else [])], capture_output=True, text=True, timeout=60)
         w = json.loads(done.stdout)
         note = w["note"]
         if path is None:

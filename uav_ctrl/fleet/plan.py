@@ -429,8 +429,9 @@ def make_plan(args: argparse.Namespace) -> FleetPlan:
 
 def _resolve_world(policy: Path, setup: str | None, scenario: Path | None, overrides: list[str]) -> dict[str, Any]:
     """The policy's scenario with --setup, --scenario and --set applied, checked by the world's own code and against
-    the policy (``python -m policies.fleet_world``, a process: uav_ctrl does not import the world's code)."""
-    argv = [sys.executable, "-m", "policies.fleet_world", "--policy", str(policy)]
+    the policy (``python -m policies.fleet_queries.world_check``, a process: uav_ctrl does not import the world's
+    code)."""
+    argv = [sys.executable, "-m", "policies.fleet_queries.world_check", "--policy", str(policy)]
     argv += ["--setup", setup] if setup is not None else []
     argv += ["--scenario", str(scenario)] if scenario is not None else []
     for text in overrides:
@@ -441,7 +442,7 @@ def _resolve_world(policy: Path, setup: str | None, scenario: Path | None, overr
         raise OptionError(f"--setup/--scenario/--set: the world could not be checked: {exc}") from None
     if done.returncode != 0:
         lines = [line for line in done.stderr.splitlines() if line.strip()]
-        why = lines[-1].removeprefix("python -m policies.fleet_world: error: ") if lines else "refused"
+        why = lines[-1].removeprefix("python -m policies.fleet_queries.world_check: error: ") if lines else "refused"
         raise OptionError(f"--setup/--scenario/--set: {why}")
     return json.loads(done.stdout)
 

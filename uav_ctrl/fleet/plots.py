@@ -138,7 +138,8 @@ def plot_3d(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
 def plot_ee_outage(rows: Sequence[dict[str, Any]], path: str | Path,
                    baselines: dict[str, Any] | None = None) -> Path:
     """Energy efficiency per step and so far (total bits / total joules), and outage, over the episode; with
-    ``baselines`` (``policies.same_world``'s: per name, rows of ``step``, ``bits``, ``energy_j``, ``outage``), the
+    ``baselines`` (``policies.fleet_queries.same_world``'s: per name, rows of ``step``, ``bits``, ``energy_j``,
+    ``outage``), the
     baselines' EE so far and outage in the same world beside the fleet's."""
     steps = [r for r in rows if r.get("step", 0) >= 1]
     step = np.array([r["step"] for r in steps], dtype=float)

@@ -559,12 +559,13 @@ class FleetRun:
         return found
 
     def _same_world_baselines(self) -> dict[str, Any] | None:
-        """The random and grid baselines run step for step in the world uav-sim flew (``policies.same_world``, a
+        """The random and grid baselines run step for step in the world uav-sim flew
+        (``policies.fleet_queries.same_world``, a
         process: this launcher never imports the simulator), as ``baselines.json``; None if that failed."""
         plan = self.plan
         out = self.root / "baselines.json"
         scenario = self.root / "scenario.yaml"
-        argv = [sys.executable, "-m", "policies.same_world", "--seed", str(plan.seed), "--steps",
+        argv = [sys.executable, "-m", "policies.fleet_queries.same_world", "--seed", str(plan.seed), "--steps",
                 str(plan.target_steps), "--json", str(out)] + (["--scenario", str(scenario)] if scenario.is_file()
                                                                else [])
         try:

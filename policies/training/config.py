@@ -65,10 +65,11 @@ EPSILON_SCHEDULES = ("linear", "per_episode")
 
 @dataclass(frozen=True)
 class TrainConfig:
-    recipe: str = _doc("the named recipe these values came from (policies.recipes); recorded in the checkpoint",
+    recipe: str = _doc("the named recipe these values came from (policies.training.recipes); recorded in the "
+                       "checkpoint",
                        default="letter")
     setup: str = _doc("the set-up (docs/model.md) these values and the scenario come from: letter or authors "
-                      "(policies.setups); recorded in the checkpoint", default="letter")
+                      "(policies.training.setups); recorded in the checkpoint", default="letter")
     reward: str = _doc("letter: eq. 10-11 of the letter; fleet_ee_difference: the difference reward of the fleet's "
                        "EE, D_j = G(z) - G(z without j) (policies.rewards)", default="letter")
     reward_scale_bpj: float = _doc("fleet_ee_difference is divided by this (bit/J) so that rewards are about 1 "

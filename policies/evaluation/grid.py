@@ -1,6 +1,6 @@
 """The Monte-Carlo grid of the letter's Fig. 3: policies x fleet sizes on the same seeded worlds.
 
-    python -m policies.sweep --policy mad-ddqn,random,hover,grid,kmeans,maddpg --uavs 2,4,6 \\
+    python -m policies.evaluation.grid --policy mad-ddqn,random,hover,grid,kmeans,maddpg --uavs 2,4,6 \\
         --episodes 200 --steps 1500 --seed 0 --out runs/grid        # uav-eval --policy a,b ... --out DIR too
 
 Every (policy, size) cell runs ``--episodes`` episodes, stepped in batches of ``--batch`` worlds; batch c's worlds
@@ -44,15 +44,15 @@ from mavlink_common.version import add_version_argument
 from sim_bridge.world import Scenario, ScenarioError, load_scenario, parse_override
 from sim_bridge.world.scenario import SETUPS
 
-from .baselines import BASELINES, WORLD_BASELINES, make_baseline
-from .checkpoint import CheckpointError, load_policy, shipped_policy_path
-from .env import BatchedFleetEnv
+from ..baselines import BASELINES, WORLD_BASELINES, make_baseline
+from ..checkpoint import CheckpointError, load_policy, shipped_policy_path
+from ..env import BatchedFleetEnv
+from ..maddpg.policy import KIND as MADDPG_KIND
+from ..maddpg.policy import load_maddpg, policy_kind, step_moves
+from ..mdp import AgentSpec
+from ..progress import StepProgress
+from ..seeding import derive_seed
 from .judging import SHIPPED_RECIPES, policy_spec, shipped_prefix, t975
-from .maddpg.policy import KIND as MADDPG_KIND
-from .maddpg.policy import load_maddpg, policy_kind, step_moves
-from .mdp import AgentSpec
-from .progress import StepProgress
-from .seeding import derive_seed
 
 __all__ = ["METRICS", "Unavailable", "limit_blas_threads", "main", "make_policy", "run_cell", "summarise"]
 
@@ -207,7 +207,7 @@ def _versions() -> dict[str, str]:
     return out
 
 
-def _parser(prog: str = "python -m policies.sweep") -> argparse.ArgumentParser:
+def _parser(prog: str = "python -m policies.evaluation.grid") -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=prog, description="The Monte-Carlo grid of Fig. 3: policies x fleet sizes on "
                                 "the same seeded worlds; +- is the 95 % interval of the mean (Student t).")
     add_version_argument(p)
@@ -254,7 +254,7 @@ def _cell_path(out: Path, name: str, n: int) -> Path:
     return out / "cells" / f"{safe}_n{n}.json"
 
 
-def main(argv: list[str] | None = None, prog: str = "python -m policies.sweep") -> int:
+def main(argv: list[str] | None = None, prog: str = "python -m policies.evaluation.grid") -> int:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     args = _parser(prog).parse_args(argv)
     limit_blas_threads(1)

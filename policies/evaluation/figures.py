@@ -1,8 +1,8 @@
-"""The letter's figures from a sweep folder and the training logs: ``python -m policies.figures DIR``.
+"""The letter's figures from a sweep folder and the training logs: ``python -m policies.evaluation.figures DIR``.
 
 - ``fig3.png``: against the number of UAVs, a line per policy with its 95 % interval: EE (Mbit/J), EE relative to
   MAD-DDQN on the same worlds (paired interval), outage, and energy per episode relative to MAD-DDQN's (from
-  ``DIR/results.json`` of :mod:`policies.sweep`); the title names the set-up and the trials per cell.
+  ``DIR/results.json`` of :mod:`policies.evaluation.grid`); the title names the set-up and the trials per cell.
 - ``fig4.png``: EE against training episode, one panel per fleet size, from the shipped policies in
   ``--checkpoints``: the validation snapshots a policy's metadata records (``selection.snapshots``: frozen, greedy,
   on validation worlds), else its ``*_metrics.csv`` (the EE of the exploring policy logged during training), each
@@ -171,7 +171,7 @@ def fig4(curves: list[dict[str, Any]], path: Path) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    p = argparse.ArgumentParser(prog="python -m policies.figures", description="Fig. 3 and 4 as PNG.")
+    p = argparse.ArgumentParser(prog="python -m policies.evaluation.figures", description="Fig. 3 and 4 as PNG.")
     p.add_argument("dir", type=Path, help="a sweep folder (results.json)")
     p.add_argument("--checkpoints", type=Path, default=Path(str(resources.files("policies").joinpath("checkpoints"))),
                    help="folder of policy files and their *_metrics.csv (default: the shipped ones)")
@@ -183,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
         p.error("--update writes docs/figures; give --out DIR or --update, not both")
     results_path = args.dir / "results.json"
     if not results_path.is_file():
-        print(f"figures: no results.json in {args.dir}; run python -m policies.sweep --out {args.dir} first",
+        print(f"figures: no results.json in {args.dir}; run python -m policies.evaluation.grid --out {args.dir} first",
               file=sys.stderr)
         return 2
     out = FIGURES if args.update else (args.out or args.dir)

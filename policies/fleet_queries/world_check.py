@@ -1,11 +1,13 @@
 """The world ``uav-fleet up`` flies (``--scenario FILE --set KEY=VALUE --setup NAME``), resolved and checked.
 
-    python -m policies.fleet_world --policy FILE [--setup authors] [--scenario FILE] [--set SECTION.KEY=VALUE ...]
+    python -m policies.fleet_queries.world_check --policy FILE [--setup authors] [--scenario FILE] [--set
+    SECTION.KEY=VALUE ...]
 
 Prints the scenario as JSON on stdout: the policy's stored scenario (over the defaults), then the set-up's
 overlay, then the file, then each ``--set``; the world's own checks apply (a bad value is refused naming its key).
 Refused too, with exit status 2 and one line on stderr, is a world the policy cannot fly: another ``uav.count`` than
-its fleet, UAV bounds outside the ones it was trained in (:func:`policies.judging.policy_spec`), or another step
+its fleet, UAV bounds outside the ones it was trained in (:func:`policies.evaluation.judging.policy_spec`), or
+another step
 length, physics rate or start altitude than its own, which its agents keep whatever the world says.
 
 The launcher (:mod:`uav_ctrl.fleet.plan`) runs this as a process: ``uav_ctrl`` does not import the world's code
@@ -33,8 +35,8 @@ from sim_bridge.world.scenario import (
     setup_scenario_text,
 )
 
-from .checkpoint import CheckpointError, load_policy
-from .judging import policy_spec
+from ..checkpoint import CheckpointError, load_policy
+from ..evaluation.judging import policy_spec
 
 __all__ = ["fleet_world", "main"]
 
@@ -84,7 +86,8 @@ def fleet_world(policy_path: Path, setup: str | None = None, scenario: Path | No
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m policies.fleet_world", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m policies.fleet_queries.world_check",
+                                description=__doc__.splitlines()[0])
     p.add_argument("--policy", type=Path, required=True, metavar="FILE", help="the policy the fleet flies")
     p.add_argument("--setup", choices=list(SETUPS), help="set-up whose overlay applies [none: the policy's world]")
     p.add_argument("--scenario", type=Path, metavar="FILE", help="scenario YAML applied over it [none]")

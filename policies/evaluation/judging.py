@@ -10,8 +10,8 @@ from typing import Any
 
 from sim_bridge.world import Scenario
 
-from .checkpoint import CheckpointError
-from .mdp import AgentSpec
+from ..checkpoint import CheckpointError
+from ..mdp import AgentSpec
 
 __all__ = ["SHIPPED_RECIPES", "policy_spec", "shipped_prefix", "t975"]
 

@@ -11,7 +11,7 @@ and memory as they were when it stopped; the budget in the metadata counts every
 
 Randomness: the networks from ``seed``; the worlds, exploration and replay sampling from independent streams
 derived from it (:mod:`policies.seeding`). The epsilon schedule's length is fixed at the first start and kept on
-resume (:mod:`policies.config`).
+resume (:mod:`policies.training.config`).
 
 Outputs in ``--out DIR``: ``policy.safetensors`` (+ ``policy.json``, the deployable policy, refreshed every
 ``--save-every`` episodes and at the end), ``train_state.pt`` (everything needed to resume: networks, optimiser,
@@ -47,16 +47,16 @@ from sim_bridge.world import (
     scenario_from_args,
 )
 
-from . import __version__
-from .checkpoint import NumpyPolicy, save_policy
+from .. import __version__
+from ..checkpoint import NumpyPolicy, save_policy
+from ..env import BatchedFleetEnv
+from ..evaluation.evaluate import evaluate
+from ..progress import StepProgress
+from ..seeding import derive_seed
 from .config import TrainConfig
-from .env import BatchedFleetEnv
-from .evaluate import evaluate
 from .learner import StackedDDQN
-from .progress import StepProgress
 from .recipes import RECIPES, recipe_config
 from .replay import ReplayMemory
-from .seeding import derive_seed
 
 __all__ = ["Trainer", "episode_seed", "main", "stop_on_signals"]
 
@@ -89,7 +89,8 @@ class Trainer:
         self.memory = ReplayMemory(config.replay_capacity, n, self.env.obs_dim, replay_rng)
         self.episode = 0  # next episode to run
         self.env_steps = 0
-        # Fixed from the budget planned at the first start; a resumed state brings its own (see policies.config).
+        # Fixed from the budget planned at the first start; a resumed state brings its own (see
+        # policies.training.config).
         self.epsilon_decay_steps = config.epsilon_decay_steps(config.episodes * self.env.max_steps,
                                                               self.env.max_steps)
         self.rows: list[dict[str, float]] = []
@@ -339,7 +340,7 @@ def _parser() -> argparse.ArgumentParser:
     add_version_argument(p)
     add_scenario_arguments(p)
     p.add_argument("--recipe", default="letter", choices=sorted(RECIPES),
-                   help="training recipe (policies.recipes): letter, the letter's as published [default]; "
+                   help="training recipe (policies.training.recipes): letter, the letter's as published [default]; "
                         "difference (difference reward of the fleet's EE, neighbours in view, 16 worlds per step); "
                         "neighbours (difference's set-up with the letter's reward); batched (the letter's, over 16 "
                         "worlds per step for 16 episodes, a validation snapshot every episode)")

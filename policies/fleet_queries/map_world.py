@@ -1,4 +1,5 @@
-"""The world numbers the live map draws with: ``python -m policies.map_world [SCENARIO.yaml]`` prints them as JSON.
+"""The world numbers the live map draws with: ``python -m policies.fleet_queries.map_world [SCENARIO.yaml]`` prints
+them as JSON.
 
 A process of its own, so that the launcher's map (``uav_ctrl.fleet.mapfeed``) never imports the simulator: the
 scenario's checks and the antenna's footprint stay defined once, in ``sim_bridge.world``.

@@ -62,7 +62,7 @@ RECIPES["batched"] = {"n_worlds": 16, "episodes": 16, "validate_every": 1}
 
 
 def recipe_config(name: str, setup: str = "letter", **overrides: Any) -> TrainConfig:
-    """The :class:`TrainConfig` of recipe ``name`` in set-up ``setup`` (:mod:`policies.setups`), then
+    """The :class:`TrainConfig` of recipe ``name`` in set-up ``setup`` (:mod:`policies.training.setups`), then
     ``overrides``."""
     if name not in RECIPES:
         raise ValueError(f"unknown recipe {name!r}; choose from {', '.join(RECIPES)}")

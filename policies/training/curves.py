@@ -1,6 +1,6 @@
 """Learning curves: a training run's ``metrics.csv`` drawn as a small standalone SVG (no plotting library needed).
 
-    python -m policies.curves runs/n6/metrics.csv runs/n6/learning_curve.svg
+    python -m policies.training.curves runs/n6/metrics.csv runs/n6/learning_curve.svg
 
 Episode EE (kbit/J) per episode, thin, and its 10-episode moving average, thick; epsilon on a second scale.
 """
@@ -61,7 +61,7 @@ def learning_curve_svg(metrics_csv: str | Path, title: str = "") -> str:
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     if len(args) not in (2, 3):
-        print("usage: python -m policies.curves METRICS.csv OUT.svg [TITLE]", file=sys.stderr)
+        print("usage: python -m policies.training.curves METRICS.csv OUT.svg [TITLE]", file=sys.stderr)
         return 2
     Path(args[1]).write_text(learning_curve_svg(args[0], args[2] if len(args) == 3 else ""))
     return 0

@@ -34,13 +34,13 @@ from sim_bridge.world import (
     scenario_from_args,
 )
 
-from .baselines import BASELINES, make_baseline
-from .checkpoint import CheckpointError, load_policy, shipped_policy_path
-from .env import BatchedFleetEnv
+from ..baselines import BASELINES, make_baseline
+from ..checkpoint import CheckpointError, load_policy, shipped_policy_path
+from ..env import BatchedFleetEnv
+from ..mdp import AgentSpec
+from ..progress import StepProgress
+from ..seeding import derive_seed
 from .judging import SHIPPED_RECIPES, policy_spec, shipped_prefix, t975
-from .mdp import AgentSpec
-from .progress import StepProgress
-from .seeding import derive_seed
 
 __all__ = ["SHIPPED_RECIPES", "evaluate", "main", "policy_spec", "shipped_prefix", "t975"]
 
@@ -94,7 +94,7 @@ def _spec_differences(own: AgentSpec, scenario_spec: AgentSpec) -> list[str]:
 
 
 GRID_EPILOG = """\
-grid mode (a Monte-Carlo grid of policies x fleet sizes, policies.sweep):
+grid mode (a Monte-Carlo grid of policies x fleet sizes, policies.evaluation.grid):
   uav-eval grid [OPTIONS]          the grid's own options: uav-eval grid --help
   uav-eval --policy A,B --uavs 2,4 ...   a comma in --policy or --uavs, --quick or --batch, or a policy that reads
                                    the world (kmeans, maddpg) runs the grid too
@@ -153,8 +153,8 @@ def _policy_from_args(args: argparse.Namespace, scenario: Scenario) -> Any:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    if argv[:1] == ["grid"] or _wants_grid(argv):  # the Monte-Carlo grid of policies.sweep
-        from .sweep import main as sweep_main
+    if argv[:1] == ["grid"] or _wants_grid(argv):  # the Monte-Carlo grid of policies.evaluation.grid
+        from .grid import main as sweep_main
 
         if argv[:1] == ["grid"]:
             return sweep_main(argv[1:], prog="uav-eval grid")
@@ -204,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _wants_grid(argv: list[str]) -> bool:
     """A comma in --policy or --uavs, --quick or --batch (the grid's own), kmeans, maddpg or a maddpg checkpoint:
-    policies.sweep's job. (An --out alone is the single policy's result folder.)"""
+    policies.evaluation.grid's job. (An --out alone is the single policy's result folder.)"""
     values = {}
     for i, arg in enumerate(argv):
         name, eq, value = arg.partition("=")
@@ -216,7 +216,7 @@ def _wants_grid(argv: list[str]) -> bool:
         return True
     checkpoint = values.get("--checkpoint")
     if checkpoint and Path(checkpoint).is_file():
-        from .maddpg.policy import KIND, policy_kind
+        from ..maddpg.policy import KIND, policy_kind
 
         try:
             return policy_kind(checkpoint) == KIND

@@ -1,4 +1,5 @@
-"""Baselines in the very world a fleet flew: ``python -m policies.same_world --scenario FILE --seed S --steps N``.
+"""Baselines in the very world a fleet flew: ``python -m policies.fleet_queries.same_world --scenario FILE --seed S
+--steps N``.
 
 ``uav-sim --seed S`` builds its world as ``BatchedFleetEnv(scenario, 1, seed=S)`` does: the same users, the same
 start positions, the same walks (the users' moves draw from the world's generator whatever the UAVs do). So the
@@ -19,10 +20,10 @@ from typing import Any
 
 from sim_bridge.world import Scenario, ScenarioError, load_scenario
 
-from .baselines import make_baseline
-from .env import BatchedFleetEnv
-from .mdp import AgentSpec
-from .seeding import derive_seed
+from ..baselines import make_baseline
+from ..env import BatchedFleetEnv
+from ..mdp import AgentSpec
+from ..seeding import derive_seed
 
 __all__ = ["SAME_WORLD_BASELINES", "baseline_rows", "main"]
 
@@ -48,7 +49,7 @@ def baseline_rows(name: str, scenario: Scenario, seed: int, steps: int) -> list[
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m policies.same_world",
+    p = argparse.ArgumentParser(prog="python -m policies.fleet_queries.same_world",
                                 description="The random and grid baselines in the world of a fleet run.")
     p.add_argument("--scenario", type=Path, help="the run's scenario file (scenario.yaml) [the defaults]")
     p.add_argument("--seed", type=int, default=0, help="the run's world seed (uav-sim --seed) [0]")
