@@ -3,11 +3,11 @@ and the projected wall time of the letter's full grid (6 fleet sizes 2..12, 7 po
 
     python benchmarks/bench_sweep.py            # writes runs/bench-*/sweep.json (or --update)
 
-Each policy is stepped through policies.evaluation.grid's own loop (policy_step) on ``--worlds`` worlds for
-``--steps`` steps
-at 2, 6 and 12 UAVs; 4, 8 and 10 are interpolated linearly in N (the radio's work grows with N). Networks get random
-weights of the shipped shapes, so every size is measured whether or not a checkpoint exists. Target: the full grid
-under 30 minutes on this machine. Prints figures and ratios; asserts nothing about time.
+Each policy is stepped through the evaluation engine's step (policies.evaluation.engine.policy_step) on
+``--worlds`` worlds for ``--steps`` steps at 2, 6 and 12 UAVs; 4, 8 and 10 are interpolated linearly in N (the
+radio's work grows with N). Networks get random weights of the shipped shapes, so every size is measured whether or
+not a checkpoint exists. Target: the full grid under 30 minutes on this machine. Prints figures and ratios;
+asserts nothing about time.
 """
 
 from __future__ import annotations
@@ -25,7 +25,8 @@ from _common import parse_args, write  # noqa: E402
 from policies.baselines import GridPolicy, HoverPolicy, KMeansPolicy, RandomPolicy  # noqa: E402
 from policies.checkpoint import NumpyPolicy  # noqa: E402
 from policies.env import BatchedFleetEnv  # noqa: E402
-from policies.evaluation.grid import limit_blas_threads, policy_step  # noqa: E402
+from policies.evaluation.engine import policy_step  # noqa: E402
+from policies.evaluation.grid import limit_blas_threads  # noqa: E402
 from policies.maddpg import MaddpgPolicy  # noqa: E402
 from policies.mdp import AgentSpec  # noqa: E402
 from sim_bridge.world import load_scenario  # noqa: E402
@@ -60,7 +61,7 @@ def rate(name: str, n: int, worlds: int, steps: int) -> float:
     obs = env.reset(0)
     start = time.perf_counter()
     for _ in range(steps):
-        obs = policy_step(env, policy, obs)
+        obs = policy_step(env, policy, obs)[0]
     return worlds * steps / (time.perf_counter() - start)
 
 

@@ -26,7 +26,7 @@ from sim_bridge.world import load_scenario
 
 
 def reward_terms(env: BatchedFleetEnv, policy, steps: int, settle: int, seed: int) -> dict[str, float]:
-    env.spec = getattr(policy, "spec", env.spec)
+    env = BatchedFleetEnv(env.scenario, n_worlds=env.n_worlds, spec=getattr(policy, "spec", env.spec))
     obs = env.reset(derive_seed(seed, "world"))
     sums = {k: 0.0 for k in ("reward", "coop", "omega", "own", "coop_neg", "tie", "reward_tie0")}
     count = 0
@@ -90,7 +90,6 @@ def main(argv: list[str] | None = None) -> int:
             except CheckpointError:
                 pass
         for name, policy in policies.items():
-            env.spec = BatchedFleetEnv(scenario, n_worlds=1).spec
             r = reward_terms(env, policy, args.steps, args.settle, args.seed)
             results[f"n{n}/{name}"] = r
             print(f"| {n} | {name} | {r['ee_bpj'] / 1e3:.0f} +- {r['ee_sem_bpj'] / 1e3:.0f} | {r['reward']:+.3f} | "

@@ -502,8 +502,7 @@ def test_a_lockstep_fleet_flies_the_environments_episode_step_by_step(tmp_path, 
     assert all(_contiguous(d, steps) for d in logs)
     assert len({row["action"] for d in logs for row in d}) >= 3  # a flight, not a fleet hovering in place
     env = BatchedFleetEnv(load_scenario(None, {"uav.count": n, **overrides}), n_worlds=1, seed=seed,
-                          neighbour_slots=fleet.spec.neighbour_slots)
-    env.spec = fleet.spec  # the checkpoint's reward fields too
+                          spec=fleet.spec)  # the checkpoint's reward fields too
     obs = env.reset(seed)[0]
     rewards = np.zeros(n)
     for k in range(steps):

@@ -4,15 +4,15 @@ import pytest
 from policies.baselines import WORLD_BASELINES, KMeansPolicy, RandomPolicy
 from policies.baselines.kmeans import assign_min_distance, kmeans_centres
 from policies.env import BatchedFleetEnv
+from policies.evaluation.engine import policy_step
 from policies.evaluation.evaluate import main as uav_eval
-from policies.evaluation.grid import policy_step
 
 
 def _run(policy, n_uavs=4, worlds=6, steps=250, seed=11):
     env = BatchedFleetEnv(n_worlds=worlds, seed=seed, uav__count=n_uavs, episode={"max_steps": steps})
     obs = env.reset(seed)
     for _ in range(steps):
-        obs = policy_step(env, policy, obs)
+        obs = policy_step(env, policy, obs)[0]
     return env.episode
 
 

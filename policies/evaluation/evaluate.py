@@ -34,15 +34,16 @@ from sim_bridge.world import (
     scenario_from_args,
 )
 
-from ..baselines import BASELINES, make_baseline
-from ..checkpoint import CheckpointError, load_policy, shipped_policy_path
-from ..env import BatchedFleetEnv
+from ..baselines import BASELINES
+from ..checkpoint import CheckpointError
 from ..mdp import AgentSpec
 from ..progress import StepProgress
 from ..seeding import derive_seed
-from .judging import SHIPPED_RECIPES, policy_spec, shipped_prefix, t975
+from .engine import run_episodes
+from .judging import policy_spec, t975
+from .registry import GRID_ALTITUDE_M, SHIPPED_RECIPES, Unavailable, load_policy_file, make_policy, policy_path
 
-__all__ = ["SHIPPED_RECIPES", "evaluate", "main", "policy_spec", "shipped_prefix", "t975"]
+__all__ = ["evaluate", "main"]
 
 log = logging.getLogger(__name__)
 
@@ -61,15 +62,7 @@ def evaluate(
     through it (:func:`policy_spec`), others through the scenario's.
     """
     steps = scenario.episode.max_steps if steps is None else steps
-    world_seed = derive_seed(seed, "world")
-    env = BatchedFleetEnv(scenario, n_worlds=episodes, seed=world_seed)
-    env.spec = policy_spec(policy, scenario)  # the environment encodes and moves with .spec at every reset and step
-    obs = env.reset(world_seed)
-    for _ in range(steps):
-        obs, *_ = env.step(policy.act(obs))
-        if advance is not None:
-            advance(episodes)  # world steps
-    ep = env.episode
+    ep = run_episodes(policy, scenario, episodes, steps, derive_seed(seed, "world"), advance=advance)
     per_episode = {
         "ee_bpj": ep.ee_bpj,
         "mean_step_ee_bpj": ep.mean_step_ee_bpj,
@@ -115,8 +108,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", default="random", choices=sorted(BASELINES) + list(SHIPPED_RECIPES),
                    help="a baseline, or mad-ddqn (the shipped policy of the project's recipe for the fleet size) or "
                         "mad-ddqn-letter (the letter's recipe); see --checkpoint [random]")
-    p.add_argument("--grid-altitude", type=float, default=350.0, metavar="M",
-                   help="altitude of the grid baseline's cells, m [350]")
+    p.add_argument("--grid-altitude", type=float, default=GRID_ALTITUDE_M, metavar="M",
+                   help="altitude of the grid baseline's cells, m [%(default)g]")
     p.add_argument("--checkpoint", type=Path, metavar="FILE",
                    help="a policy file from uav-train (implies --policy mad-ddqn)")
     p.add_argument("--episodes", type=int, default=16, metavar="N", help="Monte-Carlo episodes, stepped together [16]")
@@ -134,13 +127,18 @@ def _scenario_from_args(args: argparse.Namespace) -> Scenario:
 
 
 def _policy_from_args(args: argparse.Namespace, scenario: Scenario) -> Any:
-    if args.checkpoint is None and args.policy not in SHIPPED_RECIPES:
-        options = {"altitude_m": args.grid_altitude} if args.policy == "grid" else {}
-        return make_baseline(args.policy, seed=derive_seed(args.seed, "baseline"),
-                             spec=AgentSpec.from_scenario(scenario), **options)
-    path = args.checkpoint or shipped_policy_path(
-        scenario.uav.count, shipped_prefix(args.policy, args.setup) if args.policy in SHIPPED_RECIPES else "mad_ddqn")
-    policy = load_policy(path, n_agents=scenario.uav.count)
+    n = scenario.uav.count
+    if args.checkpoint is not None:
+        path, policy = args.checkpoint, load_policy_file(args.checkpoint, n)
+    else:
+        path = policy_path(args.policy, n, args.setup)
+        try:
+            policy = make_policy(args.policy, n, scenario, derive_seed(args.seed, "baseline"), args.grid_altitude,
+                                 args.setup)
+        except Unavailable as exc:
+            raise CheckpointError(str(exc)) from None
+    if path is None:  # a baseline
+        return policy
     try:
         policy_spec(policy, scenario)
     except CheckpointError as exc:

@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import csv
 import ctypes
-import hashlib
 import json
 import logging
 import math
@@ -33,7 +32,7 @@ import platform
 import subprocess
 import sys
 import time
-from importlib import metadata, resources
+from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -44,17 +43,14 @@ from mavlink_common.version import add_version_argument
 from sim_bridge.world import Scenario, ScenarioError, load_scenario, parse_override
 from sim_bridge.world.scenario import SETUPS
 
-from ..baselines import BASELINES, WORLD_BASELINES, make_baseline
-from ..checkpoint import CheckpointError, load_policy, shipped_policy_path
-from ..env import BatchedFleetEnv
-from ..maddpg.policy import KIND as MADDPG_KIND
-from ..maddpg.policy import load_maddpg, policy_kind, step_moves
-from ..mdp import AgentSpec
+from ..checkpoint import CheckpointError
 from ..progress import StepProgress
 from ..seeding import derive_seed
-from .judging import SHIPPED_RECIPES, policy_spec, shipped_prefix, t975
+from .engine import run_episodes
+from .judging import t975
+from .registry import GRID_ALTITUDE_M, Unavailable, make_policy, policy_names, policy_source
 
-__all__ = ["METRICS", "Unavailable", "limit_blas_threads", "main", "make_policy", "run_cell", "summarise"]
+__all__ = ["METRICS", "limit_blas_threads", "main", "run_cell", "summarise"]
 
 log = logging.getLogger(__name__)
 
@@ -63,61 +59,8 @@ REFERENCE = "mad-ddqn"
 QUICK = {"episodes": 16, "steps": 200}
 
 
-class Unavailable(Exception):
-    """A policy that does not exist for a fleet size (no checkpoint): the cell is skipped with this note."""
-
-
-def maddpg_path(n_uavs: int) -> Path:
-    return Path(str(resources.files("policies").joinpath("checkpoints"))) / f"maddpg_n{n_uavs}.safetensors"
-
-
-def make_policy(name: str, n_uavs: int, scenario: Scenario, seed: int, grid_altitude_m: float = 350.0,
-                setup: str = "letter") -> Any:
-    """The policy ``name`` for ``n_uavs`` (shipped ones: of set-up ``setup``), seeded with ``seed``; raises
-    :class:`Unavailable` when there is none."""
-    try:
-        if name in BASELINES:
-            options = {"altitude_m": grid_altitude_m} if name == "grid" else {}
-            return make_baseline(name, seed=seed, spec=AgentSpec.from_scenario(scenario), **options)
-        if name in WORLD_BASELINES:
-            return WORLD_BASELINES[name](seed)
-        if name in SHIPPED_RECIPES:
-            return load_policy(shipped_policy_path(n_uavs, shipped_prefix(name, setup)), n_agents=n_uavs)
-        if name == "maddpg":
-            path = maddpg_path(n_uavs)
-            if not path.is_file():
-                raise Unavailable(f"no shipped maddpg policy for {n_uavs} UAVs ({path.name})")
-            return load_maddpg(path, n_agents=n_uavs)
-        path = Path(name)
-        if path.suffix == ".safetensors" or path.is_file():
-            if policy_kind(path) == MADDPG_KIND:
-                return load_maddpg(path, n_agents=n_uavs)
-            return load_policy(path, n_agents=n_uavs)
-    except CheckpointError as exc:
-        raise Unavailable(str(exc)) from None
-    known = sorted(BASELINES) + list(WORLD_BASELINES) + list(SHIPPED_RECIPES) + ["maddpg"]
-    raise ValueError(f"unknown policy {name!r}; choose from {', '.join(known)} or a policy file path")
-
-
-def policy_source(name: str, n_uavs: int, setup: str = "letter") -> dict[str, Any] | None:
-    """The policy file behind ``name`` at ``n_uavs`` and its SHA-256 (None for a baseline)."""
-    if name in BASELINES or name in WORLD_BASELINES:
-        return None
-    path = (shipped_policy_path(n_uavs, shipped_prefix(name, setup)) if name in SHIPPED_RECIPES
-            else maddpg_path(n_uavs) if name == "maddpg" else Path(name))
-    return {"path": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
-
-
-def policy_step(env: BatchedFleetEnv, policy: Any, obs: np.ndarray) -> np.ndarray:
-    """One step of ``policy`` in ``env``: continuous movers (MADDPG), world-readers (k-means) and plain policies."""
-    if getattr(policy, "continuous", False):
-        return step_moves(env, policy.moves_m(obs), policy.altitude_m)
-    actions = policy.act(obs, env) if getattr(policy, "needs_env", False) else policy.act(obs)
-    return env.step(actions)[0]
-
-
 def run_cell(name: str, scenario: Scenario, episodes: int, steps: int, seed: int, batch: int,
-             grid_altitude_m: float = 350.0, progress: Any = None, setup: str = "letter") -> dict[str, Any]:
+             grid_altitude_m: float = GRID_ALTITUDE_M, progress: Any = None, setup: str = "letter") -> dict[str, Any]:
     """Per-episode metrics of policy ``name`` on the grid's worlds (see the module docstring)."""
     n = scenario.uav.count
     scenario = scenario.with_overrides({"episode.max_steps": steps})
@@ -126,16 +69,9 @@ def run_cell(name: str, scenario: Scenario, episodes: int, steps: int, seed: int
     for c, lo in enumerate(range(0, episodes, batch)):
         size = min(batch, episodes - lo)
         policy = make_policy(name, n, scenario, derive_seed(seed, "baseline", c), grid_altitude_m, setup)
-        world_seed = derive_seed(seed, "world", c)
-        env = BatchedFleetEnv(scenario, n_worlds=size, seed=world_seed)
-        env.spec = policy_spec(policy, scenario)  # a checkpoint observes and moves with its own spec
-        obs = env.reset(world_seed)
-        for _ in range(steps):
-            obs = policy_step(env, policy, obs)
-            if progress is not None:
-                progress(size)
+        episode = run_episodes(policy, scenario, size, steps, derive_seed(seed, "world", c), advance=progress)
         for m in METRICS:
-            per_episode[m].extend(np.asarray(getattr(env.episode, m), dtype=float).tolist())
+            per_episode[m].extend(np.asarray(getattr(episode, m), dtype=float).tolist())
     return {"policy": name, "uavs": n, "episodes": episodes, "steps": steps, "seed": seed, "batch": batch,
             "source": policy_source(name, n, setup), "wall_s": round(time.perf_counter() - started, 2),
             "per_episode": per_episode}
@@ -271,7 +207,7 @@ def main(argv: list[str] | None = None, prog: str = "python -m policies.evaluati
         sizes = _int_list(args.uavs, "--uavs") if args.uavs else [base.uav.count]
         steps = args.steps or (QUICK["steps"] if args.quick else base.episode.max_steps)
         for name in policies:  # an unknown name is refused before anything runs
-            if name not in {*BASELINES, *WORLD_BASELINES, *SHIPPED_RECIPES, "maddpg"} and not Path(name).exists():
+            if name not in policy_names() and not Path(name).exists():
                 make_policy(name, sizes[0], base, 0, setup=args.setup)
         if args.out is not None:  # the outputs last, before the first cell: a grid runs for hours
             check_output_folder(args.out, "--out")

@@ -1,7 +1,6 @@
-"""What makes two evaluations comparable, shared by ``uav-eval``, the sweep and the fleet's world check: the spec a
-policy observes and moves through in a scenario (refused where the scenario reaches outside its training bounds),
-the names of the shipped policies, and the 95 % interval of a mean. A module of its own so that the single-policy
-evaluation and the grid both import it and neither imports the other.
+"""What makes two evaluations comparable, shared by the engine, ``uav-eval``, the grid and the fleet's world check:
+the spec a policy observes and moves through in a scenario (refused where the scenario reaches outside its training
+bounds) and the 95 % interval of a mean.
 """
 
 from __future__ import annotations
@@ -13,18 +12,7 @@ from sim_bridge.world import Scenario
 from ..checkpoint import CheckpointError
 from ..mdp import AgentSpec
 
-__all__ = ["SHIPPED_RECIPES", "policy_spec", "shipped_prefix", "t975"]
-
-# --policy names of the shipped checkpoints and their file prefix in policies/checkpoints/.
-SHIPPED_RECIPES = {"mad-ddqn": "mad_ddqn", "mad-ddqn-letter": "mad_ddqn_letter"}
-
-
-def shipped_prefix(name: str, setup: str = "letter") -> str:
-    """File prefix of shipped policy ``name`` in set-up ``setup``: the letter's recipe was trained in both set-ups
-    (``mad_ddqn_letter_authors_nN`` in the authors'); the project's recipe in the letter's only."""
-    prefix = SHIPPED_RECIPES[name]
-    return f"{prefix}_authors" if setup == "authors" and name == "mad-ddqn-letter" else prefix
-
+__all__ = ["policy_spec", "t975"]
 
 # Student t quantiles t(0.975, df) for df 1..29; the normal's 1.96 beyond (within 2 % from df 30).
 _T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131,

@@ -20,31 +20,27 @@ from typing import Any
 
 from sim_bridge.world import Scenario, ScenarioError, load_scenario
 
-from ..baselines import make_baseline
-from ..env import BatchedFleetEnv
-from ..mdp import AgentSpec
+from ..evaluation.engine import run_episodes
+from ..evaluation.registry import make_policy
 from ..seeding import derive_seed
 
 __all__ = ["SAME_WORLD_BASELINES", "baseline_rows", "main"]
 
 SAME_WORLD_BASELINES = ("random", "grid")
-GRID_ALTITUDE_M = 350.0  # the grid baseline's cells, as uav-eval's default (--grid-altitude)
 
 
 def baseline_rows(name: str, scenario: Scenario, seed: int, steps: int) -> list[dict[str, Any]]:
     """Steps 1 .. ``steps`` of baseline ``name`` in the world of ``seed``: ``step``, ``bits``, ``energy_j``,
     ``outage``."""
-    spec = AgentSpec.from_scenario(scenario)
-    options = {"altitude_m": GRID_ALTITUDE_M} if name == "grid" else {}
-    policy = make_baseline(name, seed=derive_seed(seed, "baseline"), spec=spec, **options)
-    env = BatchedFleetEnv(scenario, n_worlds=1, seed=seed)
-    obs = env.reset(seed)
-    rows = []
-    for k in range(1, steps + 1):
-        obs, *_, info = env.step(policy.act(obs))
+    policy = make_policy(name, scenario.uav.count, scenario, derive_seed(seed, "baseline"))
+    rows: list[dict[str, Any]] = []
+
+    def record(k: int, info: dict[str, Any]) -> None:
         m = info["metrics"]
         rows.append({"step": k, "bits": float(m.bits[0]), "energy_j": float(m.energy_j[0]),
                      "outage": float(m.outage[0])})
+
+    run_episodes(policy, scenario, 1, steps, seed, on_step=record)
     return rows
 
 

@@ -72,10 +72,15 @@ def step_moves(env: Any, moves_m: np.ndarray, altitude_m: float) -> np.ndarray:
     Through :meth:`~policies.env.BatchedFleetEnv.step_to`, so the world, the episode metrics and the observations
     advance exactly as for a discrete policy; returns the new observations. A target is clamped to the bounds.
     """
-    target = env.world.uav_pos_m.copy()
+    return env.step_to(move_targets(env.world.uav_pos_m, moves_m, altitude_m))[0]
+
+
+def move_targets(pos_m: np.ndarray, moves_m: np.ndarray, altitude_m: float) -> np.ndarray:
+    """Position targets ``[B, N, 3]``: positions ``pos_m`` moved by ``moves_m [B, N, 2]``, at ``altitude_m``."""
+    target = pos_m.copy()
     target[..., :2] += moves_m
     target[..., 2] = altitude_m
-    return env.step_to(target)[0]
+    return target
 
 
 def save_maddpg(path: str | Path, layers: list[tuple[np.ndarray, np.ndarray]], metadata: dict[str, Any]) -> Path:
