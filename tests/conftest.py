@@ -1,6 +1,7 @@
-"""Shared fixtures, and the two sets of tests: ``pytest -m unit`` runs the fast ones alone (in-process: no child
-process, no socket, no broker, no browser), ``pytest -m e2e`` the ones that fly real processes over loopback.
-A file is e2e when it is listed in ``E2E_FILES``; every other test is unit."""
+"""Shared fixtures, and the two sets of tests, decided by the folder a file is in: ``tests/unit/`` holds the fast
+in-process ones (``pytest -m unit``), ``tests/e2e/`` the ones that start real processes (uav-sim, agents, the
+launcher, mosquitto, SITL, chromium, MAVProxy) or open sockets over loopback (``pytest -m e2e``). Plain ``pytest``
+runs both. Helpers the files share are the package ``tests.support``."""
 
 from pathlib import Path
 
@@ -8,19 +9,17 @@ import pytest
 
 from sim_bridge.world import load_scenario
 
-# Files whose tests start processes (uav-sim, agents, the launcher, mosquitto, SITL, chromium, MAVProxy) or
-# open sockets.
-E2E_FILES = frozenset({
-    "test_agent.py", "test_agent_autopilot.py", "test_agent_link.py", "test_bus.py", "test_cli_errors.py",
-    "test_fleet.py", "test_mavlink_vehicle.py", "test_payload.py", "test_sim_defects.py", "test_sim_dronekit.py",
-    "test_sim_episode.py", "test_sim_gcs.py", "test_sim_reported.py", "test_sitl.py", "test_web.py",
-    "test_vocab.py",
-})
+HERE = Path(__file__).resolve().parent
+MARKER_OF_FOLDER = {HERE / "unit": pytest.mark.unit, HERE / "e2e": pytest.mark.e2e}
 
 
 def pytest_collection_modifyitems(items):
     for item in items:
-        item.add_marker(pytest.mark.e2e if Path(str(item.fspath)).name in E2E_FILES else pytest.mark.unit)
+        folder = Path(item.path).resolve().parent
+        if folder not in MARKER_OF_FOLDER:  # a file added at the old flat place would silently join no set
+            raise pytest.UsageError(f"{item.path}: test files live in tests/unit/ (in-process) or tests/e2e/ "
+                                    "(processes, sockets)")
+        item.add_marker(MARKER_OF_FOLDER[folder])
 
 
 @pytest.fixture

@@ -13,13 +13,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from agentfleet import AgentProc, random_bus, steps_of, wait_until, write_checkpoint
-from broker import Mosquitto
-from mavsim import REPO, Sim, command, wait_for
 from pymavlink import mavutil
 
 from policies.mdp import AgentSpec, action_targets
 from sim_bridge.world import load_scenario
+from tests.support.agentfleet import AgentProc, random_bus, steps_of, wait_until, write_checkpoint
+from tests.support.broker import Mosquitto
+from tests.support.mavsim import REPO, Sim, command, wait_for
 
 M = mavutil.mavlink
 SPEEDUP = "20"

@@ -18,13 +18,13 @@ import time
 from collections import Counter
 
 import pytest
-from mavsim import REPO, Sim, command, free_base_port, wait_for
 from pymavlink import mavftp, mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from sim_bridge.mavlink.ftp import DATA_LEN, pack_params
 from sim_bridge.mavlink.params import ParamTable
 from sim_bridge.world import load_scenario
+from tests.support.mavsim import REPO, Sim, command, free_base_port, wait_for
 
 M = mavutil.mavlink
 KEY = bytes(range(32))

@@ -12,10 +12,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-from mavsim import REPO
 
 from policies.checkpoint import save_policy
 from policies.mdp import AgentSpec
+from tests.support.mavsim import REPO
 
 
 def write_checkpoint(path: Path, scenario, n_agents: int, seed: int = 0, scale: float = 1.0,

@@ -5,8 +5,9 @@ import subprocess
 import sys
 import time
 
-from mavsim import REPO, Sim, command, wait_for
 from pymavlink import mavutil
+
+from tests.support.mavsim import REPO, Sim, command, wait_for
 
 M = mavutil.mavlink
 

@@ -9,11 +9,11 @@ import time
 
 import numpy as np
 import pytest
-from mavsim import Sim, drain, hold_here, send_target, set_streams, take_off, wait_at_altitude, wait_for
 
 from policies.env import BatchedFleetEnv
 from policies.mdp import action_targets
 from sim_bridge.world import load_scenario
+from tests.support.mavsim import Sim, drain, hold_here, send_target, set_streams, take_off, wait_at_altitude, wait_for
 
 FAST_CLIMB = {"kinematics.takeoff_climb_rate_mps": 21.0}  # a 10 s take-off: the episode itself is unchanged
 FEW_STREAMS = {"LOCAL_POSITION_NED": 0.1, "SYS_STATUS": 0.1}  # at the physics rate (10 Hz), the rest off

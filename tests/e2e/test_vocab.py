@@ -10,7 +10,8 @@ import sys
 from importlib import metadata
 
 import pytest
-from mavsim import REPO
+
+from tests.support.mavsim import REPO
 
 MAINS = {"uav-agent": "uav_ctrl.cli", "uav-fleet": "uav_ctrl.fleet", "uav-sim": "sim_bridge.sim",
          "uav-payload": "sim_bridge.payload.cli", "uav-train": "policies.train", "uav-eval": "policies.evaluate"}

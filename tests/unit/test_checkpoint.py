@@ -16,7 +16,7 @@ from policies.config import TrainConfig
 from policies.learner import StackedDDQN
 from policies.mdp import AgentSpec
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture

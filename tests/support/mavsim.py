@@ -12,7 +12,7 @@ from pathlib import Path
 
 from pymavlink import mavutil
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def free_base_port(n: int, stride: int = 10) -> int:

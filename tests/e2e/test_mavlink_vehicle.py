@@ -7,10 +7,10 @@ import socket
 import time
 
 import pytest
-from mavsim import Sim, command, fly_to, guided_takeoff, wait_for
 from pymavlink import mavutil
 
 from sim_bridge.world import PropulsionModel, load_scenario
+from tests.support.mavsim import Sim, command, fly_to, guided_takeoff, wait_for
 
 M = mavutil.mavlink
 

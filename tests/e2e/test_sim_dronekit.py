@@ -8,8 +8,9 @@ import math
 import time
 
 import pytest
-from mavsim import Sim, set_streams, take_off, wait_at_altitude, wait_for
 from pymavlink import mavutil
+
+from tests.support.mavsim import Sim, set_streams, take_off, wait_at_altitude, wait_for
 
 M = mavutil.mavlink
 PATIENT = ("--set", "uav.h_min_m=5", "--set", "vehicle.controller_timeout_s=1000")

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import yaml
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DEFAULTS = ROOT / "sim_bridge" / "scenarios" / "default.yaml"
 MODEL_DOC = ROOT / "docs" / "model.md"
 

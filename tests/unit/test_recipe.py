@@ -158,7 +158,7 @@ def test_a_short_run_of_each_recipe_beats_its_untrained_network_on_the_validatio
     assert again == pytest.approx(sel["validation_ee_bpj"], rel=1e-9)
 
 
-SHIPPED = sorted((Path(__file__).resolve().parents[1] / "policies" / "checkpoints").glob("mad_ddqn*.safetensors"))
+SHIPPED = sorted((Path(__file__).resolve().parents[2] / "policies" / "checkpoints").glob("mad_ddqn*.safetensors"))
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=[p.stem for p in SHIPPED])

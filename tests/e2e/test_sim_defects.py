@@ -10,11 +10,21 @@ import sys
 import time
 
 import pytest
-from mavsim import REPO, Sim, command, free_base_port, send_target, set_streams, take_off, wait_at_altitude, wait_for
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavlink_common.ratelimit import LogLimiter
+from tests.support.mavsim import (
+    REPO,
+    Sim,
+    command,
+    free_base_port,
+    send_target,
+    set_streams,
+    take_off,
+    wait_at_altitude,
+    wait_for,
+)
 
 M = mavutil.mavlink
 KEY = bytes(range(32))

@@ -11,14 +11,14 @@ import time
 
 import numpy as np
 import pytest
-from agentfleet import wait_until
-from mavsim import REPO, Sim, free_base_port, guided_takeoff
 
 from mavlink_common.geodesy import FlatEarth
 from policies.env import BatchedFleetEnv
 from sim_bridge.payload import PayloadError, PayloadWorld
 from sim_bridge.payload.sitl import sitl_parameters
 from sim_bridge.world import load_scenario
+from tests.support.agentfleet import wait_until
+from tests.support.mavsim import REPO, Sim, free_base_port, guided_takeoff
 
 ENV = {**os.environ, "PYTHONPATH": str(REPO)}
 

@@ -17,11 +17,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from matplotlib.image import imread
-from mavsim import REPO, Sim, free_base_port, guided_takeoff, processes_mentioning, wait_for
 from pymavlink import mavutil
 
 from policies.checkpoint import load_policy, save_policy, shipped_policy_path
 from sim_bridge.world import load_scenario
+from tests.support.mavsim import REPO, Sim, free_base_port, guided_takeoff, processes_mentioning, wait_for
 from uav_ctrl.fleet import main
 from uav_ctrl.fleet.jsonl import read_jsonl
 from uav_ctrl.fleet.plan import DEFAULT_BASE_PORT, make_plan, parser

@@ -10,8 +10,8 @@ import socket
 import struct
 
 import pytest
-from broker import mosquitto  # noqa: F401  (fixture)
 
+from tests.support.broker import mosquitto  # noqa: F401  (fixture)
 from uav_ctrl.bus import (
     BUS_VERSION,
     MAX_MESSAGE_BYTES,

@@ -19,16 +19,16 @@ from types import SimpleNamespace
 
 import pytest
 import yaml
-from browser import Browser, chromium_path
-from mavsim import REPO, free_base_port, processes_mentioning
 
 from sim_bridge.world import load_scenario
+from tests.support.browser import Browser, chromium_path
+from tests.support.mavsim import REPO, free_base_port, processes_mentioning
 from uav_ctrl.fleet import main
 from uav_ctrl.fleet.jsonl import read_jsonl
 from uav_ctrl.fleet.mapfeed import RunFeed
 from uav_ctrl.fleet.plots import split_users
 
-pytestmark = pytest.mark.xdist_group("fleet")  # runs real fleets, as tests/test_fleet.py does
+pytestmark = pytest.mark.xdist_group("fleet")  # runs real fleets, as tests/e2e/test_fleet.py does
 ENV = {**os.environ, "PYTHONPATH": str(REPO)}
 needs_chromium = pytest.mark.skipif(chromium_path() is None,
                                     reason="no headless browser: apt-get install chromium (or set $CHROMIUM)")

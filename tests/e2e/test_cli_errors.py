@@ -20,10 +20,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-from mavsim import REPO
 from safetensors.numpy import load_file, save_file
 
 from policies.checkpoint import read_metadata, shipped_policy_path
+from tests.support.mavsim import REPO
 
 MAINS = {"uav-agent": "uav_ctrl.cli", "uav-fleet": "uav_ctrl.fleet", "uav-sim": "sim_bridge.sim",
          "uav-payload": "sim_bridge.payload.cli", "uav-train": "policies.train", "uav-eval": "policies.evaluate"}

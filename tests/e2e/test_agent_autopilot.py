@@ -7,11 +7,11 @@ from __future__ import annotations
 import socket
 
 import pytest
-from agentfleet import AgentProc, random_bus, wait_until, write_checkpoint
-from mavsim import Sim, wait_for
 
 from mavlink_common.geodesy import FlatEarth
 from sim_bridge.world import load_scenario
+from tests.support.agentfleet import AgentProc, random_bus, wait_until, write_checkpoint
+from tests.support.mavsim import Sim, wait_for
 from uav_ctrl.cli import options_from_args, parse_args
 
 SPEEDUP = "20"

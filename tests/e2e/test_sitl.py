@@ -15,12 +15,12 @@ import sys
 from pathlib import Path
 
 import pytest
-from agentfleet import AgentProc, random_bus, wait_until
-from mavsim import REPO, processes_mentioning
 
 from policies.checkpoint import shipped_policy_path
 from sim_bridge.payload.sitl import write_sitl_parameters
 from sim_bridge.world import load_scenario
+from tests.support.agentfleet import AgentProc, random_bus, wait_until
+from tests.support.mavsim import REPO, processes_mentioning
 from uav_ctrl.fleet.jsonl import read_jsonl
 from uav_ctrl.fleet.sitl import first_free_instance
 
@@ -166,7 +166,7 @@ def _after_reboot(decisions: list[dict]) -> list[dict]:
 def test_a_users_own_sitl_gets_the_payload_world_on_its_second_link(tmp_path):
     """uav-fleet up --vehicles A --payload B: a SITL the user started (TCP SERIAL0 for the agent, SERIAL1 for the
     payload world), which the launcher neither starts nor stops; the episode starts where the vehicle is."""
-    from agentfleet import write_checkpoint
+    from tests.support.agentfleet import write_checkpoint
 
     instance = first_free_instance(1)
     agent_port, payload_port = 5760 + 10 * instance, 5762 + 10 * instance
