@@ -1,0 +1,12 @@
+"""Fixtures of the multi-process tests."""
+
+import pytest
+
+from tests.support.rawmav import KEY
+
+
+@pytest.fixture
+def key_file(tmp_path):
+    path = tmp_path / "key"
+    path.write_text(KEY.hex())
+    return path
