@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import random
 import signal
@@ -14,21 +15,42 @@ from pathlib import Path
 import numpy as np
 
 from policies.checkpoint import save_policy
-from policies.mdp import AgentSpec
+from policies.config import TrainConfig
+from policies.mdp import N_ACTIONS, AgentSpec
 from tests.support.mavsim import REPO
 
 
 def write_checkpoint(path: Path, scenario, n_agents: int, seed: int = 0, scale: float = 1.0,
                      neighbour_slots: int = 0) -> Path:
-    """A real policy file of ``n_agents`` networks with seeded weights (what uav-train writes, untrained)."""
-    from policies.config import TrainConfig
-    from policies.learner import StackedDDQN
-
+    """A real policy file of ``n_agents`` networks with seeded weights: what uav-train writes, untrained, bit for
+    bit (``tests/unit/test_support_checkpoint.py``), written with numpy alone: the agent's tests need no torch."""
     spec = AgentSpec.from_scenario(scenario, neighbour_slots=neighbour_slots)
-    learner = StackedDDQN(n_agents, spec.obs_dim, 7, TrainConfig(seed=seed))
-    layers = [(w * scale, b * scale) for w, b in learner.online.numpy_layers()]
+    sizes = [spec.obs_dim, *TrainConfig().hidden_sizes, N_ACTIONS]
+    layers = [(w * scale, b * scale) for w, b in untrained_layers(n_agents, sizes, seed)]
     meta = {"agent_spec": spec.to_dict(), "scenario": scenario.to_dict(), "seed": seed, "note": "test checkpoint"}
     return save_policy(path, layers, meta)
+
+
+def untrained_layers(n_agents: int, sizes: list[int], seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``[(W [N, in, out], b [N, out]), ...]`` as ``StackedDDQN(..., TrainConfig(seed=seed))`` starts them: per layer
+    uniform in +-1/sqrt(fan_in) (torch.nn.Linear's initialisation), weights then biases. numpy's legacy
+    ``RandomState`` is the Mersenne Twister that torch's CPU generator is, seeded alike, and torch makes a float32
+    of one 32-bit draw: its low 24 bits over 2**24, scaled to the float32 bounds in double precision."""
+    rng = np.random.RandomState(seed)
+
+    def uniform(shape: tuple[int, ...], bound: float) -> np.ndarray:
+        low, high = np.float32(-bound), np.float32(bound)
+        draws = rng.randint(0, 2**32, size=int(np.prod(shape)), dtype=np.uint64) & ((1 << 24) - 1)
+        unit = draws.astype(np.float64) * 2.0**-24
+        return (unit * np.float64(np.float32(high - low)) + np.float64(low)).astype(np.float32).reshape(shape)
+
+    layers = []
+    for fan_in, fan_out in zip(sizes[:-1], sizes[1:], strict=True):
+        bound = 1.0 / math.sqrt(fan_in)
+        w = uniform((n_agents, fan_in, fan_out), bound)
+        b = uniform((n_agents, 1, fan_out), bound)[:, 0]
+        layers.append((w, b))
+    return layers
 
 
 def random_bus() -> str:
