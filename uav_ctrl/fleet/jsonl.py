@@ -1,4 +1,5 @@
-"""JSON-lines files that other processes write: follow them while they grow, or read them whole afterwards.
+"""JSON-lines files that other processes write: follow them while they grow, or read them whole afterwards; and
+the JSON documents they rewrite (an agent's summary), read as they may be caught.
 
 The simulator's record and the agents' decision logs are appended to by their own processes; a reader may see the
 last line half-written, so :class:`JsonlTail` hands out complete lines only and keeps the rest for the next read.
@@ -11,7 +12,7 @@ import json
 from pathlib import Path
 from typing import Any, BinaryIO
 
-__all__ = ["JsonlTail", "read_jsonl"]
+__all__ = ["JsonlTail", "read_json", "read_jsonl"]
 
 
 def _parse(line: bytes) -> dict[str, Any] | None:
@@ -78,3 +79,12 @@ def read_jsonl(path: str | Path) -> tuple[list[dict[str, Any]], int]:
         else:
             rows.append(obj)
     return rows, bad
+
+
+def read_json(path: Path) -> dict[str, Any] | None:
+    """The JSON object in ``path``, or None when it is absent, caught half-written or not an object."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None  # absent, or caught half-written: the next read will do
+    return data if isinstance(data, dict) else None

@@ -24,7 +24,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from .jsonl import JsonlTail
+from .jsonl import JsonlTail, read_json
 
 __all__ = ["RunFeed", "cell_radius_m", "neighbour_links"]
 
@@ -52,14 +52,6 @@ def neighbour_links(positions: dict[int, tuple[float, float, float]], range_m: f
 
 def _number(value: Any) -> float | None:
     return float(value) if isinstance(value, int | float) and math.isfinite(value) else None
-
-
-def _read_json(path: Path) -> dict[str, Any] | None:
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None  # absent, or caught half-written: the next poll will do
-    return data if isinstance(data, dict) else None
 
 
 class RunFeed:
@@ -97,7 +89,7 @@ class RunFeed:
     # -- polling ---------------------------------------------------------------------------------------------
     def poll(self) -> bool:
         before = self.version
-        summary = _read_json(self.root / "summary.json") if self.end is None else None
+        summary = read_json(self.root / "summary.json") if self.end is None else None
         if summary is not None and isinstance(summary.get("run"), dict):
             run = summary["run"]
             if self.target_steps is None and isinstance(run.get("steps"), int):
@@ -224,7 +216,7 @@ class RunFeed:
             number = path.name.removeprefix("agent-").removesuffix(".summary.json")
             if not number.isdigit():
                 continue
-            summary = _read_json(path)
+            summary = read_json(path)
             if summary is None:
                 continue
             vehicle = summary.get("vehicle") if isinstance(summary.get("vehicle"), dict) else {}

@@ -25,7 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from .plan import udp_port_free
+from .ports import udp_port_free
 
 __all__ = ["SITL_PAYLOAD_PORT_OFFSET", "SitlInstance", "default_sitl_defaults", "first_free_instance",
            "payload_address"]

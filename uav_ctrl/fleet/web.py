@@ -23,7 +23,8 @@ from typing import Any
 from aiohttp import web
 
 from .mapfeed import RunFeed
-from .plan import DEFAULT_VIEW_PORT, OptionError, check_web
+from .options import DEFAULT_VIEW_PORT, OptionError
+from .ports import check_web
 
 __all__ = ["MapServer", "plotly_js", "view_main"]
 
