@@ -15,11 +15,12 @@ MARKER_OF_FOLDER = {HERE / "unit": pytest.mark.unit, HERE / "e2e": pytest.mark.e
 
 def pytest_collection_modifyitems(items):
     for item in items:
-        folder = Path(item.path).resolve().parent
-        if folder not in MARKER_OF_FOLDER:  # a file added at the old flat place would silently join no set
+        path = Path(item.path).resolve()
+        markers = [m for folder, m in MARKER_OF_FOLDER.items() if path.is_relative_to(folder)]
+        if not markers:  # a file added at the old flat place would silently join no set
             raise pytest.UsageError(f"{item.path}: test files live in tests/unit/ (in-process) or tests/e2e/ "
                                     "(processes, sockets)")
-        item.add_marker(MARKER_OF_FOLDER[folder])
+        item.add_marker(markers[0])
 
 
 @pytest.fixture

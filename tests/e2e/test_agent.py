@@ -449,7 +449,7 @@ def test_uav_ctrl_imports_neither_the_simulator_nor_torch():
 
 
 def test_the_agents_numpy_network_gives_the_torch_networks_actions(tmp_path):
-    import torch
+    torch = pytest.importorskip("torch")  # the reference here; the agent's other tests need none
 
     from policies.config import TrainConfig
     from policies.learner import StackedDDQN
