@@ -215,7 +215,7 @@ def test_a_duplicated_system_id_is_refused_at_start():
     import subprocess
     import sys
 
-    from mavsim import REPO
+    from tests.support.mavsim import REPO
     done = subprocess.run([sys.executable, "-m", "sim_bridge", "--uavs", "3", "--sysids", "1,2,2"],
                           capture_output=True, text=True, cwd=REPO, timeout=60,
                           env={**os.environ, "PYTHONPATH": str(REPO)})
