@@ -47,7 +47,7 @@ class Interrupted(Exception):
 
 def child_env() -> dict[str, str]:
     """The launcher's environment, with this code first on the path so ``-m sim_bridge``/``-m uav_ctrl`` match it."""
-    root = str(Path(__file__).resolve().parents[1])
+    root = str(Path(__file__).resolve().parents[2])  # the folder that holds uav_ctrl/ (this file: uav_ctrl/fleet/)
     path = os.environ.get("PYTHONPATH", "")
     return {**os.environ, "PYTHONPATH": root + (os.pathsep + path if path else ""), "PYTHONUNBUFFERED": "1"}
 
