@@ -10,7 +10,7 @@ its fleet, UAV bounds outside the ones it was trained in (:func:`policies.evalua
 another step
 length, physics rate or start altitude than its own, which its agents keep whatever the world says.
 
-The launcher (:mod:`uav_ctrl.fleet.plan`) runs this as a process: ``uav_ctrl`` does not import the world's code
+The launcher (:mod:`uav_ctrl.fleet.option_checks`) runs this as a process: ``uav_ctrl`` does not import the world's code
 (``sim_bridge.world``), and this is where the scenario's checks and the policy's bounds are defined once.
 """
 

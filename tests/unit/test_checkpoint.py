@@ -16,7 +16,7 @@ from policies.mdp import AgentSpec
 from policies.training.config import TrainConfig
 from policies.training.learner import StackedDDQN
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture
