@@ -32,6 +32,7 @@ import platform
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -168,8 +169,8 @@ def _parser(prog: str = "python -m policies.evaluation.grid") -> argparse.Argume
                    help="scenario YAML [sim_bridge/scenarios/default.yaml]")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override one scenario value, e.g. --set radio.tx_power_dbm=23 (repeatable)")
-    p.add_argument("--grid-altitude", type=float, default=350.0, metavar="M",
-                   help="altitude of the grid baseline's cells, m [350]")
+    p.add_argument("--grid-altitude", type=float, default=GRID_ALTITUDE_M, metavar="M",
+                   help="altitude of the grid baseline's cells, m [%(default)g]")
     p.add_argument("--json", type=Path, metavar="FILE", help="also write results.json to this file")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (on stderr)")
     return p
@@ -190,51 +191,72 @@ def _cell_path(out: Path, name: str, n: int) -> Path:
     return out / "cells" / f"{safe}_n{n}.json"
 
 
-def main(argv: list[str] | None = None, prog: str = "python -m policies.evaluation.grid") -> int:
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
-    args = _parser(prog).parse_args(argv)
-    limit_blas_threads(1)
-    try:
-        default = "" if args.checkpoint else "mad-ddqn,random,hover,grid,kmeans,maddpg"
-        policies = [p.strip() for p in (args.policy or default).split(",") if p.strip()]
-        if args.checkpoint:
-            policies.append(str(args.checkpoint))
-        episodes = args.episodes if args.episodes is not None else (QUICK["episodes"] if args.quick else 200)
-        if episodes < 1 or args.batch < 1 or (args.steps is not None and args.steps < 1) or args.seed < 0:
-            raise ValueError("--episodes, --steps and --batch must be at least 1 and --seed non-negative")
-        overrides: dict[str, Any] = dict(parse_override(t) for t in args.overrides)
-        base = load_scenario(args.scenario, overrides, setup=args.setup)
-        sizes = _int_list(args.uavs, "--uavs") if args.uavs else [base.uav.count]
-        steps = args.steps or (QUICK["steps"] if args.quick else base.episode.max_steps)
-        for name in policies:  # an unknown name is refused before anything runs
-            if name not in policy_names() and not Path(name).exists():
-                make_policy(name, sizes[0], base, 0, setup=args.setup)
-        if args.out is not None:  # the outputs last, before the first cell: a grid runs for hours
-            check_output_folder(args.out, "--out")
-        if args.json is not None:
-            check_output_file(args.json, "--json")
-    except (ValueError, ScenarioError) as exc:
-        print(f"sweep: {exc}", file=sys.stderr)
-        return 2
+@dataclass
+class GridRequest:
+    """What a grid command line asks for, checked: the policies, fleet sizes, episodes and steps of every cell, the
+    base scenario, and the key a finished cell must carry to be reused."""
+
+    policies: list[str]
+    sizes: list[int]
+    episodes: int
+    steps: int
+    base: Scenario
+    key: dict[str, Any]
+
+
+def _request(args: argparse.Namespace) -> GridRequest:
+    """The checked request of ``args``; raises ValueError or ScenarioError naming the option."""
+    default = "" if args.checkpoint else "mad-ddqn,random,hover,grid,kmeans,maddpg"
+    policies = [p.strip() for p in (args.policy or default).split(",") if p.strip()]
+    if args.checkpoint:
+        policies.append(str(args.checkpoint))
+    episodes = args.episodes if args.episodes is not None else (QUICK["episodes"] if args.quick else 200)
+    if episodes < 1 or args.batch < 1 or (args.steps is not None and args.steps < 1) or args.seed < 0:
+        raise ValueError("--episodes, --steps and --batch must be at least 1 and --seed non-negative")
+    overrides: dict[str, Any] = dict(parse_override(t) for t in args.overrides)
+    base = load_scenario(args.scenario, overrides, setup=args.setup)
+    sizes = _int_list(args.uavs, "--uavs") if args.uavs else [base.uav.count]
+    steps = args.steps or (QUICK["steps"] if args.quick else base.episode.max_steps)
+    for name in policies:  # an unknown name is refused before anything runs
+        if name not in policy_names() and not Path(name).exists():
+            make_policy(name, sizes[0], base, 0, setup=args.setup)
+    if args.out is not None:  # the outputs last, before the first cell: a grid runs for hours
+        check_output_folder(args.out, "--out")
+    if args.json is not None:
+        check_output_file(args.json, "--json")
     key = {"episodes": episodes, "steps": steps, "seed": args.seed, "batch": args.batch, "setup": args.setup,
            "scenario": str(args.scenario) if args.scenario else None, "overrides": args.overrides}
+    return GridRequest(policies, sizes, episodes, steps, base, key)
+
+
+def _finished_cell(path: Path | None, name: str, n: int, req: GridRequest) -> dict[str, Any] | None:
+    """The cell already in ``path`` if it was made with the same key and the same policy file, else None."""
+    if path is None or not path.is_file():
+        return None
+    cell = json.loads(path.read_text())
+    made = {"setup": "letter", **cell.get("key", {})}  # cells from before --setup ran the letter's
+    same_key = all(made.get(k) == v for k, v in req.key.items())
+    try:
+        same_policy = cell.get("source") == policy_source(name, n, req.key["setup"])
+    except (CheckpointError, OSError):
+        same_policy = False
+    if same_key and same_policy:
+        return cell
+    log.info("note: %s was made with other settings or another policy file; running it again", path)
+    return None
+
+
+def _plan(req: GridRequest, args: argparse.Namespace) -> tuple[list[tuple], list[dict], list[dict]]:
+    """The cells still to run ``(name, n, scenario, path)``, the finished ones reused, and the skipped ones."""
     plan, cells, skipped = [], [], []
-    for n in sizes:
-        scenario = base.with_overrides({"uav.count": n})
-        for name in policies:
+    for n in req.sizes:
+        scenario = req.base.with_overrides({"uav.count": n})
+        for name in req.policies:
             path = _cell_path(args.out, name, n) if args.out else None
-            if path is not None and path.is_file():
-                cell = json.loads(path.read_text())
-                made = {"setup": "letter", **cell.get("key", {})}  # cells from before --setup ran the letter's
-                same_key = all(made.get(k) == v for k, v in key.items())
-                try:
-                    same_policy = cell.get("source") == policy_source(name, n, args.setup)
-                except (CheckpointError, OSError):
-                    same_policy = False
-                if same_key and same_policy:
-                    cells.append(cell)
-                    continue
-                log.info("note: %s was made with other settings or another policy file; running it again", path)
+            cell = _finished_cell(path, name, n, req)
+            if cell is not None:
+                cells.append(cell)
+                continue
             try:
                 make_policy(name, n, scenario, 0, args.grid_altitude, args.setup)
             except Unavailable as exc:
@@ -242,35 +264,27 @@ def main(argv: list[str] | None = None, prog: str = "python -m policies.evaluati
                 skipped.append({"policy": name, "uavs": n, "reason": str(exc)})
                 continue
             plan.append((name, n, scenario, path))
-    total = len(plan) * episodes * steps
-    log.info("grid: %d cells to run (%d already done, %d skipped), %d episodes x %d steps each: %.2g world steps",
-             len(plan), len(cells), len(skipped), episodes, steps, total)
-    started = time.perf_counter()
-    with StepProgress(total, "grid", enabled=not args.no_progress and bool(plan)) as bar:
-        advance = bar.advance
+    return plan, cells, skipped
+
+
+def _run(plan: list[tuple], req: GridRequest, args: argparse.Namespace) -> list[dict[str, Any]]:
+    """Run the planned cells, writing each to its file as it finishes (so a stopped grid resumes by cell)."""
+    cells = []
+    with StepProgress(len(plan) * req.episodes * req.steps, "grid", enabled=not args.no_progress and bool(plan)) as bar:
         for name, _n, scenario, path in plan:
-            cell = run_cell(name, scenario, episodes, steps, args.seed, args.batch, args.grid_altitude, advance,
-                            args.setup)
-            cell["key"] = key
+            cell = run_cell(name, scenario, req.episodes, req.steps, args.seed, args.batch, args.grid_altitude,
+                            bar.advance, args.setup)
+            cell["key"] = req.key
             cells.append(cell)
             if path is not None:
                 path.parent.mkdir(parents=True, exist_ok=True)
                 tmp = path.with_suffix(".tmp")
                 tmp.write_text(json.dumps(cell) + "\n")
                 tmp.replace(path)
-    order = {(p, n): i for i, (n, p) in enumerate((n, p) for n in sizes for p in policies)}
-    cells.sort(key=lambda c: order.get((c["policy"], c["uavs"]), 1 << 30))
-    rows = summarise(cells)
-    print(_table(rows))
-    result = {"meta": {**_git_commit(), "versions": _versions(), "argv": sys.argv[1:] if argv is None else argv,
-                       "created": time.strftime("%Y-%m-%dT%H:%M:%S+00:00", time.gmtime()),
-                       "wall_s_this_run": round(time.perf_counter() - started, 1),
-                       "wall_s_cells": round(sum(c["wall_s"] for c in cells), 1), **key, "policies": policies,
-                       "uavs": sizes,
-                       "world_seeds": [derive_seed(args.seed, "world", c) for c in range(-(-episodes // args.batch))],
-                       "baseline_seeds": [derive_seed(args.seed, "baseline", c)
-                                          for c in range(-(-episodes // args.batch))]},
-              "rows": rows, "skipped": skipped}
+    return cells
+
+
+def _write_results(result: dict[str, Any], rows: list[dict[str, Any]], args: argparse.Namespace) -> None:
     if args.out:
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "results.json").write_text(json.dumps(result, indent=2) + "\n")
@@ -280,6 +294,34 @@ def main(argv: list[str] | None = None, prog: str = "python -m policies.evaluati
             writer.writerows(rows)
     if args.json:
         args.json.write_text(json.dumps(result, indent=2) + "\n")
+
+
+def main(argv: list[str] | None = None, prog: str = "python -m policies.evaluation.grid") -> int:
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    args = _parser(prog).parse_args(argv)
+    limit_blas_threads(1)
+    try:
+        req = _request(args)
+    except (ValueError, ScenarioError) as exc:
+        print(f"sweep: {exc}", file=sys.stderr)
+        return 2
+    plan, cells, skipped = _plan(req, args)
+    log.info("grid: %d cells to run (%d already done, %d skipped), %d episodes x %d steps each: %.2g world steps",
+             len(plan), len(cells), len(skipped), req.episodes, req.steps, len(plan) * req.episodes * req.steps)
+    started = time.perf_counter()
+    cells += _run(plan, req, args)
+    order = {(p, n): i for i, (n, p) in enumerate((n, p) for n in req.sizes for p in req.policies)}
+    cells.sort(key=lambda c: order.get((c["policy"], c["uavs"]), 1 << 30))
+    rows = summarise(cells)
+    print(_table(rows))
+    batches = range(-(-req.episodes // args.batch))
+    meta = {**_git_commit(), "versions": _versions(), "argv": sys.argv[1:] if argv is None else argv,
+            "created": time.strftime("%Y-%m-%dT%H:%M:%S+00:00", time.gmtime()),
+            "wall_s_this_run": round(time.perf_counter() - started, 1),
+            "wall_s_cells": round(sum(c["wall_s"] for c in cells), 1), **req.key, "policies": req.policies,
+            "uavs": req.sizes, "world_seeds": [derive_seed(args.seed, "world", c) for c in batches],
+            "baseline_seeds": [derive_seed(args.seed, "baseline", c) for c in batches]}
+    _write_results({"meta": meta, "rows": rows, "skipped": skipped}, rows, args)
     return 0
 
 
