@@ -1,77 +1,84 @@
-"""Our learner side by side with the authors' code, 4 UAVs, the paper's values (issue 10, speed: target 6x).
+"""Our training step side by side with the authors' code and with a baseline commit (issue 18, item 3: 6x).
 
-    python benchmarks/bench_authors.py --authors-dir DIR    # writes runs/bench-*/authors.json (or --update)
+    python benchmarks/bench_authors.py --authors-dir DIR --baseline /work/base-0e55c1f [--threads 2]
+                                                        # writes runs/bench-*/authors.json (or --update)
 
 DIR holds the authors' DDQAgent.py, DeepQNetwork.py and replay_memory.py (tunjiomoniwa/DMARL, folder
 "MAD_DDQN and CMAD_DDQN_Collaborative_Variants"); their code is never part of this repository. A ``shims.py`` in
-DIR, if there is one, runs first (for what this machine lacks, e.g. a stand-in for tensorboard's SummaryWriter,
-which their agents construct). Without DIR the authors' side is reported as not measured.
+DIR, if there is one, runs first (for what this machine lacks, e.g. numpy 2's missing ``np.bool`` or a stand-in
+for tensorboard's SummaryWriter, which their agents construct). Without DIR the authors' side is not measured.
+``--baseline ROOT``: a checkout of an earlier commit of this project, whose ``policies`` runs the same steps.
 
-One step, as their main loop does it: each of the 4 agents stores its transition, then each learns once from a
-batch of 1024 (theirs: 4 DoubleDQAgent, one network, optimiser and memory each; ours: StackedDDQN and the fleet's
-ReplayMemory). Both memories are first filled to their 10,000 transitions with the same random data. The sides run
-in alternating rounds; the figure is the median over rounds of ms per step and of the paired ratio authors / ours.
-A second figure times our whole training step (act, environment step, store, learn: the pieces of
-policies.train's loop) on the letter's world with 4 UAVs, against the same authors' store + learn, which leaves out
-their environment, so that ratio understates theirs. Asserts nothing about time.
+Each side is a worker process (this script with ``--worker``, ``PYTHONPATH`` set to its checkout) that builds its
+learner once and then times, on request, one round of steps; the main process asks the sides in alternating order,
+so that every round measures them all within seconds of each other on a shared machine. Figures: the median over
+rounds of ms per step of each side, and the median of the paired per-round ratios.
+
+- authors (4 UAVs): each of their 4 ``DoubleDQAgent`` stores its transition, then learns once from a batch of 1024
+  (their main loop's values; their environment and per-step tensorboard log left out).
+- ours / baseline, ``store_learn``: the same with our fleet learner (``StackedDDQN``, the fleet's
+  ``ReplayMemory``); ``whole``: act, environment step (the letter's world, 1 world), store, learn: a whole step of
+  ``policies.train``'s loop, at 4 UAVs and (``--uavs6``) 6, from which the paper's budget (250 x 1500 steps) at 6
+  UAVs is projected.
+
+Every memory is first filled to its 10,000 transitions with the same random data. Asserts nothing about time.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import runpy
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
-import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import parse_args, write  # noqa: E402
-
-from policies.config import TrainConfig  # noqa: E402
-from policies.env import BatchedFleetEnv  # noqa: E402
-from policies.learner import StackedDDQN  # noqa: E402
-from policies.replay import ReplayMemory  # noqa: E402
-from policies.setups import setup_training  # noqa: E402
-from policies.train import tune_malloc  # noqa: E402
-from sim_bridge.world import load_scenario  # noqa: E402
-
-N_UAVS, OBS_DIM, N_ACTIONS, CAPACITY, BATCH = 4, 5, 7, 10_000, 1024
+N_OBS, N_ACTIONS, CAPACITY, BATCH = 5, 7, 10_000, 1024
 AUTHORS_FILES = ("DDQAgent.py", "DeepQNetwork.py", "replay_memory.py")
+PAPER_STEPS = 250 * 1500
+ROOT = Path(__file__).resolve().parent.parent
 
 
-def transitions(steps: int, seed: int) -> list[tuple[np.ndarray, ...]]:
+def transitions(n_uavs: int, steps: int, seed: int) -> list[tuple[np.ndarray, ...]]:
     """``steps`` random fleet transitions (obs [N, 5], actions [N], rewards [N], next obs [N, 5], dones [N])."""
     rng = np.random.default_rng(seed)
-    return [(rng.random((N_UAVS, OBS_DIM), dtype=np.float32), rng.integers(0, N_ACTIONS, N_UAVS),
-             rng.normal(size=N_UAVS).astype(np.float32), rng.random((N_UAVS, OBS_DIM), dtype=np.float32),
-             rng.random(N_UAVS) < 0.01) for _ in range(steps)]
+    return [(rng.random((n_uavs, N_OBS), dtype=np.float32), rng.integers(0, N_ACTIONS, n_uavs),
+             rng.normal(size=n_uavs).astype(np.float32), rng.random((n_uavs, N_OBS), dtype=np.float32),
+             rng.random(n_uavs) < 0.01) for _ in range(steps)]
 
 
 class Ours:
-    """Store + learn of our fleet learner, and (``whole_step``) act + env step + store + learn as policies.train."""
+    """Store + learn of the fleet learner of the checkout on the path, and act + env step + store + learn."""
 
-    def __init__(self, fill: list[tuple[np.ndarray, ...]]):
+    def __init__(self, n_uavs: int, fill: list[tuple[np.ndarray, ...]]):
+        from policies.config import TrainConfig
+        from policies.env import BatchedFleetEnv
+        from policies.learner import StackedDDQN
+        from policies.replay import ReplayMemory
+        from policies.setups import setup_training
+        from sim_bridge.world import load_scenario
+
         config = TrainConfig(**setup_training("authors"))  # their target copy (1000) and RMSprop eps (0.01)
         assert (config.learning_rate, config.gamma, config.batch_size, config.replay_capacity) == (1e-4, 0.95, BATCH,
                                                                                                     CAPACITY)
-        self.learner = StackedDDQN(N_UAVS, OBS_DIM, N_ACTIONS, config)
-        self.memory = ReplayMemory(CAPACITY, N_UAVS, OBS_DIM, np.random.default_rng(1))
+        self.learner = StackedDDQN(n_uavs, N_OBS, N_ACTIONS, config)
+        self.memory = ReplayMemory(CAPACITY, n_uavs, N_OBS, np.random.default_rng(1))
         for t in fill:
             self.memory.add(*t)
-        self.env = BatchedFleetEnv(load_scenario(overrides={"uav.count": N_UAVS}), n_worlds=1, seed=0)
+        self.env = BatchedFleetEnv(load_scenario(overrides={"uav.count": n_uavs}), n_worlds=1, seed=0)
         self.obs = self.env.reset(0)
         self.rng = np.random.default_rng(2)
 
-    def step(self, t: tuple[np.ndarray, ...]) -> None:
+    def store_learn(self, t: tuple[np.ndarray, ...]) -> None:
         self.memory.add(*t)
         self.learner.update(self.memory.sample(BATCH))
 
-    def whole_step(self, _t) -> None:
+    def whole(self, _t) -> None:
         actions = self.learner.act_batch(self.obs, 0.5, self.rng)
         next_obs, reward, terminated, truncated, _ = self.env.step(actions)
         self.memory.add(self.obs[0], actions[0], reward[0], next_obs[0], terminated[0])
@@ -82,17 +89,17 @@ class Ours:
 class Authors:
     """Their 4 DoubleDQAgent with the values of their main loop (MAIN_MAD_DDQN_Indirect_Communication_Variant)."""
 
-    def __init__(self, folder: Path, fill: list[tuple[np.ndarray, ...]]):
+    def __init__(self, folder: Path, n_uavs: int, fill: list[tuple[np.ndarray, ...]]):
         if (folder / "shims.py").exists():
             runpy.run_path(str(folder / "shims.py"))
         sys.path.insert(0, str(folder))
         from DDQAgent import DoubleDQAgent  # (their module, from DIR)
 
         self._scratch = tempfile.TemporaryDirectory(prefix="dmarl_")  # their checkpoint_dir, never written here
-        self.agents = [DoubleDQAgent(lr=0.0001, gamma=0.95, obs_dims=OBS_DIM, num_actions=N_ACTIONS,
+        self.agents = [DoubleDQAgent(lr=0.0001, gamma=0.95, obs_dims=N_OBS, num_actions=N_ACTIONS,
                                      mem_size=CAPACITY, mini_batchsize=BATCH, epsilon_dec=1 / 250,
                                      env_name="Multi_UAVBS_Deployment", algo_name="DoubleDQAgent", epsilon=1,
-                                     epsilon_min=0.1, checkpoint_dir=self._scratch.name) for _ in range(N_UAVS)]
+                                     epsilon_min=0.1, checkpoint_dir=self._scratch.name) for _ in range(n_uavs)]
         for t in fill:
             self.store(t)
 
@@ -101,68 +108,174 @@ class Authors:
         for j, agent in enumerate(self.agents):
             agent.store_memory(obs[j], actions[j], rewards[j], next_obs[j], dones[j])
 
-    def step(self, t: tuple[np.ndarray, ...]) -> None:
+    def store_learn(self, t: tuple[np.ndarray, ...]) -> None:
         self.store(t)
         for agent in self.agents:
             agent.learn()
 
 
-def ms_per_step(step, data: list[tuple[np.ndarray, ...]]) -> float:
-    start = time.perf_counter()
-    for t in data:
-        step(t)
-    return 1e3 * (time.perf_counter() - start) / len(data)
+def worker(args: argparse.Namespace) -> None:
+    """Build one side, then answer each mode name read from stdin with its ms per step over ``--steps`` steps."""
+    import torch
+
+    torch.set_num_threads(args.threads)
+    try:
+        from policies.train import tune_malloc
+    except ImportError:
+        tune_malloc = None
+    if tune_malloc is not None:
+        tune_malloc()
+    fill, data = transitions(args.uavs, CAPACITY, 0), transitions(args.uavs, args.steps, 1)
+    side = Authors(args.authors_dir, args.uavs, fill) if args.worker == "authors" else Ours(args.uavs, fill)
+    for mode in ("store_learn", "whole"):
+        if hasattr(side, mode):
+            for t in data[:5]:  # warm up
+                getattr(side, mode)(t)
+    print("ready", flush=True)
+    for line in sys.stdin:
+        step = getattr(side, line.strip())
+        start = time.perf_counter()
+        for t in data:
+            step(t)
+        print(1e3 * (time.perf_counter() - start) / len(data), flush=True)
 
 
-def interleaved(sides: dict[str, object], data, rounds: int) -> dict[str, list[float]]:
-    times: dict[str, list[float]] = {name: [] for name in sides}
-    for step in sides.values():
-        ms_per_step(step, data[:3])  # warm up
-    names = list(sides)
+class Side:
+    """A worker process: ``name`` (e.g. ``ours_n4``) timing ``modes`` of ``kind`` with ``PYTHONPATH=root``."""
+
+    def __init__(self, name: str, kind: str, root: Path, uavs: int, modes: list[str], args: argparse.Namespace):
+        self.name, self.modes = name, modes
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", kind, "--uavs", str(uavs), "--threads",
+               str(args.threads), "--steps", str(args.steps)]
+        if args.authors_dir is not None:
+            cmd += ["--authors-dir", str(args.authors_dir)]
+        env = {**os.environ, "PYTHONPATH": str(root)}
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env,
+                                     cwd=str(root))
+        self._expect("ready")
+
+    def _expect(self, word: str) -> None:
+        while True:
+            line = self.proc.stdout.readline()
+            if not line:
+                raise RuntimeError(f"worker {self.name} ended before saying {word!r}")
+            if line.strip() == word:
+                return
+
+    def time(self, mode: str) -> float:
+        self.proc.stdin.write(mode + "\n")
+        self.proc.stdin.flush()
+        return float(self.proc.stdout.readline())
+
+    def close(self) -> None:
+        self.proc.stdin.close()
+        try:
+            self.proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
+
+def baseline_commit(root: Path) -> str:
+    out = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True)
+    return out.stdout.strip() or "unknown"
+
+
+def measure(sides: list[Side], rounds: int) -> dict[str, list[float]]:
+    """ms per step of every (side, mode), round after round, the order of the sides reversed every other round."""
+    times: dict[str, list[float]] = {f"{s.name}_{m}": [] for s in sides for m in s.modes}
     for r in range(rounds):
-        for name in names if r % 2 == 0 else names[::-1]:
-            times[name].append(ms_per_step(sides[name], data))
+        for side in sides if r % 2 == 0 else sides[::-1]:
+            for mode in side.modes:
+                times[f"{side.name}_{mode}"].append(side.time(mode))
+        print(f"round {r + 1}/{rounds}: " + ", ".join(f"{k} {v[-1]:.2f}" for k, v in times.items()), flush=True)
     return times
+
+
+def paired(times: dict[str, list[float]], slow: str, fast: str) -> float:
+    """Median over rounds of ``slow / fast`` (above 1: ``fast`` is faster)."""
+    return statistics.median(a / b for a, b in zip(times[slow], times[fast], strict=True))
+
+
+def start_sides(args: argparse.Namespace) -> list[Side]:
+    sides = []
+    uav_counts = (4, 6) if args.uavs6 else (4,)
+    for n in uav_counts:
+        modes = ["store_learn", "whole"] if n == 4 else ["whole"]
+        sides.append(Side(f"ours_n{n}", "ours", ROOT, n, modes, args))
+        if args.baseline is not None:
+            sides.append(Side(f"baseline_n{n}", "ours", args.baseline, n, modes, args))
+    if args.authors_dir is not None:
+        sides.append(Side("authors_n4", "authors", ROOT, 4, ["store_learn"], args))
+    return sides
+
+
+def figures_of(times: dict[str, list[float]], args: argparse.Namespace) -> dict[str, object]:
+    figures: dict[str, object] = {
+        "measured": "ms per fleet step, batch 1024, memories full (10,000); each side in its own worker process, "
+                    "sides interleaved round by round (order reversed every other round); medians over rounds, "
+                    "ratios paired per round. store_learn: store the fleet's transitions, learn once per agent; "
+                    "whole: act, environment step (letter's world, 1 world), store, learn (policies.train's loop). "
+                    "The authors' figure leaves out their environment and per-step log().",
+        "threads": args.threads, "rounds": args.rounds, "steps_per_round": args.steps,
+        "target_ratio_authors_to_ours_whole_n4": 6.0,
+        "ms_median": {k: statistics.median(v) for k, v in times.items()},
+    }
+    ratios = {}
+    if args.authors_dir is not None:
+        for mine in ("ours_n4_store_learn", "ours_n4_whole", "baseline_n4_store_learn", "baseline_n4_whole"):
+            if mine in times:
+                ratios[f"authors_n4_store_learn / {mine}"] = paired(times, "authors_n4_store_learn", mine)
+        figures["authors_dir"] = str(args.authors_dir)
+    if args.baseline is not None:
+        figures["baseline_commit"] = baseline_commit(args.baseline)
+        for key in times:
+            if key.startswith("ours_"):
+                ratios[f"{key.replace('ours_', 'baseline_')} / {key}"] = paired(times, key.replace("ours_",
+                                                                                                   "baseline_"), key)
+    figures["paired_ratio_median"] = ratios
+    if "ours_n6_whole" in times:
+        figures["paper_budget_n6_minutes"] = {
+            side: PAPER_STEPS * statistics.median(times[f"{side}_n6_whole"]) / 1e3 / 60
+            for side in ("ours", "baseline") if f"{side}_n6_whole" in times}
+        figures["paper_budget_target_minutes"] = 25.0
+    return figures
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--authors-dir", type=Path, help="folder with the authors' " + ", ".join(AUTHORS_FILES))
-    p.add_argument("--threads", type=int, default=1, help="torch threads [1]")
+    p.add_argument("--baseline", type=Path, metavar="ROOT", help="checkout of a baseline commit of this project")
+    p.add_argument("--uavs6", action="store_true", help="also time the whole step at 6 UAVs (the paper's budget)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads of every side [1]")
     p.add_argument("--rounds", type=int, default=9, help="alternating timing rounds")
-    p.add_argument("--steps", type=int, default=40, help="steps per side and round")
+    p.add_argument("--steps", type=int, default=40, help="steps per side, mode and round")
+    p.add_argument("--worker", choices=("ours", "authors"), help=argparse.SUPPRESS)
+    p.add_argument("--uavs", type=int, default=4, help=argparse.SUPPRESS)
+    if "--worker" in sys.argv:
+        worker(p.parse_args())
+        return
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from _common import parse_args, write
+
     args = parse_args(p)
-    torch.set_num_threads(args.threads)
-    tune_malloc()
-    fill, data = transitions(CAPACITY, 0), transitions(args.steps, 1)
-    ours = Ours(fill)
-    sides: dict[str, object] = {"ours_store_learn": ours.step, "ours_whole_step": ours.whole_step}
-    missing = [] if args.authors_dir is None else [f for f in AUTHORS_FILES if not (args.authors_dir / f).exists()]
-    measured = args.authors_dir is not None and not missing
-    if measured:
-        sides["authors_store_learn"] = Authors(args.authors_dir, fill).step
-    times = interleaved(sides, data, args.rounds)
-    figures: dict[str, object] = {
-        "measured": "ms per fleet step, 4 UAVs, batch 1024, memories full (10,000): store the 4 transitions, then "
-                    "learn once per agent. ours_whole_step adds acting and the environment step (letter's world, 4 "
-                    "UAVs, 1 world), as policies.train's loop; the authors' figure leaves out their environment and "
-                    "their per-step log() (tensorboard). Medians over alternating rounds; ratios paired per round.",
-        "threads": args.threads, "rounds": args.rounds, "steps_per_round": args.steps,
-        "target_ratio_authors_to_ours": 6.0, "issue_figures": {"authors_ms": 15.3, "ours_ms": 4.0, "ratio": 3.8}}
-    for name, v in times.items():
-        figures[f"{name}_ms_median"] = statistics.median(v)
-        print(f"{name}: {statistics.median(v):.2f} ms per step (median of {len(v)} rounds)")
-    if measured:
-        for ours_name in ("ours_store_learn", "ours_whole_step"):
-            ratio = statistics.median(a / o for a, o in zip(times["authors_store_learn"], times[ours_name],
-                                                           strict=True))
-            figures[f"ratio_authors_store_learn_to_{ours_name}_median"] = ratio
-            print(f"authors' store + learn / {ours_name}: {ratio:.2f}x (target 6x)")
-        figures["authors_dir"] = str(args.authors_dir)
-    else:
-        why = "no --authors-dir" if args.authors_dir is None else f"missing in {args.authors_dir}: {', '.join(missing)}"
-        figures["authors_store_learn"] = f"not measured ({why})"
-        print(f"authors' code: not measured ({why})")
+    if args.authors_dir is not None:
+        missing = [f for f in AUTHORS_FILES if not (args.authors_dir / f).exists()]
+        if missing:
+            p.error(f"--authors-dir {args.authors_dir}: missing {', '.join(missing)}")
+    sides = start_sides(args)
+    try:
+        times = measure(sides, args.rounds)
+    finally:
+        for side in sides:
+            side.close()
+    figures = figures_of(times, args)
+    for key, value in figures["ms_median"].items():
+        print(f"{key}: {value:.2f} ms per step (median of {args.rounds} rounds)")
+    for key, value in figures["paired_ratio_median"].items():
+        print(f"{key}: {value:.2f}x (median of paired ratios)")
+    for side, minutes in figures.get("paper_budget_n6_minutes", {}).items():
+        print(f"paper budget at 6 UAVs, {side}: {minutes:.1f} min (target 25)")
     print(f"wrote {write('authors', figures)}")
 
 

@@ -59,13 +59,25 @@ class StackedQNetwork:
         last = len(self.weights) - 1
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
             # bmm then add: baddbmm(b, ...) with a broadcast bias leaves its output in a layout that the next
-            # product first copies (measured: a third of the step).
+            # product first copies.
             x = torch.bmm(x, w).add_(b)
             if i < last:
                 x.relu_()
                 if keep is not None:
                     keep.append(x)
         return x
+
+    def q_by_action(self, x: torch.Tensor, keep: list[torch.Tensor] | None = None) -> torch.Tensor:
+        """The forward pass with its output transposed: ``Q [N, A, B]`` for ``x [N, B, in]`` (the learner's form).
+
+        The output layer is computed as ``W^T @ h^T``: with A = 7 outputs, MKL's batched product is several times
+        faster with the long batch dimension as its columns (``benchmarks/bench_learner.py`` times both forms).
+        """
+        for w, b in zip(self.weights[:-1], self.biases[:-1], strict=True):
+            x = torch.bmm(x, w).add_(b).relu_()
+            if keep is not None:
+                keep.append(x)
+        return torch.bmm(self.weights[-1].transpose(1, 2), x.transpose(1, 2)).add_(self.biases[-1].transpose(1, 2))
 
     def copy_(self, other: StackedQNetwork) -> None:
         for mine, theirs in zip(self.weights + self.biases, other.weights + other.biases, strict=True):
@@ -88,11 +100,12 @@ class StackedDDQN:
 
     Online and target networks live in one stack of ``2N`` networks (online ``0..N-1``, target ``N..2N-1``), so the
     next-state pass of both is one batched product per layer. The update writes its backward pass and RMSprop out
-    by hand, on the stacked tensors: with one taken action per sample the gradient is simple. Against autograd and
-    ``torch.optim.RMSprop`` over the same stacked tensors it gives the same weights bit for bit and a step 1.2-1.3x
-    faster at one thread, N = 4-12, batch 1024 (``benchmarks/bench_learner_ab.py``, ``results/learner_ab.json``),
-    so it stays. ``tests/test_learner.py`` checks it against :class:`PerAgentDDQN` (autograd and
-    ``torch.optim.RMSprop``) to 1e-5.
+    by hand, on the stacked tensors: with one taken action per sample the gradient is simple (the output layer's
+    input gradient is the taken action's weight column times the TD error, a gather). The output layer's weight
+    is stored output-major (``[2N, in, out]`` as a transposed view of ``[2N, out, in]`` memory), so that its
+    products and its gradient run in the layout MKL is fast at. ``tests/test_learner.py`` checks the update against
+    :class:`PerAgentDDQN` (autograd and ``torch.optim.RMSprop``) to 1e-5; ``benchmarks/bench_learner_ab.py``
+    against autograd over the same stacked tensors.
     """
 
     def __init__(self, n_agents: int, obs_dim: int, n_actions: int, config: TrainConfig):
@@ -100,11 +113,13 @@ class StackedDDQN:
         self.sizes = layer_sizes(obs_dim, n_actions, config)
         gen = torch.Generator().manual_seed(config.seed)
         online = StackedQNetwork.initialised(n_agents, self.sizes, gen)
-        both = StackedQNetwork([torch.cat([w, w]) for w in online.weights], [torch.cat([b, b]) for b in online.biases])
+        weights = [torch.cat([w, w]) for w in online.weights]
+        weights[-1] = weights[-1].transpose(1, 2).contiguous().transpose(1, 2)  # output-major memory
+        both = StackedQNetwork(weights, [torch.cat([b, b]) for b in online.biases])
         self.both = both
         self.online = both.rows(0, n_agents)
         self.target = both.rows(n_agents, 2 * n_agents)
-        self.square_avg = [torch.zeros_like(p) for p in self.online.weights + self.online.biases]
+        self.square_avg = [torch.zeros_like(p) for p in self.online.weights + self.online.biases]  # (same layout)
         self.learning_steps = 0
 
     @torch.no_grad()
@@ -128,48 +143,66 @@ class StackedDDQN:
         """One learning step on ``batch`` (``[N, B, ...]``); returns the summed per-agent mean loss."""
         c, n = self.config, self.n_agents
         obs, actions, rewards, next_obs, dones = (torch.from_numpy(np.ascontiguousarray(x)) for x in batch)
-        n_batch = obs.shape[1]
-        # Targets: the online half picks a' = argmax Q(s', .), the target half values it.
-        q_next = self.both(next_obs.repeat(2, 1, 1))
-        best = q_next[:n].argmax(dim=-1, keepdim=True)
-        y = rewards + c.gamma * (1.0 - dones) * q_next[n:].gather(-1, best).squeeze(-1)
+        # Targets: the online half picks a' = argmax Q(s', .), the target half values it (Q as [2N, A, B]).
+        q_next = self.both.q_by_action(next_obs.repeat(2, 1, 1))
+        best = q_next[:n].max(dim=1, keepdim=True).indices  # (argmax's first maximum; argmax over dim 1 is slower)
+        y = rewards + c.gamma * (1.0 - dones) * q_next[n:].gather(1, best).squeeze(1)
         # Online pass on s, keeping the hidden activations for the backward pass.
         hidden: list[torch.Tensor] = []
-        q = self.online(obs, keep=hidden)
-        act = actions.unsqueeze(-1)
-        err = q.gather(-1, act).squeeze(-1) - y
+        q = self.online.q_by_action(obs, keep=hidden)
+        act = actions.unsqueeze(1)  # [N, 1, B]
+        err = q.gather(1, act).squeeze(1) - y
         loss = float(torch.square(err).mean(dim=1).sum())
-        # Backward of sum_j mean_b (q_j(s_b, a_b) - y_b)^2: only the taken action's output gets a gradient.
-        grad = torch.zeros_like(q).scatter_(-1, act, (2.0 / n_batch) * err.unsqueeze(-1))
-        inputs = [obs, *hidden]
-        grads_w, grads_b = [], []
-        for layer in range(len(self.online.weights) - 1, -1, -1):
-            grads_w.append(torch.bmm(inputs[layer].transpose(1, 2), grad))
-            grads_b.append(grad.sum(dim=1, keepdim=True))
-            if layer:
-                grad = torch.bmm(grad, self.online.weights[layer].transpose(1, 2))
-                # ReLU: pass the gradient where the activation is positive (one fused op; a float-by-bool multiply
-                # would first convert the mask)
-                grad = torch.ops.aten.threshold_backward(grad, inputs[layer], 0.0)
-        self._rmsprop(grads_w[::-1] + grads_b[::-1])
+        self._rmsprop(self._gradients(obs, hidden, actions, (2.0 / obs.shape[1]) * err))
         self.learning_steps += 1
         if self.learning_steps % c.target_update_every == 0:
             self.sync_target()
         return loss
 
+    def _gradients(self, obs: torch.Tensor, hidden: list[torch.Tensor], actions: torch.Tensor,
+                   d_q: torch.Tensor) -> list[torch.Tensor]:
+        """Gradients (weights, then biases) of sum_j mean_b (q_j(s_b, a_b) - y_b)^2, whose derivative with respect
+        to the taken action's output is ``d_q [N, B]``; the other outputs get none."""
+        weights = self.online.weights
+        d_out = torch.zeros(self.n_agents, weights[-1].shape[2], obs.shape[1])  # [N, A, B]
+        d_out.scatter_(1, actions.unsqueeze(1), d_q.unsqueeze(1))
+        grads_w = [torch.bmm(d_out, hidden[-1]).transpose(1, 2)]  # in the output layer's output-major layout
+        grads_b = [d_out.sum(dim=2).unsqueeze(1)]
+        # The last hidden layer's gradient: each sample's taken-action weight column times its d_q (a gather, the
+        # same numbers as the product with the one-hot d_out).
+        n, n_out, n_in = weights[-1].shape[0], weights[-1].shape[2], weights[-1].shape[1]
+        rows = (actions + n_out * torch.arange(n).unsqueeze(1)).view(-1)  # agent j's action a: row j * A + a
+        grad = weights[-1].transpose(1, 2).reshape(n * n_out, n_in).index_select(0, rows).view(n, -1, n_in)
+        grad.mul_(d_q.unsqueeze(-1))
+        inputs = [obs, *hidden]
+        for layer in range(len(weights) - 2, -1, -1):
+            # ReLU: pass the gradient where the activation is positive (one fused op; a float-by-bool multiply
+            # would first convert the mask)
+            grad = torch.ops.aten.threshold_backward(grad, inputs[layer + 1], 0.0)
+            grads_w.append(torch.bmm(inputs[layer].transpose(1, 2), grad))
+            grads_b.append(grad.sum(dim=1, keepdim=True))
+            if layer:
+                grad = torch.bmm(grad, weights[layer].transpose(1, 2))
+        return grads_w[::-1] + grads_b[::-1]
+
     def _rmsprop(self, grads: list[torch.Tensor]) -> None:
-        """``torch.optim.RMSprop`` (not centred, no momentum), element by element on each stacked tensor."""
+        """``torch.optim.RMSprop`` (not centred, no momentum), element by element on each stacked tensor (the
+        ``_foreach`` ops run the same per-tensor kernels, with fewer Python calls)."""
         c = self.config
-        for param, g, avg in zip(self.online.weights + self.online.biases, grads, self.square_avg, strict=True):
-            avg.mul_(c.rmsprop_alpha).addcmul_(g, g, value=1.0 - c.rmsprop_alpha)
-            param.addcdiv_(g, avg.sqrt().add_(c.rmsprop_eps), value=-c.learning_rate)
+        params, avgs = self.online.weights + self.online.biases, self.square_avg
+        torch._foreach_mul_(avgs, c.rmsprop_alpha)
+        torch._foreach_addcmul_(avgs, grads, grads, value=1.0 - c.rmsprop_alpha)
+        denom = torch._foreach_sqrt(avgs)
+        torch._foreach_add_(denom, c.rmsprop_eps)
+        torch._foreach_addcdiv_(params, grads, denom, value=-c.learning_rate)
 
     def sync_target(self) -> None:
         self.target.copy_(self.online)
 
     def state_dict(self) -> dict[str, Any]:
-        return {"weights": list(self.both.weights), "biases": list(self.both.biases),
-                "square_avg": list(self.square_avg), "learning_steps": self.learning_steps}
+        # contiguous: the saved state does not depend on the layout the products run in
+        return {"weights": [w.contiguous() for w in self.both.weights], "biases": list(self.both.biases),
+                "square_avg": [a.contiguous() for a in self.square_avg], "learning_steps": self.learning_steps}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         for mine, theirs in zip(self.both.weights + self.both.biases + self.square_avg,

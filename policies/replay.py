@@ -35,6 +35,9 @@ class ReplayMemory:
         self.sizes = np.zeros(n_agents, dtype=np.int64)  # transitions held by each agent
         self.cursors = np.zeros(n_agents, dtype=np.int64)  # each agent's next row
         self._all_agents = np.arange(n_agents)
+        # Each array as [capacity * N, ...] rows (views: the arrays are only ever written in place).
+        self._rows = {name: getattr(self, name).reshape(capacity * n_agents, *getattr(self, name).shape[2:])
+                      for name in ReplayBatch._fields}
 
     def __len__(self) -> int:
         """Transitions that every agent holds (the smallest agent memory): what a fleet's batch is drawn from."""
@@ -60,10 +63,14 @@ class ReplayMemory:
         if len(self) < batch_size:
             raise ValueError(f"the memory holds {len(self)} transitions for some agent, fewer than a batch of "
                              f"{batch_size}")
-        idx = self.rng.integers(0, self.sizes[:, None], size=(self.n_agents, batch_size))
-        a = self._all_agents[:, None]
-        return ReplayBatch(self.obs[idx, a], self.actions[idx, a], self.rewards[idx, a], self.next_obs[idx, a],
-                           self.dones[idx, a])
+        # Equal counts (the common case) draw with a scalar bound: the same numbers as the per-agent bounds
+        # (tests/test_learner.py checks it), a few times faster.
+        high = int(self.sizes[0]) if (self.sizes == self.sizes[0]).all() else self.sizes[:, None]
+        idx = self.rng.integers(0, high, size=(self.n_agents, batch_size))
+        # Agent j's row i is row i * N + j of the [capacity * N, ...] view: np.take gathers it without the
+        # broadcasting of a two-array fancy index.
+        flat = idx * self.n_agents + self._all_agents[:, None]
+        return ReplayBatch(*(self._rows[name].take(flat, axis=0) for name in ReplayBatch._fields))
 
     def state_dict(self) -> dict[str, Any]:
         n = int(self.sizes.max())

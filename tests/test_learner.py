@@ -166,3 +166,25 @@ def test_a_briefly_trained_policy_beats_random_on_held_out_seeds(tmp_path):
     sem = diff.std(ddof=1) / np.sqrt(len(diff))
     assert diff.mean() > 3 * sem, f"trained {ours['ee_bpj']:.0f} vs random {rnd['ee_bpj']:.0f} bit/J"
     assert ours["energy_j"] < rnd["energy_j"]
+
+
+def test_replay_draws_the_same_indices_with_equal_counts_as_with_per_agent_counts():
+    # sample() bounds its draw by a scalar when every agent holds as many transitions: numpy must give the numbers
+    # the per-agent bounds give, or batches would depend on which path ran.
+    for capacity, n_agents in ((10, 1), (2000, 4), (10_000, 6)):
+        a, b = np.random.default_rng(3), np.random.default_rng(3)
+        sizes = np.full(n_agents, capacity, dtype=np.int64)
+        assert np.array_equal(a.integers(0, sizes[:, None], size=(n_agents, 256)),
+                              b.integers(0, capacity, size=(n_agents, 256)))
+        assert a.random() == b.random()  # and the stream goes on in step
+
+
+def test_replay_batch_is_each_agents_own_rows():
+    mem = filled_memory(3, 300, seed=4)
+    state = np.random.default_rng(9).bit_generator.state
+    mem.rng.bit_generator.state = state
+    batch = mem.sample(64)
+    idx = np.random.default_rng(9).integers(0, mem.sizes[:, None], size=(3, 64))
+    agents = np.arange(3)[:, None]
+    for got, stored in zip(batch, (mem.obs, mem.actions, mem.rewards, mem.next_obs, mem.dones), strict=True):
+        assert np.array_equal(got, stored[idx, agents])
