@@ -1,17 +1,20 @@
-"""Learner throughput: the stacked fleet learner against a plain per-agent loop (issue: MAD-DDQN training).
+"""Learner throughput: the stacked fleet learner against a plain per-agent loop (issue 18, item 3).
 
     python benchmarks/bench_learner.py [--threads T]     # writes runs/bench-*/learner[_tT].json (or --update)
 
 For N = 4, 6 and 12 agents with the paper's network (5-128-64-7) and batch (1024), both learners run on the same
 sampled batches in one process. Reported: learning steps/s of each and their ratio; the floating-point work of
-one learning step and the share of this machine's measured batched matrix-multiply throughput the stacked learner
-reaches; and the wall time of the paper's budget (250 episodes x 1500 steps) at N = 6, projected from the measured
-learning step plus the measured environment step and action selection. Asserts nothing about time.
+one learning step pass by pass (its floor at this CPU's fp32 peak, from /proc/cpuinfo) and the share of that peak
+and of the measured batched matrix-multiply throughput the stacked learner reaches; the output layer's products in
+the form the learner uses and in the plain one; and the wall time of the paper's budget (250 episodes x 1500
+steps) at N = 6, projected from the measured learning step plus the measured environment step and action
+selection. Asserts nothing about time.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -30,12 +33,53 @@ from policies.train import tune_malloc  # noqa: E402
 from sim_bridge.world import load_scenario  # noqa: E402
 
 
-def flops_per_learning_step(n_agents: int, batch: int, sizes: list[int]) -> float:
-    """Multiply-adds x 2 of one Double DQN update: three forward passes (online on s and s', target on s') and one
-    backward pass (weight gradients of every layer, input gradients of all but the first)."""
-    macs = sum(a * b for a, b in zip(sizes[:-1], sizes[1:], strict=True))
-    first = sizes[0] * sizes[1]
-    return 2.0 * batch * n_agents * (3 * macs + 2 * macs - first)
+def flops_per_learning_step(n_agents: int, batch: int, sizes: list[int]) -> dict[str, float]:
+    """Matmul FLOPs (2 per multiply-add) of one Double DQN update, pass by pass: the online network on s, the
+    online network on s' (its argmax) and the target network on s' (its value), the weight gradients of every
+    layer, and the input gradients of every layer but the first; the output layer's input gradient is a gather of
+    the taken action's weights (one output has a gradient), no product."""
+    macs = [a * b for a, b in zip(sizes[:-1], sizes[1:], strict=True)]
+    per_sample = {"online_forward_s": sum(macs), "online_forward_next_s": sum(macs),
+                  "target_forward_next_s": sum(macs), "weight_gradients": sum(macs),
+                  "input_gradients": sum(macs[1:-1])}
+    return {name: 2.0 * batch * n_agents * m for name, m in per_sample.items()}
+
+
+def cpu_peak_gflops() -> dict[str, object]:
+    """This CPU's fp32 peak from /proc/cpuinfo: cores x 2 FMA units (assumed: Zen 2-4 and Intel server cores
+    have two) x SIMD lanes (16 with avx512f, 8 with avx2) x 2 FLOPs x the reported clock."""
+    text = Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").exists() else ""
+    flags = next((line.split(":", 1)[1].split() for line in text.splitlines() if line.startswith("flags")), [])
+    mhz = next((float(line.split(":", 1)[1]) for line in text.splitlines() if line.startswith("cpu MHz")), 0.0)
+    lanes = 16 if "avx512f" in flags else 8 if "avx2" in flags else 4
+    fma_units = 2 if "fma" in flags else 1
+    cores = len(os.sched_getaffinity(0))
+    per_core = fma_units * lanes * 2 * mhz / 1e3
+    return {"flags": [f for f in ("avx2", "avx512f", "fma") if f in flags], "clock_mhz": mhz, "cores": cores,
+            "gflops_per_core": per_core, "gflops_all_cores": per_core * cores}
+
+
+def output_layer_forms(n_agents: int, batch: int, sizes: list[int], repeats: int = 30) -> dict[str, float]:
+    """ms of the output layer's two products in the form StackedDDQN uses (weight stored output-major, Q as
+    W^T h^T, its gradient as d^T h) and in the plain form (h W, h^T d), best of 5 runs."""
+    h, d = torch.rand(n_agents, batch, sizes[-2]), torch.rand(n_agents, batch, sizes[-1])
+    w = torch.rand(n_agents, sizes[-2], sizes[-1])
+    w_out_major, d_t = w.transpose(1, 2).contiguous(), d.transpose(1, 2).contiguous()
+    forms = {"forward_plain": lambda: torch.bmm(h, w),
+             "forward_used": lambda: torch.bmm(w_out_major, h.transpose(1, 2)),
+             "weight_gradient_plain": lambda: torch.bmm(h.transpose(1, 2), d),
+             "weight_gradient_used": lambda: torch.bmm(d_t, h)}
+    out = {}
+    for name, f in forms.items():
+        f()
+        best = float("inf")
+        for _ in range(5):
+            start = time.perf_counter()
+            for _ in range(repeats):
+                f()
+            best = min(best, (time.perf_counter() - start) / repeats)
+        out[f"{name}_ms"] = 1e3 * best
+    return out
 
 
 def matmul_gflops(n_agents: int, batch: int, sizes: list[int], repeats: int = 50) -> float:
@@ -100,20 +144,31 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     tune_malloc()
     config = TrainConfig()
-    figures: dict[str, object] = {"threads": args.threads, "batch_size": config.batch_size}
+    cpu = cpu_peak_gflops()
+    peak = cpu["gflops_per_core"] * min(args.threads, cpu["cores"])
+    figures: dict[str, object] = {"threads": args.threads, "batch_size": config.batch_size, "cpu_peak": cpu,
+                                  "peak_gflops_at_these_threads": peak}
+    print(f"fp32 peak: {cpu['gflops_per_core']:.0f} GFLOP/s per core ({', '.join(cpu['flags'])}, "
+          f"{cpu['clock_mhz']:.0f} MHz), {peak:.0f} at {args.threads} thread(s)")
     for n in (4, 6, 12):
         sizes = layer_sizes(5, 7, config)
         stacked, plain = learning_rates(n, config, args.steps)
-        flops = flops_per_learning_step(n, config.batch_size, sizes)
-        peak = matmul_gflops(n, config.batch_size, sizes)
-        share = stacked * flops / 1e9 / peak
+        passes = flops_per_learning_step(n, config.batch_size, sizes)
+        flops = sum(passes.values())
+        measured = matmul_gflops(n, config.batch_size, sizes)
         figures[f"n{n}"] = {"stacked_steps_per_s": stacked, "per_agent_steps_per_s": plain,
-                            "ratio_stacked_to_per_agent": stacked / plain, "gflop_per_step": flops / 1e9,
-                            "stacked_gflops": stacked * flops / 1e9, "matmul_gflops_measured": peak,
-                            "share_of_matmul_throughput": share}
+                            "ratio_stacked_to_per_agent": stacked / plain,
+                            "gflop_per_step_by_pass": {k: v / 1e9 for k, v in passes.items()},
+                            "gflop_per_step": flops / 1e9, "stacked_gflops": stacked * flops / 1e9,
+                            "floor_ms_per_step_at_peak": 1e3 * flops / 1e9 / peak,
+                            "share_of_peak": stacked * flops / 1e9 / peak,
+                            "matmul_gflops_measured": measured,
+                            "share_of_matmul_throughput": stacked * flops / 1e9 / measured,
+                            "output_layer_forms": output_layer_forms(n, config.batch_size, sizes)}
         print(f"N={n:2d}: stacked {stacked:6.1f} steps/s, per-agent loop {plain:6.1f} steps/s, ratio "
-              f"{stacked / plain:4.2f}; {flops / 1e9:.3f} GFLOP/step -> {stacked * flops / 1e9:5.1f} GFLOP/s, "
-              f"{100 * share:4.1f} % of the measured {peak:.0f} GFLOP/s batched matmul")
+              f"{stacked / plain:4.2f}; {flops / 1e9:.3f} GFLOP/step (floor {1e3 * flops / 1e9 / peak:.2f} ms at "
+              f"peak) -> {stacked * flops / 1e9:5.1f} GFLOP/s, {100 * stacked * flops / 1e9 / peak:4.1f} % of peak, "
+              f"{100 * stacked * flops / 1e9 / measured:4.1f} % of the measured {measured:.0f} GFLOP/s batched matmul")
     env_s = env_and_act_seconds_per_step(config)
     steps = config.episodes * load_scenario().episode.max_steps  # the paper's budget: 250 x 1500
     learning = steps - (config.batch_size - 1)

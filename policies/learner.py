@@ -1,11 +1,12 @@
 """Double DQN for a fleet of independent agents, with the agents' networks stacked into one batched model.
 
 Each agent j has its own online and target network 5-128-64-7 and its own RMSprop state, exactly as N separate
-learners would. The weights are stored stacked, ``W[l]`` of shape ``[N, in, out]``, so one ``baddbmm`` per layer
-runs the whole fleet's forward and backward pass. The loss is the sum over agents of each agent's mean squared TD
-error, so agent j's gradient is the gradient of its own loss alone; RMSprop works element by element, and nothing
-couples the agents (no global gradient-norm clipping, no shared statistics). :class:`PerAgentDDQN` is the plain
-one-network-per-agent version that most DQN code is; it serves as the reference in the tests and the benchmark.
+learners would. The weights are stored stacked, ``W[l]`` of shape ``[N, in, out]``, so one batched product
+(``bmm``) per layer runs the whole fleet's forward and backward pass. The loss is the sum over agents of each
+agent's mean squared TD error, so agent j's gradient is the gradient of its own loss alone; RMSprop works element
+by element, and nothing couples the agents (no global gradient-norm clipping, no shared statistics).
+:class:`PerAgentDDQN` is the plain one-network-per-agent version that most DQN code is; it serves as the
+reference in the tests and the benchmarks.
 
 Double DQN (van Hasselt et al. 2016): the online network picks ``argmax_a' Q(s', a')``, the target network values
 it. Actions are taken from the online network (the authors' code acts on the target network, a bug not copied).
@@ -70,8 +71,8 @@ class StackedQNetwork:
     def q_by_action(self, x: torch.Tensor, keep: list[torch.Tensor] | None = None) -> torch.Tensor:
         """The forward pass with its output transposed: ``Q [N, A, B]`` for ``x [N, B, in]`` (the learner's form).
 
-        The output layer is computed as ``W^T @ h^T``: with A = 7 outputs, MKL's batched product is several times
-        faster with the long batch dimension as its columns (``benchmarks/bench_learner.py`` times both forms).
+        The output layer is computed as ``W^T @ h^T``: with only A outputs, MKL's batched product is faster with the
+        long batch dimension as its columns (``benchmarks/bench_learner.py`` times both forms).
         """
         for w, b in zip(self.weights[:-1], self.biases[:-1], strict=True):
             x = torch.bmm(x, w).add_(b).relu_()

@@ -42,7 +42,6 @@ from sim_bridge.world import (
     Scenario,
     ScenarioError,
     add_scenario_arguments,
-    load_scenario,
     parse_override,
     scenario_from_args,
 )
@@ -57,15 +56,13 @@ from .progress import StepProgress
 from .recipes import RECIPES, recipe_config
 from .replay import ReplayMemory
 from .seeding import derive_seed
+from .train_log import OUTCOME_FIELDS, EpisodeLog
+from .train_state import STATE_FILE, read_state, write_state
 
 __all__ = ["Trainer", "episode_seed", "main", "stop_on_signals"]
 
 log = logging.getLogger(__name__)
 
-METRIC_FIELDS = ["episode", "env_steps", "learning_steps", "epsilon", "ee_bpj", "mean_step_ee_bpj", "outage",
-                 "energy_j", "jain", "mean_reward", "loss", "wall_s"]
-STATE_FILE = "train_state.pt"
-STATE_FORMAT, STATE_VERSION = "mad-ddqn-train-state", 2
 POLICY_FILE = "policy.safetensors"
 LAST_POLICY_FILE = "policy_last.safetensors"
 
@@ -108,7 +105,7 @@ class Trainer:
     def state_dict(self) -> dict[str, Any]:
         replay = {k: (torch.from_numpy(v) if isinstance(v, np.ndarray) else v)
                   for k, v in self.memory.state_dict().items()}
-        return {"format": STATE_FORMAT, "version": STATE_VERSION, "config": self.config.to_dict(),
+        return {"config": self.config.to_dict(),
                 "scenario": self.scenario.to_dict(), "learner": self.learner.state_dict(), "replay": replay,
                 "exploration_rng": self.exploration_rng.bit_generator.state,
                 "replay_rng": self.memory.rng.bit_generator.state, "episode": self.episode,
@@ -118,35 +115,10 @@ class Trainer:
                 [[torch.from_numpy(w), torch.from_numpy(b)] for w, b in self.best_layers]}
 
     def save_state(self) -> Path:
-        self.out.mkdir(parents=True, exist_ok=True)
-        path = self.out / STATE_FILE
-        tmp = path.with_suffix(".tmp")
-        torch.save(self.state_dict(), tmp)
-        tmp.replace(path)
-        return path
+        return write_state(self.out, self.state_dict())
 
     def load_state(self, path: Path) -> None:
-        state = torch.load(path, weights_only=True)
-        if state.get("format") != STATE_FORMAT:
-            raise ValueError(f"{path} is not a MAD-DDQN training state")
-        if state.get("version") != STATE_VERSION:
-            # Version 1 had one random stream for exploration and replay, one replay count for the whole fleet and
-            # the episode length in the configuration: it cannot be continued as the run it was.
-            raise ValueError(f"{path} is a version-{state.get('version')} training state; this uav-train resumes "
-                             f"version {STATE_VERSION} only: use --restart to start over, or another --out")
-        # The number of episodes may grow on resume (train longer); everything else must match.
-        mine = {**self.config.to_dict(), "episodes": None}
-        # A state written before a configuration field existed ran with that field's default.
-        saved_config = TrainConfig.from_dict({**TrainConfig().to_dict(), **state["config"]}).to_dict()
-        # The saved scenario is read through load_scenario, so that keys added to the defaults since (with their
-        # default values) do not count as a change.
-        try:
-            same_scenario = load_scenario(state["scenario"]) == self.scenario
-        except ScenarioError:
-            same_scenario = False
-        if {**saved_config, "episodes": None} != mine or not same_scenario:
-            raise ValueError(f"{path} was written for another scenario or configuration; use another --out or "
-                             f"--restart to start over")
+        state = read_state(path, self.config, self.scenario)
         self.learner.load_state_dict(state["learner"])
         self.memory.load_state_dict({k: (v.numpy() if torch.is_tensor(v) else v) for k, v in state["replay"].items()})
         self.exploration_rng.bit_generator.state = state["exploration_rng"]
@@ -202,7 +174,7 @@ class Trainer:
 
     def _metadata(self) -> dict[str, Any]:
         last = self.rows[-10:]
-        final = {k: float(np.mean([r[k] for r in last])) for k in METRIC_FIELDS[4:11]} if last else {}
+        final = {k: float(np.mean([r[k] for r in last])) for k in OUTCOME_FIELDS} if last else {}
         c = self.config
         metadata = {
             "recipe": c.recipe,
@@ -233,43 +205,20 @@ class Trainer:
         A ``KeyboardInterrupt`` (no :func:`stop_on_signals` around the call) is not caught: the state on disk stays
         the one saved at the end of the last whole episode.
         """
-        c, env, learner, memory = self.config, self.env, self.learner, self.memory
+        c = self.config
         self.out.mkdir(parents=True, exist_ok=True)
-        writer = _tensorboard(self.out / "tb")
-        bar = StepProgress(c.episodes * env.max_steps, "train", enabled=progress, done=self.env_steps,
+        episode_log = EpisodeLog(self.out)
+        bar = StepProgress(c.episodes * self.env.max_steps, "train", enabled=progress, done=self.env_steps,
                            unit="steps").start()
         started = time.perf_counter() - self.wall_s
         try:
             while self.episode < c.episodes and not self.stop_requested:
-                obs = env.reset(episode_seed(c.seed, self.episode))
-                # UAVs whose episode goes on: a UAV stores its terminal transition, then nothing more.
-                flying = np.ones((env.n_worlds, env.n_agents), dtype=bool)
-                rewards, losses = [], []
-                while True:
-                    epsilon = c.epsilon(self.env_steps, self.epsilon_decay_steps, env.max_steps)
-                    actions = learner.act_batch(obs, epsilon, self.exploration_rng)
-                    next_obs, reward, terminated, truncated, _ = env.step(actions)
-                    for b in range(env.n_worlds):
-                        memory.add(obs[b], actions[b], reward[b], next_obs[b], terminated[b], store=flying[b])
-                    flying = ~terminated
-                    self.env_steps += 1
-                    rewards.append(reward.mean())
-                    if len(memory) >= c.batch_size and self.env_steps % c.learn_every == 0:
-                        losses.append(learner.update(memory.sample(c.batch_size)))
-                    obs = next_obs
-                    if self.env_steps % 100 == 0:
-                        bar.advance(100)
-                        bar.note(f"episode {self.episode}  EE {env.episode.ee_bpj[0] / 1e6:.2f} Mbit/J (logged)  "
-                                 f"epsilon {epsilon:.2f}")
-                    # The environment alone says when an episode ends (truncation or every battery empty).
-                    ended = bool(truncated.all() or terminated.all())
-                    if ended or self.stop_requested:
-                        break
+                ended, rewards, losses, epsilon = self._run_episode(bar)
                 if not ended:
                     break  # stopped between two steps of this episode: it runs again from its start on resume
                 self.episode += 1
                 self.wall_s = time.perf_counter() - started
-                row = self._log_episode(env, rewards, losses, epsilon, writer)
+                row = self._log_episode(rewards, losses, epsilon, episode_log)
                 if self.episode % c.validate_every == 0 or self.episode == c.episodes:
                     snap = self.validate()
                     log.info("episode %d: validation EE %.1f kbit/J (training %.1f), epsilon %.2f", self.episode,
@@ -286,40 +235,50 @@ class Trainer:
                 self.save_state()
         finally:
             bar.close()
-            if writer is not None:
-                writer.close()
+            episode_log.close()
         return self.save_policy()
 
-    def _log_episode(self, env, rewards, losses, epsilon, writer) -> dict[str, float]:
-        s = env.episode.summary()
+    def _run_episode(self, bar: StepProgress) -> tuple[bool, list[float], list[float], float]:
+        """Episode ``self.episode`` from its start to its end or a stop request: act, step, store, learn.
+
+        Returns whether it ended, each step's mean reward, each learning step's loss and the last epsilon.
+        """
+        c, env, learner, memory = self.config, self.env, self.learner, self.memory
+        obs = env.reset(episode_seed(c.seed, self.episode))
+        # UAVs whose episode goes on: a UAV stores its terminal transition, then nothing more.
+        flying = np.ones((env.n_worlds, env.n_agents), dtype=bool)
+        rewards, losses = [], []
+        while True:
+            epsilon = c.epsilon(self.env_steps, self.epsilon_decay_steps, env.max_steps)
+            actions = learner.act_batch(obs, epsilon, self.exploration_rng)
+            next_obs, reward, terminated, truncated, _ = env.step(actions)
+            for b in range(env.n_worlds):
+                memory.add(obs[b], actions[b], reward[b], next_obs[b], terminated[b], store=flying[b])
+            flying = ~terminated
+            self.env_steps += 1
+            rewards.append(reward.mean())
+            if len(memory) >= c.batch_size and self.env_steps % c.learn_every == 0:
+                losses.append(learner.update(memory.sample(c.batch_size)))
+            obs = next_obs
+            if self.env_steps % 100 == 0:
+                bar.advance(100)
+                bar.note(f"episode {self.episode}  EE {env.episode.ee_bpj[0] / 1e6:.2f} Mbit/J (logged)  "
+                         f"epsilon {epsilon:.2f}")
+            # The environment alone says when an episode ends (truncation or every battery empty).
+            ended = bool(truncated.all() or terminated.all())
+            if ended or self.stop_requested:
+                return ended, rewards, losses, epsilon
+
+    def _log_episode(self, rewards, losses, epsilon, episode_log: EpisodeLog) -> dict[str, float]:
+        s = self.env.episode.summary()
         row = {"episode": self.episode, "env_steps": self.env_steps, "learning_steps": self.learner.learning_steps,
                "epsilon": epsilon, "ee_bpj": s["ee_bpj"], "mean_step_ee_bpj": s["mean_step_ee_bpj"],
                "outage": s["outage"], "energy_j": s["energy_j"], "jain": s["jain"],
                "mean_reward": float(np.mean(rewards)), "loss": float(np.mean(losses)) if losses else float("nan"),
                "wall_s": round(self.wall_s, 2)}
         self.rows.append(row)
-        path = self.out / "metrics.csv"
-        new = not path.exists() or self.episode == 1
-        with path.open("w" if new else "a", newline="") as fh:
-            w = csv.DictWriter(fh, fieldnames=METRIC_FIELDS)
-            if new:
-                w.writeheader()
-                rows = self.rows  # (re)write every row, e.g. after a resume into a fresh folder
-            else:
-                rows = [row]
-            w.writerows(rows)
-        if writer is not None:
-            for key in METRIC_FIELDS[3:11]:
-                writer.add_scalar(f"train/{key}", row[key], self.episode)
+        episode_log.write(self.rows)
         return row
-
-
-def _tensorboard(folder: Path):
-    try:
-        from torch.utils.tensorboard import SummaryWriter
-    except ImportError:  # tensorboard is optional
-        return None
-    return SummaryWriter(str(folder))
 
 
 def tune_malloc() -> None:
