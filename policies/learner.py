@@ -23,6 +23,7 @@ from torch import nn
 
 from .config import TrainConfig
 from .replay import ReplayBatch
+from .stacked import stacked_forward
 
 __all__ = ["StackedQNetwork", "StackedDDQN", "PerAgentDDQN", "layer_sizes", "greedy_epsilon_actions"]
 
@@ -121,22 +122,28 @@ class StackedDDQN:
         self.online = both.rows(0, n_agents)
         self.target = both.rows(n_agents, 2 * n_agents)
         self.square_avg = [torch.zeros_like(p) for p in self.online.weights + self.online.biases]  # (same layout)
+        # numpy views of the online weights (every update writes them in place): what acting runs on
+        self._online_numpy = [(w.numpy(), b.numpy()[:, 0, :]) for w, b in zip(self.online.weights,
+                                                                              self.online.biases, strict=True)]
         self.learning_steps = 0
 
-    @torch.no_grad()
     def q_values(self, obs: np.ndarray) -> np.ndarray:
         """``Q [N, A]`` of the online network for one observation per agent ``[N, obs_dim]``."""
-        return self.online(torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32))[:, None, :])[:, 0].numpy()
+        return stacked_forward(self._online_numpy, np.asarray(obs, dtype=np.float32)[:, None, :])[:, 0]
 
     def act(self, obs: np.ndarray, epsilon: float, rng: np.random.Generator) -> np.ndarray:
         return greedy_epsilon_actions(self.q_values(obs), epsilon, rng)
 
-    @torch.no_grad()
     def act_batch(self, obs: np.ndarray, epsilon: float, rng: np.random.Generator) -> np.ndarray:
         """Epsilon-greedy actions ``[B, N]`` for ``obs [B, N, obs_dim]`` (B worlds); with B = 1 it draws exactly
-        what :meth:`act` draws."""
-        x = torch.from_numpy(np.ascontiguousarray(np.swapaxes(obs, 0, 1), dtype=np.float32))  # [N, B, in]
-        q = self.online(x).numpy().swapaxes(0, 1)  # [B, N, A]
+        what :meth:`act` draws.
+
+        Acting runs the online network through numpy (:func:`policies.stacked.stacked_forward`, what a deployed
+        policy runs): for a few observations torch's per-call overhead, and its thread pool on a busy machine,
+        cost many times the arithmetic.
+        """
+        x = np.ascontiguousarray(np.swapaxes(obs, 0, 1), dtype=np.float32)  # [N, B, in]
+        q = stacked_forward(self._online_numpy, x).swapaxes(0, 1)  # [B, N, A]
         return greedy_epsilon_actions(q, epsilon, rng)
 
     @torch.no_grad()

@@ -188,3 +188,24 @@ def test_replay_batch_is_each_agents_own_rows():
     agents = np.arange(3)[:, None]
     for got, stored in zip(batch, (mem.obs, mem.actions, mem.rewards, mem.next_obs, mem.dones), strict=True):
         assert np.array_equal(got, stored[idx, agents])
+
+
+def test_acting_follows_the_online_network_as_it_learns_and_after_a_reload():
+    config = TrainConfig(batch_size=64, learning_rate=1e-2, seed=2)
+    learner = StackedDDQN(3, 5, 7, config)
+    mem = filled_memory(3, 300)
+    obs = np.random.default_rng(5).random((50, 3, 5), dtype=np.float32)
+
+    def torch_q():
+        with torch.no_grad():
+            return learner.online(torch.from_numpy(obs.transpose(1, 0, 2).copy())).numpy().transpose(1, 0, 2)
+
+    for _ in range(3):
+        assert learner.act_batch(obs, 0.0, np.random.default_rng(0)).tolist() == torch_q().argmax(-1).tolist()
+        assert learner.q_values(obs[0]) == pytest.approx(torch_q()[0], abs=1e-5)
+        for _ in range(5):
+            learner.update(mem.sample(64))  # acting sees the weights each update wrote
+    other = StackedDDQN(3, 5, 7, TrainConfig(batch_size=64, seed=9))
+    other.load_state_dict(learner.state_dict())
+    assert np.array_equal(other.act_batch(obs, 0.0, np.random.default_rng(0)),
+                          learner.act_batch(obs, 0.0, np.random.default_rng(0)))
