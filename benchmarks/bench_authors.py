@@ -1,7 +1,7 @@
 """Our training step side by side with the authors' code and with a baseline commit (issue 18, item 3: 6x).
 
     python benchmarks/bench_authors.py --authors-dir DIR --baseline /work/base-0e55c1f [--threads 2]
-                                                        # writes runs/bench-*/authors.json (or --update)
+                                          # writes runs/bench-*/authors_tT.json (or --update)
 
 DIR holds the authors' DDQAgent.py, DeepQNetwork.py and replay_memory.py (tunjiomoniwa/DMARL, folder
 "MAD_DDQN and CMAD_DDQN_Collaborative_Variants"); their code is never part of this repository. A ``shims.py`` in
@@ -248,8 +248,9 @@ def main() -> None:
     p.add_argument("--baseline", type=Path, metavar="ROOT", help="checkout of a baseline commit of this project")
     p.add_argument("--uavs6", action="store_true", help="also time the whole step at 6 UAVs (the paper's budget)")
     p.add_argument("--threads", type=int, default=1, help="torch threads of every side [1]")
-    p.add_argument("--rounds", type=int, default=9, help="alternating timing rounds")
-    p.add_argument("--steps", type=int, default=40, help="steps per side, mode and round")
+    p.add_argument("--rounds", type=int, default=25, help="alternating timing rounds")
+    p.add_argument("--steps", type=int, default=10, help="steps per side, mode and round (few: on a shared "
+                   "machine the sides then run seconds apart, so that each round's ratio compares like with like)")
     p.add_argument("--worker", choices=("ours", "authors"), help=argparse.SUPPRESS)
     p.add_argument("--uavs", type=int, default=4, help=argparse.SUPPRESS)
     if "--worker" in sys.argv:
@@ -263,6 +264,7 @@ def main() -> None:
         missing = [f for f in AUTHORS_FILES if not (args.authors_dir / f).exists()]
         if missing:
             p.error(f"--authors-dir {args.authors_dir}: missing {', '.join(missing)}")
+    load_before = os.getloadavg()
     sides = start_sides(args)
     try:
         times = measure(sides, args.rounds)
@@ -270,13 +272,14 @@ def main() -> None:
         for side in sides:
             side.close()
     figures = figures_of(times, args)
+    figures["load_average_1_5_15_min"] = {"before": load_before, "after": os.getloadavg()}  # a shared machine
     for key, value in figures["ms_median"].items():
         print(f"{key}: {value:.2f} ms per step (median of {args.rounds} rounds)")
     for key, value in figures["paired_ratio_median"].items():
         print(f"{key}: {value:.2f}x (median of paired ratios)")
     for side, minutes in figures.get("paper_budget_n6_minutes", {}).items():
         print(f"paper budget at 6 UAVs, {side}: {minutes:.1f} min (target 25)")
-    print(f"wrote {write('authors', figures)}")
+    print(f"wrote {write(f'authors_t{args.threads}', figures)}")
 
 
 if __name__ == "__main__":
