@@ -83,8 +83,14 @@ def batches(n_agents: int, config: TrainConfig, count: int) -> list[ReplayBatch]
 
 def max_weight_difference(n_agents: int, config: TrainConfig, data: list[ReplayBatch], steps: int) -> float:
     """Largest |difference| of any online or target weight after ``steps`` updates of both sides from one start
-    (learning rate raised to 1e-3 and target copies every 5 steps so that the check moves the weights)."""
-    config = TrainConfig(batch_size=config.batch_size, learning_rate=1e-3, target_update_every=5, seed=config.seed)
+    (learning rate raised to 1e-3 and target copies every 5 steps so that the check moves the weights).
+
+    The two sides sum in different orders (the hand-written output layer runs transposed), so they agree to float32
+    rounding, not bit for bit; the check uses the authors' RMSprop eps (0.01), since with eps 1e-8 RMSprop's first
+    steps turn a rounding-level difference in a near-zero gradient into a step of about 10 x the learning rate,
+    and the two trajectories part (as any change of summation order would make them)."""
+    config = TrainConfig(batch_size=config.batch_size, learning_rate=1e-3, target_update_every=5, seed=config.seed,
+                         rmsprop_eps=0.01)
     hand = StackedDDQN(n_agents, 5, 7, config)
     auto = AutogradStackedDDQN(hand, foreach=True)
     for t in range(steps):

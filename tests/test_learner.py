@@ -209,3 +209,19 @@ def test_acting_follows_the_online_network_as_it_learns_and_after_a_reload():
     other.load_state_dict(learner.state_dict())
     assert np.array_equal(other.act_batch(obs, 0.0, np.random.default_rng(0)),
                           learner.act_batch(obs, 0.0, np.random.default_rng(0)))
+
+
+def test_stacked_learner_stays_within_float32_rounding_of_per_agent_learners_at_the_papers_batch():
+    # The stacked update sums in another order than autograd (its output layer runs transposed). With the
+    # authors' RMSprop eps (0.01) nothing amplifies the rounding, so the weights stay within 1e-6 over 20 updates.
+    config = TrainConfig(batch_size=1024, learning_rate=1e-3, target_update_every=5, rmsprop_eps=0.01, seed=4)
+    stacked = StackedDDQN(2, 5, 7, config)
+    separate = PerAgentDDQN(2, 5, 7, config, init_from=stacked.online)
+    mem = filled_memory(2, 2000, seed=2)
+    for _ in range(20):
+        batch = mem.sample(1024)
+        assert stacked.update(batch) == pytest.approx(separate.update(batch), rel=1e-6)
+    for j in range(2):
+        linears = [m for m in separate.online[j] if isinstance(m, torch.nn.Linear)]
+        for lin, w, b in zip(linears, stacked.online.weights, stacked.online.biases, strict=True):
+            assert torch.allclose(lin.weight.T, w[j], atol=1e-6) and torch.allclose(lin.bias, b[j, 0], atol=1e-6)
