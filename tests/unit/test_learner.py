@@ -166,3 +166,62 @@ def test_a_briefly_trained_policy_beats_random_on_held_out_seeds(tmp_path):
     sem = diff.std(ddof=1) / np.sqrt(len(diff))
     assert diff.mean() > 3 * sem, f"trained {ours['ee_bpj']:.0f} vs random {rnd['ee_bpj']:.0f} bit/J"
     assert ours["energy_j"] < rnd["energy_j"]
+
+
+def test_replay_draws_the_same_indices_with_equal_counts_as_with_per_agent_counts():
+    # sample() bounds its draw by a scalar when every agent holds as many transitions: numpy must give the numbers
+    # the per-agent bounds give, or batches would depend on which path ran.
+    for capacity, n_agents in ((10, 1), (2000, 4), (10_000, 6)):
+        a, b = np.random.default_rng(3), np.random.default_rng(3)
+        sizes = np.full(n_agents, capacity, dtype=np.int64)
+        assert np.array_equal(a.integers(0, sizes[:, None], size=(n_agents, 256)),
+                              b.integers(0, capacity, size=(n_agents, 256)))
+        assert a.random() == b.random()  # and the stream goes on in step
+
+
+def test_replay_batch_is_each_agents_own_rows():
+    mem = filled_memory(3, 300, seed=4)
+    state = np.random.default_rng(9).bit_generator.state
+    mem.rng.bit_generator.state = state
+    batch = mem.sample(64)
+    idx = np.random.default_rng(9).integers(0, mem.sizes[:, None], size=(3, 64))
+    agents = np.arange(3)[:, None]
+    for got, stored in zip(batch, (mem.obs, mem.actions, mem.rewards, mem.next_obs, mem.dones), strict=True):
+        assert np.array_equal(got, stored[idx, agents])
+
+
+def test_acting_follows_the_online_network_as_it_learns_and_after_a_reload():
+    config = TrainConfig(batch_size=64, learning_rate=1e-2, seed=2)
+    learner = StackedDDQN(3, 5, 7, config)
+    mem = filled_memory(3, 300)
+    obs = np.random.default_rng(5).random((50, 3, 5), dtype=np.float32)
+
+    def torch_q():
+        with torch.no_grad():
+            return learner.online(torch.from_numpy(obs.transpose(1, 0, 2).copy())).numpy().transpose(1, 0, 2)
+
+    for _ in range(3):
+        assert learner.act_batch(obs, 0.0, np.random.default_rng(0)).tolist() == torch_q().argmax(-1).tolist()
+        assert learner.q_values(obs[0]) == pytest.approx(torch_q()[0], abs=1e-5)
+        for _ in range(5):
+            learner.update(mem.sample(64))  # acting sees the weights each update wrote
+    other = StackedDDQN(3, 5, 7, TrainConfig(batch_size=64, seed=9))
+    other.load_state_dict(learner.state_dict())
+    assert np.array_equal(other.act_batch(obs, 0.0, np.random.default_rng(0)),
+                          learner.act_batch(obs, 0.0, np.random.default_rng(0)))
+
+
+def test_stacked_learner_stays_within_float32_rounding_of_per_agent_learners_at_the_papers_batch():
+    # The stacked update sums in another order than autograd (its output layer runs transposed). With the
+    # authors' RMSprop eps (0.01) nothing amplifies the rounding, so the weights stay within 1e-6 over 20 updates.
+    config = TrainConfig(batch_size=1024, learning_rate=1e-3, target_update_every=5, rmsprop_eps=0.01, seed=4)
+    stacked = StackedDDQN(2, 5, 7, config)
+    separate = PerAgentDDQN(2, 5, 7, config, init_from=stacked.online)
+    mem = filled_memory(2, 2000, seed=2)
+    for _ in range(20):
+        batch = mem.sample(1024)
+        assert stacked.update(batch) == pytest.approx(separate.update(batch), rel=1e-6)
+    for j in range(2):
+        linears = [m for m in separate.online[j] if isinstance(m, torch.nn.Linear)]
+        for lin, w, b in zip(linears, stacked.online.weights, stacked.online.biases, strict=True):
+            assert torch.allclose(lin.weight.T, w[j], atol=1e-6) and torch.allclose(lin.bias, b[j, 0], atol=1e-6)
