@@ -106,7 +106,7 @@ class StackedDDQN:
     input gradient is the taken action's weight column times the TD error, a gather). The output layer's weight
     is stored output-major (``[2N, in, out]`` as a transposed view of ``[2N, out, in]`` memory), so that its
     products and its gradient run in the layout MKL is fast at; they sum in another order than autograd's, so the
-    weights agree with it to float32 rounding, not bit for bit. ``tests/test_learner.py`` checks the update against
+    weights agree with it to float32 rounding, not bit for bit. ``tests/unit/test_learner.py`` checks the update against
     :class:`PerAgentDDQN` (autograd and ``torch.optim.RMSprop``): 1e-5 after 50 updates, 1e-6 after 20 at the
     paper's batch; ``benchmarks/bench_learner_ab.py`` against autograd over the same stacked tensors.
     """

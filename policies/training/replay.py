@@ -64,7 +64,7 @@ class ReplayMemory:
             raise ValueError(f"the memory holds {len(self)} transitions for some agent, fewer than a batch of "
                              f"{batch_size}")
         # Equal counts (the common case) draw with a scalar bound: the same numbers as the per-agent bounds
-        # (tests/test_learner.py checks it), a few times faster.
+        # (tests/unit/test_learner.py checks it), a few times faster.
         high = int(self.sizes[0]) if (self.sizes == self.sizes[0]).all() else self.sizes[:, None]
         idx = self.rng.integers(0, high, size=(self.n_agents, batch_size))
         # Agent j's row i is row i * N + j of the [capacity * N, ...] view: np.take gathers it without the
