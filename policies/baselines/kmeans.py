@@ -21,7 +21,7 @@ import numpy as np
 
 from ..mdp import ACTION_NAMES
 
-__all__ = ["KMeansPolicy", "assign_min_distance", "kmeans_centres"]
+__all__ = ["KMeansPolicy", "assign_min_distance", "kmeans_centres", "search_altitudes"]
 
 HOVER = ACTION_NAMES.index("hover")
 _PLUS = np.array([ACTION_NAMES.index(a) for a in ("+x", "+y", "+z")])
@@ -40,11 +40,20 @@ def kmeans_centres(points_m: np.ndarray, k: int, rng: np.random.Generator, itera
         pick = (cdf < rng.uniform(0, 1, b)[:, None] * cdf[:, -1:]).sum(axis=1).clip(max=u - 1)
         centres[:, c] = points_m[rows, pick]
         d2 = np.minimum(d2, np.sum(np.square(points_m - centres[:, c:c + 1]), axis=-1))
+    px, py = points_m[:, :, None, 0], points_m[:, :, None, 1]
+    keys_offset = (rows * k)[:, None]
     for _ in range(iterations):
-        dist = np.sum(np.square(points_m[:, :, None, :] - centres[:, None, :, :]), axis=-1)  # [B, U, k]
-        onehot = dist.argmin(axis=2)[..., None] == np.arange(k)  # [B, U, k]
-        counts = onehot.sum(axis=1)  # [B, k]
-        sums = np.einsum("buk,bud->bkd", onehot.astype(float), points_m)
+        # Squared distances [B, U, k] as dx^2 + dy^2: the same numbers as summing the squares over the last axis,
+        # without [B, U, k, 2] temporaries.
+        dist = px - centres[:, None, :, 0]
+        dist *= dist
+        dy = py - centres[:, None, :, 1]
+        dy *= dy
+        dist += dy
+        keys = (dist.argmin(axis=2) + keys_offset).ravel()  # [B * U] bin (world, nearest centre)
+        counts = np.bincount(keys, minlength=b * k).reshape(b, k)
+        # Each cluster's coordinate sums, added in the users' order from 0 as a one-hot product sums them.
+        sums = np.stack([np.bincount(keys, points_m[..., d].ravel(), b * k).reshape(b, k) for d in (0, 1)], -1)
         centres = np.where(counts[..., None] > 0, sums / np.maximum(counts, 1)[..., None], centres)  # empty: kept
     return centres
 
@@ -73,6 +82,53 @@ def assign_min_distance(uav_xy_m: np.ndarray, centres_m: np.ndarray) -> np.ndarr
         cost[rows, uav, :] = np.inf
         cost[rows, :, centre] = np.inf
     return out
+
+
+def search_altitudes(radio: Any, user_feat: np.ndarray, active: np.ndarray, xy_m: np.ndarray,
+                     heights_m: np.ndarray) -> np.ndarray:
+    """``[B, N]`` altitudes for a fleet at ``xy_m [B, N, 2]`` maximising the users' total rate: first one of
+    ``heights_m`` for all, then each UAV's in turn with the others held (one sweep of coordinate ascent).
+
+    The sums are the ones ``radio.link(...).rate_bps.sum(axis=1)`` would give, bit for bit, but a UAV's search
+    recomputes only its own row of received power: the others' rows, the strongest of them and the running sum
+    before its row are kept, and the rows after it are added in the same order as the full sum adds them.
+    """
+    b, n, _ = xy_m.shape
+    pos = np.empty((b, n, 3))
+    pos[..., :2] = xy_m
+    best_rate, best_h = np.full(b, -1.0), np.full(b, heights_m[0])
+    for h in heights_m:  # one altitude for the whole fleet
+        pos[..., 2] = h
+        power = radio.tagged_power_w(pos, user_feat, active)
+        rate = _total_rate_bps(radio, power.max(axis=1), power.sum(axis=1))
+        better = rate > best_rate
+        best_rate, best_h = np.where(better, rate, best_rate), np.where(better, h, best_h)
+    alt = np.repeat(best_h[:, None], n, axis=1)
+    for j in range(n):  # then each UAV's own, the others held
+        pos[..., 2] = alt
+        power = radio.tagged_power_w(pos, user_feat, active)  # [B, N, U] at the current altitudes
+        others = np.delete(power, j, axis=1)
+        strongest = others.max(axis=1) if n > 1 else None
+        before = power[:, :j].sum(axis=1) if j else None  # power.sum adds the rows in order
+        trial = np.empty((b, len(heights_m), 3))
+        trial[..., :2] = xy_m[:, j, None]
+        trial[..., 2] = heights_m
+        rows = radio.tagged_power_w(trial, user_feat, np.repeat(active[:, j, None], len(heights_m), axis=1),
+                                    uav_index=j, n_uavs=n)  # [B, H, U]: UAV j at every height
+        for k, h in enumerate(heights_m):
+            row = rows[:, k]
+            total = row.copy() if before is None else before + row
+            for i in range(j + 1, n):
+                total += power[:, i]
+            rate = _total_rate_bps(radio, row if strongest is None else np.maximum(strongest, row), total)
+            better = rate > best_rate
+            best_rate, alt[:, j] = np.where(better, rate, best_rate), np.where(better, h, alt[:, j])
+    return alt
+
+
+def _total_rate_bps(radio: Any, best_w: np.ndarray, total_w: np.ndarray) -> np.ndarray:
+    """``[B]`` the users' total rate (float32, as the world's link sums it) from their best and total power."""
+    return radio.rate_bps(radio.sinr(best_w, total_w))[0].sum(axis=1)
 
 
 class KMeansPolicy:
@@ -119,32 +175,10 @@ class KMeansPolicy:
         target[..., 2] = self._search_altitudes(target[..., :2])
         return target
 
-    def _total_rate_bps(self, pos_m: np.ndarray) -> np.ndarray:
-        w = self.env.world
-        return w.radio.link(pos_m, w.user_xy_m, w.alive).rate_bps.sum(axis=1)
-
     def _search_altitudes(self, xy_m: np.ndarray) -> np.ndarray:
-        spec = self.env.spec
+        w, spec = self.env.world, self.env.spec
         heights = np.arange(spec.h_min_m, spec.h_max_m + 1e-9, self.altitude_step_m)
-        b, n, _ = xy_m.shape
-        pos = np.empty((b, n, 3))
-        pos[..., :2] = xy_m
-        best_rate, best_h = np.full(b, -1.0), np.full(b, heights[0])
-        for h in heights:  # one altitude for the whole fleet
-            pos[..., 2] = h
-            rate = self._total_rate_bps(pos)
-            better = rate > best_rate
-            best_rate, best_h = np.where(better, rate, best_rate), np.where(better, h, best_h)
-        alt = np.repeat(best_h[:, None], n, axis=1)
-        for j in range(n):  # then each UAV's own, the others held
-            pos[..., 2] = alt
-            for h in heights:
-                pos[:, j, 2] = h
-                rate = self._total_rate_bps(pos)
-                better = rate > best_rate
-                best_rate, alt[:, j] = np.where(better, rate, best_rate), np.where(better, h, alt[:, j])
-            pos[:, j, 2] = alt[:, j]
-        return alt
+        return search_altitudes(w.radio, w._user_feat, w.alive, xy_m, heights)
 
     def moves_towards(self, pos_m: np.ndarray, target_m: np.ndarray) -> np.ndarray:
         """``[B, N]`` the move reducing each UAV's largest error in steps; hover within half a step."""

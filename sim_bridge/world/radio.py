@@ -90,7 +90,19 @@ class RadioModel:
         """
         return self._power_chunk(uav_pos_m, user_features(users), active, out=None, tag_bits=0)
 
-    def _power_chunk(self, uav_pos_m, user_feat, active, out, tag_bits):
+    def tagged_power_w(self, uav_pos_m: np.ndarray, users: np.ndarray, active: np.ndarray | None = None,
+                       uav_index: int | None = None, n_uavs: int | None = None) -> np.ndarray:
+        """The power ``[B, R, U]`` that :meth:`link` takes the maximum and sum of, with its association tags: row r
+        is UAV r, or with ``uav_index`` j every row is UAV j of a fleet of ``n_uavs`` (a search over its places)."""
+        n = uav_pos_m.shape[1] if uav_index is None else n_uavs
+        return self._power_chunk(uav_pos_m, user_features(users), active, None, self.tag_bits(n), uav_index)
+
+    @staticmethod
+    def tag_bits(n_uavs: int) -> int:
+        """Low mantissa bits naming the serving UAV in a fleet of ``n_uavs`` (0: too many, found by argmax)."""
+        return max(1, (n_uavs - 1).bit_length()) if n_uavs <= _MAX_TAGGED_UAVS else 0
+
+    def _power_chunk(self, uav_pos_m, user_feat, active, out, tag_bits, uav_index=None):
         b, n, _ = uav_pos_m.shape
         f32 = np.float32
         # Squared 3-D distance as one small matrix product per world:
@@ -133,7 +145,8 @@ class RadioModel:
             mask = np.int32((1 << tag_bits) - 1)
             bits = power.view(np.int32)
             np.bitwise_and(bits, ~mask, out=bits)
-            np.bitwise_or(bits, _uav_tags(mask, n, bits.shape[-1]), out=bits)
+            tags = _uav_tags(mask, n, bits.shape[-1]) if uav_index is None else np.int32(mask - uav_index)
+            np.bitwise_or(bits, tags, out=bits)
         if on is not None:
             power *= on
         return power
@@ -143,13 +156,12 @@ class RadioModel:
         user_feat = user_features(users)
         n_worlds, n_uavs, _ = uav_pos_m.shape
         n_users = user_feat.shape[-1]
-        tag_bits = max(1, (n_uavs - 1).bit_length()) if n_uavs <= _MAX_TAGGED_UAVS else 0
+        tag_bits = self.tag_bits(n_uavs)
         served_by = np.empty((n_worlds, n_users), dtype=np.int32)
         sinr = np.empty((n_worlds, n_users), dtype=np.float32)
         # Chunks of worlds small enough to keep the [chunk, N, U] temporaries in cache.
         chunk = max(1, _CHUNK_ELEMENTS // max(1, n_uavs * n_users))
         buffer = np.empty((min(chunk, n_worlds), n_uavs, n_users), dtype=np.float32)
-        noise = np.float32(self.noise_w)
         for lo in range(0, n_worlds, chunk):
             hi = min(n_worlds, lo + chunk)
             rows = slice(lo, hi)
@@ -161,25 +173,35 @@ class RadioModel:
                 np.subtract(mask, np.bitwise_and(best.view(np.int32), mask), out=served_by[rows])
             else:  # argmax over a short middle axis is slow, but exact for any fleet size
                 served_by[rows] = power.argmax(axis=1)
-            # Interference = total - best. In float32 this rounds by ~1e-7 of the total, which matters only when
-            # the interference is below ~1e-6 of the signal, where the noise floor dominates it anyway; with no
-            # interferer the sum adds exact zeros and the difference is exactly 0.
-            interference = power.sum(axis=1)
-            interference -= best
-            interference += noise
-            np.divide(best, interference, out=sinr[rows])
-        connected = sinr > np.float32(self.sinr_threshold)
+            self.sinr(best, power.sum(axis=1), out=sinr[rows])
+        rate, connected = self.rate_bps(sinr)
         served_by += 1
         served_by *= connected
         served_by -= 1  # -1 where not connected, in three SIMD passes instead of a masked store
-        # log2 under where= runs without SIMD; computing every entry and zeroing the unconnected is faster.
-        rate = np.log2(np.float32(1.0) + sinr)
-        rate *= connected
-        rate *= np.float32(self.bandwidth_hz)
         # Users per UAV: one bincount over (world, serving UAV + 1), column 0 collecting the unconnected.
         keys = np.add(served_by, _count_offsets(n_worlds, n_uavs))
         counts = np.bincount(keys.ravel(), minlength=n_worlds * (n_uavs + 1)).reshape(n_worlds, n_uavs + 1)
         return LinkState(served_by=served_by, sinr=sinr, rate_bps=rate, served_count=counts[:, 1:])
+
+    def sinr(self, best_w: np.ndarray, total_w: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Linear SINR from the strongest and the total received power (float32; ``total_w`` is overwritten).
+
+        Interference = total - best. In float32 this rounds by ~1e-7 of the total, which matters only when the
+        interference is below ~1e-6 of the signal, where the noise floor dominates it anyway; with no interferer
+        the sum adds exact zeros and the difference is exactly 0.
+        """
+        total_w -= best_w
+        total_w += np.float32(self.noise_w)
+        return np.divide(best_w, total_w, out=out)
+
+    def rate_bps(self, sinr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(rate, connected)``: Shannon rate (float32, 0 below the threshold) and who is above it."""
+        connected = sinr > np.float32(self.sinr_threshold)
+        # log2 under where= runs without SIMD; computing every entry and zeroing the unconnected is faster.
+        rate = np.log2(np.float32(1.0) + sinr)
+        rate *= connected
+        rate *= np.float32(self.bandwidth_hz)
+        return rate, connected
 
 
 @functools.lru_cache(maxsize=64)
