@@ -1,39 +1,42 @@
-"""The Monte-Carlo grid's throughput: world steps per second in the batched evaluation, per policy and fleet size,
-and the projected wall time of the letter's full grid (6 fleet sizes 2..12, 7 policies, 2000 trials of 1500 steps).
+"""The Monte-Carlo grid's throughput against the baseline commit: world steps per second in the batched evaluation,
+per policy and fleet size, and the projected wall time of the letter's full grid (6 fleet sizes 2..12, 8 policies,
+2000 trials of 1500 steps) in one process and in two (the machine's two cores).
 
     python benchmarks/bench_sweep.py            # writes runs/bench-*/sweep.json (or --update)
+    python benchmarks/bench_sweep.py --rounds 3 --worlds 200 --steps 100
 
 Each policy is stepped through policies.sweep's own loop (policy_step) on ``--worlds`` worlds for ``--steps`` steps
-at 2, 6 and 12 UAVs; 4, 8 and 10 are interpolated linearly in N (the radio's work grows with N). Networks get random
-weights of the shipped shapes, so every size is measured whether or not a checkpoint exists. Target: the full grid
-under 30 minutes on this machine. Prints figures and ratios; asserts nothing about time.
+at 2, 6 and 12 UAVs, in alternating rounds with the baseline checkout (``--baseline-tree``, commit 0e55c1f by
+default) and this tree first on the import path, each round in a fresh process (benchmarks/_baseline.py); 4, 8
+and 10 are interpolated linearly in N (the radio's work grows with N). Networks get random weights of the shipped
+shapes, so every size is measured whether or not a checkpoint exists. The two-process projection deals the grid's
+cells to two ``policies.sweep`` processes (largest first, to the less loaded one) and takes the longer of the two;
+two processes on two cores share the memory bus, so it is a floor for the clock, not a measurement. Target
+(issue 18): the full grid in at most 25 minutes by the clock on this machine's two cores. Prints figures and ratios;
+asserts nothing about time.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import statistics
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _baseline import BASELINE_TREE, HERE_TREE, interleaved, load_average, paired, tree_commit  # noqa: E402
 from _common import parse_args, write  # noqa: E402
-
-from policies.baselines import GridPolicy, HoverPolicy, KMeansPolicy, RandomPolicy  # noqa: E402
-from policies.checkpoint import NumpyPolicy  # noqa: E402
-from policies.env import BatchedFleetEnv  # noqa: E402
-from policies.maddpg import MaddpgPolicy  # noqa: E402
-from policies.mdp import AgentSpec  # noqa: E402
-from policies.sweep import limit_blas_threads, policy_step  # noqa: E402
-from sim_bridge.world import load_scenario  # noqa: E402
 
 MEASURED_SIZES = (2, 6, 12)
 FULL_SIZES = (2, 4, 6, 8, 10, 12)
 # Policy name in the letter's grid -> the one measured for its cost (both MAD-DDQN recipes run the same network).
 FULL_POLICIES = {"mad-ddqn": "mad-ddqn", "mad-ddqn-letter": "mad-ddqn", "random": "random", "hover": "hover",
-                 "grid": "grid", "kmeans": "kmeans", "maddpg": "maddpg"}
+                 "climb": "climb", "grid": "grid", "kmeans": "kmeans", "maddpg": "maddpg"}
 
 
 def _layers(rng, n, sizes):
@@ -41,59 +44,132 @@ def _layers(rng, n, sizes):
             for a, b in zip(sizes[:-1], sizes[1:], strict=True)]
 
 
-def make(name: str, n: int, spec: AgentSpec):
+def make(name: str, n: int, spec):
+    from policies.baselines import ClimbPolicy, GridPolicy, HoverPolicy, KMeansPolicy, RandomPolicy
+    from policies.checkpoint import NumpyPolicy
+    from policies.maddpg import MaddpgPolicy
+
     rng = np.random.default_rng(0)
     if name == "mad-ddqn":
         return NumpyPolicy(_layers(rng, n, [5, 128, 64, 7]), {"agent_spec": spec.to_dict()})
     if name == "maddpg":
         return MaddpgPolicy(_layers(rng, n, [5, 64, 64, 2]),
                             {"agent_spec": spec.to_dict(), "altitude_m": 300.0, "max_move_m": 20.0})
-    return {"random": lambda: RandomPolicy(0), "hover": lambda: HoverPolicy(), "grid": lambda: GridPolicy(spec),
-            "kmeans": lambda: KMeansPolicy(0)}[name]()
+    return {"random": lambda: RandomPolicy(0), "hover": lambda: HoverPolicy(), "climb": lambda: ClimbPolicy(),
+            "grid": lambda: GridPolicy(spec), "kmeans": lambda: KMeansPolicy(0)}[name]()
+
+
+def _sweep_module():
+    try:  # policies/evaluation/sweep.py once the evaluation moved there
+        from policies.evaluation import sweep
+    except ImportError:
+        from policies import sweep
+    return sweep
 
 
 def rate(name: str, n: int, worlds: int, steps: int) -> float:
+    from policies.env import BatchedFleetEnv
+    from sim_bridge.world import load_scenario
+
     scenario = load_scenario(overrides={"uav.count": n, "episode.max_steps": steps})
     env = BatchedFleetEnv(scenario, n_worlds=worlds, seed=0)
     policy = make(name, n, env.spec)
     obs = env.reset(0)
+    policy_step = _sweep_module().policy_step
     start = time.perf_counter()
     for _ in range(steps):
         obs = policy_step(env, policy, obs)
     return worlds * steps / (time.perf_counter() - start)
 
 
+def measure(worlds: int, steps: int) -> dict[str, Any]:
+    """One round in this process: world steps/s of every measured policy and size."""
+    import sim_bridge
+
+    _sweep_module().limit_blas_threads(1)  # as policies.sweep runs
+    figures: dict[str, Any] = {"tree": str(Path(sim_bridge.__file__).parents[1])}
+    for name in dict.fromkeys(FULL_POLICIES.values()):
+        rate(name, 2, 4, 2)  # first-use costs out of the timing (k-means imports scipy)
+        for n in MEASURED_SIZES:
+            figures[f"{name}_n{n}"] = rate(name, n, worlds, steps)
+    return figures
+
+
+def project(steps_per_s: dict[str, float], trials: int, episode_steps: int) -> dict[str, Any]:
+    """Wall time of the full grid from measured world steps/s: per cell, in one process and dealt to two."""
+    xs = np.array(MEASURED_SIZES, dtype=float)
+    cell_s = {}
+    for grid_name, measured in FULL_POLICIES.items():
+        ys = np.array([1.0 / steps_per_s[f"{measured}_n{n}"] for n in MEASURED_SIZES])
+        for n in FULL_SIZES:
+            cell_s[f"{grid_name}_n{n}"] = float(np.interp(n, xs, ys)) * trials * episode_steps
+    loads = [0.0, 0.0]
+    for s in sorted(cell_s.values(), reverse=True):
+        loads[loads.index(min(loads))] += s
+    return {"one_process_s": round(sum(cell_s.values()), 1), "two_processes_s": round(max(loads), 1),
+            "per_policy_s": {p: round(sum(cell_s[f"{p}_n{n}"] for n in FULL_SIZES), 1) for p in FULL_POLICIES}}
+
+
+def two_process_plan(steps_per_s: dict[str, float]) -> list[str]:
+    """The fleet sizes each of two sweep processes takes (balanced by projected time), for the lead's command."""
+    xs = np.array(MEASURED_SIZES, dtype=float)
+    per_size = {n: sum(float(np.interp(n, xs, [1.0 / steps_per_s[f"{m}_n{k}"] for k in MEASURED_SIZES]))
+                       for m in FULL_POLICIES.values()) for n in FULL_SIZES}
+    groups: list[list[int]] = [[], []]
+    loads = [0.0, 0.0]
+    for n in sorted(per_size, key=per_size.get, reverse=True):
+        i = loads.index(min(loads))
+        groups[i].append(n)
+        loads[i] += per_size[n]
+    return [",".join(map(str, sorted(g))) for g in groups]
+
+
 def main() -> None:
-    p = argparse.ArgumentParser()
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--worlds", type=int, default=200)
     p.add_argument("--steps", type=int, default=100, help="at least 50: k-means replans every 50 steps")
     p.add_argument("--trials", type=int, default=2000)
     p.add_argument("--episode-steps", type=int, default=1500)
+    p.add_argument("--rounds", type=int, default=3, help="interleaved rounds per tree [3]")
+    p.add_argument("--baseline-tree", type=Path, default=BASELINE_TREE, help=f"baseline checkout [{BASELINE_TREE}]")
+    p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)  # one round, JSON on stdout
     args = parse_args(p)
-    print(f"one OpenBLAS thread: {limit_blas_threads(1)} (as policies.sweep runs)")
-    measured = {}
-    for name in dict.fromkeys(FULL_POLICIES.values()):
-        for n in MEASURED_SIZES:
-            measured[f"{name}_n{n}"] = r = rate(name, n, args.worlds, args.steps)
-            print(f"{name:>9} N={n:<2}: {r:10.0f} world steps/s")
-    seconds_per_step = {}
-    for name in dict.fromkeys(FULL_POLICIES.values()):
-        xs = np.array(MEASURED_SIZES, dtype=float)
-        ys = np.array([1.0 / measured[f"{name}_n{n}"] for n in MEASURED_SIZES])
-        seconds_per_step[name] = {n: float(np.interp(n, xs, ys)) for n in FULL_SIZES}
-    per_cell = args.trials * args.episode_steps
-    total_s = sum(seconds_per_step[m][n] * per_cell for m in FULL_POLICIES.values() for n in FULL_SIZES)
+    if args.worker:
+        print(json.dumps(measure(args.worlds, args.steps)))
+        return
+    load_before = load_average()
+    runs = interleaved(Path(__file__).resolve(), ["--worlds", str(args.worlds), "--steps", str(args.steps)],
+                       args.rounds, args.baseline_tree)
+    figures = paired(runs)
+    for key, f in figures.items():
+        print(f"{key:>14}: baseline {f['baseline_median']:9.0f}, now {f['current_median']:9.0f} world steps/s, "
+              f"median paired ratio {f['median_paired_ratio']:.2f}")
+    medians = {side: {k: statistics.median(r[k] for r in runs[side]) for k in figures} for side in runs}
+    grid = {side: project(medians[side], args.trials, args.episode_steps) for side in runs}
+    # The grid's projected time per round, paired: the ratio of this tree's clock to the baseline's.
+    per_round = [project(c, args.trials, args.episode_steps)["two_processes_s"]
+                 / project(b, args.trials, args.episode_steps)["two_processes_s"]
+                 for c, b in zip(runs["current"], runs["baseline"], strict=True)]
     cells = len(FULL_POLICIES) * len(FULL_SIZES)
-    print(f"full grid: {cells} cells x {args.trials} x {args.episode_steps} steps = {cells * per_cell:.3g} world "
-          f"steps, projected {total_s / 60:.1f} min on this machine (target 30 min: ratio {total_s / 1800:.2f})")
+    for side in ("baseline", "current"):
+        g = grid[side]
+        print(f"full grid ({side}): {cells} cells x {args.trials} x {args.episode_steps} steps, projected "
+              f"{g['one_process_s'] / 60:.1f} min in one process, {g['two_processes_s'] / 60:.1f} min in two")
+    print(f"two-process clock, now / baseline: median paired ratio {statistics.median(per_round):.2f} (target: at "
+          f"most 25 min, {grid['current']['two_processes_s'] / 60:.1f} projected)")
+    plan = two_process_plan(medians["current"])
+    print(f"two processes: --uavs {plan[0]} and --uavs {plan[1]}")
     path = write("sweep", {
-        "worlds": args.worlds, "steps": args.steps, "world_steps_per_s": measured,
+        "baseline_commit": tree_commit(args.baseline_tree), "commit": tree_commit(HERE_TREE),
+        "rounds": args.rounds, "worlds": args.worlds, "steps": args.steps,
+        "load_average_before": load_before, "load_average_after": load_average(),
+        "world_steps_per_s": figures,
         "full_grid": {"sizes": list(FULL_SIZES), "policies": list(FULL_POLICIES), "trials": args.trials,
-                      "episode_steps": args.episode_steps, "world_steps": cells * per_cell,
-                      "projected_wall_s": round(total_s, 1), "projected_wall_min": round(total_s / 60, 1),
-                      "ratio_to_target_30_min": round(total_s / 1800, 3)},
-        "per_policy_projected_wall_s": {m: round(sum(seconds_per_step[FULL_POLICIES[m]][n] * per_cell
-                                                     for n in FULL_SIZES), 1) for m in FULL_POLICIES},
+                      "episode_steps": args.episode_steps, "world_steps": cells * args.trials * args.episode_steps,
+                      "baseline": grid["baseline"], "current": grid["current"],
+                      "two_process_clock_median_paired_ratio": statistics.median(per_round),
+                      "two_process_clock_paired_ratios": per_round, "target_two_processes_s": 1500,
+                      "two_process_uavs": plan},
     })
     print(f"wrote {path}")
 
