@@ -194,3 +194,21 @@ def test_side_lobe_association_matches_a_brute_force_argmax(side_lobe_db, n_uavs
     assert link.sinr[~on_edge] == pytest.approx(sinr[~on_edge].astype(np.float32), rel=1e-3, abs=1e-30)
     counts = np.stack([(link.served_by == j).sum(axis=1) for j in range(n_uavs)], axis=1)
     assert np.array_equal(link.served_count, counts)
+
+
+@pytest.mark.parametrize("n_uavs, antenna", [(1, {}), (6, {}), (16, {}), (17, {}), (6, {"pattern": "omni"}),
+                                             (6, {"side_lobe_gain_db": -20.0})])
+def test_compiled_link_gives_the_numpy_links_numbers_bit_for_bit(n_uavs, antenna):
+    pytest.importorskip("numba")
+    import dataclasses
+
+    overrides = {"uav.count": n_uavs, **{f"antenna.{key}": value for key, value in antenna.items()}}
+    w = World(load_scenario(overrides=overrides), n_worlds=120, seed=n_uavs)
+    rng = np.random.default_rng(n_uavs)
+    pos = np.concatenate([rng.uniform(0, 1000, (120, n_uavs, 2)), rng.uniform(210, 400, (120, n_uavs, 1))], -1)
+    active = rng.random((120, n_uavs)) > 0.2
+    numpy_radio = dataclasses.replace(w.radio, compiled=False)
+    for act in (None, active):
+        fused, plain = w.radio.link(pos, w._user_feat, act), numpy_radio.link(pos, w._user_feat, act)
+        for field in ("served_by", "sinr", "rate_bps", "served_count"):
+            assert np.array_equal(getattr(fused, field).view(np.uint8), getattr(plain, field).view(np.uint8)), field

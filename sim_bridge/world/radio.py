@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import radio_fused
 from .scenario import Scenario
 
 __all__ = [
@@ -58,6 +59,7 @@ class RadioModel:
     sinr_threshold: float  # linear
     cone_slant_ratio2: float | None  # (1 / cos(half-angle))^2: inside the cone iff d^2 <= ratio2 * h^2
     side_lobe_gain: float  # linear
+    compiled: bool = True  # the link's reductions in one compiled pass where numba is installed (same numbers)
 
     @classmethod
     def from_scenario(cls, s: Scenario) -> RadioModel:
@@ -102,18 +104,24 @@ class RadioModel:
         """Low mantissa bits naming the serving UAV in a fleet of ``n_uavs`` (0: too many, found by argmax)."""
         return max(1, (n_uavs - 1).bit_length()) if n_uavs <= _MAX_TAGGED_UAVS else 0
 
-    def _power_chunk(self, uav_pos_m, user_feat, active, out, tag_bits, uav_index=None):
+    @staticmethod
+    def _distance2(uav_pos_m, user_feat, out):
+        """``(d2 [B, N, U] float32, h2 [B, N])``: squared 3-D distances and squared altitudes."""
         b, n, _ = uav_pos_m.shape
-        f32 = np.float32
         # Squared 3-D distance as one small matrix product per world:
         #   d^2 = (-2x, -2y, 1, x^2 + y^2 + h^2) . (ux, uy, ux^2 + uy^2, 1)
         # float32 keeps d^2 (>= h_min^2 = 44,100 m^2) to about 1e-5 relative, far inside the model's accuracy.
-        uav_feat = np.empty((b, n, 4), dtype=f32)
+        uav_feat = np.empty((b, n, 4), dtype=np.float32)
         uav_feat[..., :2] = -2.0 * uav_pos_m[..., :2]
         uav_feat[..., 2] = 1.0
         h2 = np.square(uav_pos_m[..., 2])
         uav_feat[..., 3] = np.square(uav_pos_m[..., 0]) + np.square(uav_pos_m[..., 1]) + h2
-        d2 = np.matmul(uav_feat, user_feat, out=out)
+        return np.matmul(uav_feat, user_feat, out=out), h2
+
+    def _power_chunk(self, uav_pos_m, user_feat, active, out, tag_bits, uav_index=None):
+        n = uav_pos_m.shape[1]
+        f32 = np.float32
+        d2, h2 = self._distance2(uav_pos_m, user_feat, out)
         # The gain comes in two parts: the side lobe's (1 or g inside/outside the cone) scales the power before the
         # association tags are written into its low bits (a later multiply would scramble them); the on/off part
         # (hard cone edge, inactive UAVs) multiplies after, by 0 or 1, which keeps tags exact and zeros exact zeros
@@ -162,10 +170,15 @@ class RadioModel:
         # Chunks of worlds small enough to keep the [chunk, N, U] temporaries in cache.
         chunk = max(1, _CHUNK_ELEMENTS // max(1, n_uavs * n_users))
         buffer = np.empty((min(chunk, n_worlds), n_uavs, n_users), dtype=np.float32)
+        fused = self.compiled and radio_fused.AVAILABLE and self.path_loss_exponent == 2.0
         for lo in range(0, n_worlds, chunk):
             hi = min(n_worlds, lo + chunk)
             rows = slice(lo, hi)
             act = None if active is None else active[rows]
+            if fused:
+                d2, h2 = self._distance2(uav_pos_m[rows], user_feat[rows], buffer[: hi - lo])
+                radio_fused.serve_and_sinr(d2, *self._fused_limits(h2, act, tag_bits), served_by[rows], sinr[rows])
+                continue
             power = self._power_chunk(uav_pos_m[rows], user_feat[rows], act, buffer[: hi - lo], tag_bits)
             best = power.max(axis=1)
             if tag_bits:
@@ -182,6 +195,24 @@ class RadioModel:
         keys = np.add(served_by, _count_offsets(n_worlds, n_uavs))
         counts = np.bincount(keys.ravel(), minlength=n_worlds * (n_uavs + 1)).reshape(n_worlds, n_uavs + 1)
         return LinkState(served_by=served_by, sinr=sinr, rate_bps=rate, served_count=counts[:, 1:])
+
+    def _fused_limits(self, h2, active, tag_bits):
+        """The arguments of :func:`radio_fused.serve_and_sinr` after ``d2`` for one chunk: the squared distance
+        beyond which the side lobe's gain applies and beyond which a UAV gives nothing (the limits
+        :meth:`_power_chunk` compares ``d2`` with), the power at 1 m, the tag masks and the noise."""
+        f32, inf = np.float32, np.float32(np.inf)
+        cone = None if self.cone_slant_ratio2 is None else (self.cone_slant_ratio2 * h2).astype(f32)
+        if cone is not None and self.side_lobe_gain == 0.0:
+            lobe_limit, on_limit = np.full(h2.shape, inf), cone
+            if active is not None:
+                on_limit[~active] = -1.0
+        else:
+            lobe_limit = np.full(h2.shape, inf) if cone is None else cone
+            on_limit = np.full(h2.shape, inf) if active is None else np.where(active, inf, f32(-1.0))
+        mask = np.int32((1 << tag_bits) - 1)
+        tags = mask - np.arange(h2.shape[1], dtype=np.int32) if tag_bits else np.zeros(h2.shape[1], np.int32)
+        return (lobe_limit, f32(self.side_lobe_gain), on_limit, f32(self.rx_power_at_1m_w), np.int32(~mask), tags,
+                mask, f32(self.noise_w))
 
     def sinr(self, best_w: np.ndarray, total_w: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """Linear SINR from the strongest and the total received power (float32; ``total_w`` is overwritten).
