@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib import resources
@@ -19,16 +18,14 @@ from typing import Any
 
 import yaml
 
+from .scenario_checks import ScenarioError, check_relations, check_value
+
 __all__ = ["SETUPS", "Scenario", "ScenarioError", "load_scenario", "default_scenario_text", "parse_override",
            "setup_scenario_text"]
 
 # The named set-ups of SPEC.md ("Two set-ups to reproduce"): the world part of each is a scenario overlay in
 # sim_bridge/scenarios/ (None: the defaults are that set-up). The training part lives in policies.setups.
 SETUPS: dict[str, str | None] = {"letter": None, "authors": "authors.yaml"}
-
-
-class ScenarioError(ValueError):
-    """A scenario file or override that cannot be used; the message names the key and what is allowed."""
 
 
 def _num(lo: float = -math.inf, hi: float = math.inf, *, lo_open: bool = False, hi_open: bool = False) -> Any:
@@ -320,45 +317,6 @@ def _merge(base: dict[str, Any], user: Mapping[str, Any], origin: str) -> dict[s
     return merged
 
 
-_YAML11_EXPONENT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
-
-
-def _check(section: str, f: dataclasses.Field, value: Any) -> Any:
-    name = f"{section}.{f.name}"
-    ftype = f.type if not isinstance(f.type, str) else {"float": float, "int": int, "bool": bool, "str": str}[f.type]
-    if ftype is bool:
-        if not isinstance(value, bool):
-            raise ScenarioError(f"{name} must be true or false, got {value!r}")
-        return value
-    if ftype is str and "pattern" in f.metadata:
-        if not (isinstance(value, str) and re.fullmatch(f.metadata["pattern"], value)):
-            raise ScenarioError(f"{name} must look like {f.metadata['example']!r}, got {value!r}")
-        return value
-    if ftype is str:
-        choices = f.metadata["choices"]
-        if value not in choices:
-            raise ScenarioError(f"{name} must be one of {', '.join(choices)}, got {value!r}")
-        return value
-    if ftype is float and isinstance(value, str) and _YAML11_EXPONENT.fullmatch(value.strip()):
-        value = float(value)  # YAML 1.1 reads 1e9 (no dot, no exponent sign) as a string: take the number meant
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ScenarioError(f"{name} must be a number ({ftype.__name__}), got {value!r}")
-    if ftype is int:
-        if isinstance(value, float) and not value.is_integer():
-            raise ScenarioError(f"{name} must be a whole number, got {value!r}")
-        value = int(value)
-    else:
-        value = float(value)
-        if math.isnan(value):
-            raise ScenarioError(f"{name} must be a number, got NaN")
-    lo, hi, lo_open, hi_open = f.metadata["range"]
-    if value < lo or value > hi or (lo_open and value == lo) or (hi_open and value == hi):
-        lo_s = f"{'(' if lo_open else '['}{lo:g}"
-        hi_s = f"{hi:g}{')' if hi_open else ']'}"
-        raise ScenarioError(f"{name} = {value!r} is out of range; allowed: {lo_s}, {hi_s}")
-    return value
-
-
 def _build(raw: Mapping[str, Any]) -> Scenario:
     sections = {}
     for section, cls in _SECTION_TYPES.items():
@@ -366,38 +324,7 @@ def _build(raw: Mapping[str, Any]) -> Scenario:
         missing = [f.name for f in dataclasses.fields(cls) if f.name not in values]
         if missing:
             raise ScenarioError(f"section {section} lacks {', '.join(missing)} (the default scenario must hold all)")
-        sections[section] = cls(**{f.name: _check(section, f, values[f.name]) for f in dataclasses.fields(cls)})
+        sections[section] = cls(**{f.name: check_value(section, f, values[f.name]) for f in dataclasses.fields(cls)})
     scenario = Scenario(**sections)
-    _check_relations(scenario)
+    check_relations(scenario)
     return scenario
-
-
-def _check_relations(s: Scenario) -> None:
-    """Constraints between keys, each named with the values that break it."""
-    u = s.uav
-
-    def need(ok: bool, message: str) -> None:
-        if not ok:
-            raise ScenarioError(message)
-
-    need(u.x_min_m <= u.x_max_m <= s.area.size_x_m,
-         f"uav.x_min_m ({u.x_min_m}) <= uav.x_max_m ({u.x_max_m}) <= area.size_x_m ({s.area.size_x_m}) must hold")
-    need(u.y_min_m <= u.y_max_m <= s.area.size_y_m,
-         f"uav.y_min_m ({u.y_min_m}) <= uav.y_max_m ({u.y_max_m}) <= area.size_y_m ({s.area.size_y_m}) must hold")
-    need(u.h_min_m <= u.h_max_m, f"uav.h_min_m ({u.h_min_m}) must not exceed uav.h_max_m ({u.h_max_m})")
-    need(u.h_min_m <= u.initial_altitude_m <= u.h_max_m,
-         f"uav.initial_altitude_m ({u.initial_altitude_m}) must lie in [uav.h_min_m, uav.h_max_m] "
-         f"= [{u.h_min_m}, {u.h_max_m}]")
-    m = s.mobility
-    need(m.speed_min_mps <= m.speed_max_mps,
-         f"mobility.speed_min_mps ({m.speed_min_mps}) must not exceed mobility.speed_max_mps ({m.speed_max_mps})")
-    us = s.users
-    need(s.n_users > 0, "users.static_count + users.mobile_count must be at least 1")
-    need(us.hotspot_count > 0 or us.hotspot_share == 0 or us.static_count == 0,
-         f"users.hotspot_share ({us.hotspot_share}) needs users.hotspot_count >= 1")
-    need(2 * us.hotspot_margin_m <= min(s.area.size_x_m, s.area.size_y_m),
-         f"users.hotspot_margin_m ({us.hotspot_margin_m}) leaves no room for hotspot centres in the area")
-    k = s.kinematics
-    need(k.physics_rate_hz * s.episode.dt_s >= 1,
-         f"kinematics.physics_rate_hz ({k.physics_rate_hz}) must give at least one tick per episode.dt_s "
-         f"({s.episode.dt_s})")
