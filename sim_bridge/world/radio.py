@@ -170,15 +170,12 @@ class RadioModel:
         # Chunks of worlds small enough to keep the [chunk, N, U] temporaries in cache.
         chunk = max(1, _CHUNK_ELEMENTS // max(1, n_uavs * n_users))
         buffer = np.empty((min(chunk, n_worlds), n_uavs, n_users), dtype=np.float32)
-        fused = self.compiled and radio_fused.AVAILABLE and self.path_loss_exponent == 2.0
+        if self.compiled and radio_fused.AVAILABLE and self.path_loss_exponent == 2.0:
+            return self._link_compiled(uav_pos_m, user_feat, active, tag_bits, chunk, buffer)
         for lo in range(0, n_worlds, chunk):
             hi = min(n_worlds, lo + chunk)
             rows = slice(lo, hi)
             act = None if active is None else active[rows]
-            if fused:
-                d2, h2 = self._distance2(uav_pos_m[rows], user_feat[rows], buffer[: hi - lo])
-                radio_fused.serve_and_sinr(d2, *self._fused_limits(h2, act, tag_bits), served_by[rows], sinr[rows])
-                continue
             power = self._power_chunk(uav_pos_m[rows], user_feat[rows], act, buffer[: hi - lo], tag_bits)
             best = power.max(axis=1)
             if tag_bits:
@@ -196,23 +193,31 @@ class RadioModel:
         counts = np.bincount(keys.ravel(), minlength=n_worlds * (n_uavs + 1)).reshape(n_worlds, n_uavs + 1)
         return LinkState(served_by=served_by, sinr=sinr, rate_bps=rate, served_count=counts[:, 1:])
 
-    def _fused_limits(self, h2, active, tag_bits):
-        """The arguments of :func:`radio_fused.serve_and_sinr` after ``d2`` for one chunk: the squared distance
-        beyond which the side lobe's gain applies and beyond which a UAV gives nothing (the limits
-        :meth:`_power_chunk` compares ``d2`` with), the power at 1 m, the tag masks and the noise."""
-        f32, inf = np.float32, np.float32(np.inf)
-        cone = None if self.cone_slant_ratio2 is None else (self.cone_slant_ratio2 * h2).astype(f32)
-        if cone is not None and self.side_lobe_gain == 0.0:
-            lobe_limit, on_limit = np.full(h2.shape, inf), cone
-            if active is not None:
-                on_limit[~active] = -1.0
-        else:
-            lobe_limit = np.full(h2.shape, inf) if cone is None else cone
-            on_limit = np.full(h2.shape, inf) if active is None else np.where(active, inf, f32(-1.0))
+    def _link_compiled(self, uav_pos_m, user_feat, active, tag_bits, chunk, buffer) -> LinkState:
+        """:meth:`link` in three compiled passes (radio_fused) around numpy's matrix product and log2: the same
+        float32 and float64 operations in the same order, so the same numbers bit for bit."""
+        f32 = np.float32
+        b, n, _ = uav_pos_m.shape
+        u = user_feat.shape[-1]
+        uav_feat = np.empty((b, n, 4), dtype=f32)
+        lobe_limit, on_limit = np.empty((b, n), dtype=f32), np.empty((b, n), dtype=f32)
+        ratio2 = -1.0 if self.cone_slant_ratio2 is None else self.cone_slant_ratio2
+        radio_fused.prepare(np.ascontiguousarray(uav_pos_m, dtype=float), ratio2, self.side_lobe_gain == 0.0,
+                            np.ones((b, n), dtype=bool) if active is None else active, uav_feat, lobe_limit,
+                            on_limit)
         mask = np.int32((1 << tag_bits) - 1)
-        tags = mask - np.arange(h2.shape[1], dtype=np.int32) if tag_bits else np.zeros(h2.shape[1], np.int32)
-        return (lobe_limit, f32(self.side_lobe_gain), on_limit, f32(self.rx_power_at_1m_w), np.int32(~mask), tags,
-                mask, f32(self.noise_w))
+        tags = mask - np.arange(n, dtype=np.int32) if tag_bits else np.zeros(n, np.int32)
+        served_by, sinr = np.empty((b, u), dtype=np.int32), np.empty((b, u), dtype=f32)
+        for lo in range(0, b, chunk):
+            rows = slice(lo, min(b, lo + chunk))
+            d2 = np.matmul(uav_feat[rows], user_feat[rows], out=buffer[: rows.stop - lo])
+            radio_fused.serve_and_sinr(d2, lobe_limit[rows], f32(self.side_lobe_gain), on_limit[rows],
+                                       f32(self.rx_power_at_1m_w), np.int32(~mask), tags, mask, f32(self.noise_w),
+                                       served_by[rows], sinr[rows])
+        rate = np.log2(f32(1.0) + sinr)
+        counts = np.zeros((b, n + 1), dtype=np.intp)
+        radio_fused.finish(rate, sinr, f32(self.sinr_threshold), f32(self.bandwidth_hz), served_by, counts)
+        return LinkState(served_by=served_by, sinr=sinr, rate_bps=rate, served_count=counts[:, 1:])
 
     def sinr(self, best_w: np.ndarray, total_w: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """Linear SINR from the strongest and the total received power (float32; ``total_w`` is overwritten).

@@ -18,7 +18,7 @@ try:
 except ImportError:  # optional: the numpy path gives the same numbers
     numba = None
 
-__all__ = ["AVAILABLE", "serve_and_sinr"]
+__all__ = ["AVAILABLE", "finish", "prepare", "serve_and_sinr"]
 
 AVAILABLE = numba is not None
 
@@ -63,6 +63,40 @@ def _serve_and_sinr(d2, lobe_limit, side_gain, on_limit, rx, keep, tags, tag_mas
             out_sinr[k] = best[k] / interference
 
 
+
+def _prepare(uav_pos_m, ratio2, side_zero, active, uav_feat, lobe_limit, on_limit):
+    """Per UAV: the features of the distance product (``-2x, -2y, 1, x^2 + y^2 + h^2``, float32 as numpy rounds
+    them), and the two limits :func:`_serve_and_sinr` compares ``d2`` with (``ratio2 < 0``: no cone)."""
+    inf, off = np.float32(np.inf), np.float32(-1.0)
+    b, n, _ = uav_pos_m.shape
+    for w in range(b):
+        for j in range(n):
+            x, y, h = uav_pos_m[w, j, 0], uav_pos_m[w, j, 1], uav_pos_m[w, j, 2]
+            h2 = h * h
+            uav_feat[w, j, 0] = -2.0 * x
+            uav_feat[w, j, 1] = -2.0 * y
+            uav_feat[w, j, 2] = 1.0
+            uav_feat[w, j, 3] = x * x + y * y + h2
+            cone = np.float32(ratio2 * h2) if ratio2 >= 0 else inf
+            if ratio2 >= 0 and side_zero:  # the hard cone edge: nothing beyond it, nothing from an inactive UAV
+                lobe_limit[w, j], on_limit[w, j] = inf, cone if active[w, j] else off
+            else:
+                lobe_limit[w, j], on_limit[w, j] = cone, inf if active[w, j] else off
+
+
+def _finish(rate, sinr, threshold, bandwidth, served_by, counts):
+    """``rate`` holds ``log2(1 + sinr)``: zero it below the threshold and scale by the bandwidth, mark the
+    unconnected users' ``served_by`` -1 and count the users of each UAV in ``counts [B, N + 1]`` (column 0: none)."""
+    b, u = sinr.shape
+    for w in range(b):
+        for k in range(u):
+            connected = sinr[w, k] > threshold
+            rate[w, k] = (rate[w, k] if connected else np.float32(0.0)) * bandwidth
+            s = served_by[w, k] if connected else -1
+            served_by[w, k] = s
+            counts[w, s + 1] += 1
+
+
 if AVAILABLE:
     from llvmlite import ir
     from numba import types
@@ -79,6 +113,7 @@ if AVAILABLE:
         return types.float32(types.int32), lambda ctx, builder, sig, args: builder.bitcast(args[0], ir.FloatType())
 
     _to_bits, _from_bits = _to_bits_intrinsic, _from_bits_intrinsic
-    serve_and_sinr = numba.njit(cache=True, nogil=True, error_model="numpy")(_serve_and_sinr)  # no divide checks
+    _jit = numba.njit(cache=True, nogil=True, error_model="numpy")  # numpy's division: no zero checks
+    serve_and_sinr, prepare, finish = _jit(_serve_and_sinr), _jit(_prepare), _jit(_finish)
 else:
-    serve_and_sinr = None
+    serve_and_sinr = prepare = finish = None
