@@ -13,14 +13,9 @@ from __future__ import annotations
 
 import numpy as np
 
-try:
-    import numba
-except ImportError:  # optional: the numpy path gives the same numbers
-    numba = None
+from .compiled import AVAILABLE, jit
 
 __all__ = ["AVAILABLE", "finish", "prepare", "serve_and_sinr"]
-
-AVAILABLE = numba is not None
 
 
 def _serve_and_sinr(d2, lobe_limit, side_gain, on_limit, rx, keep, tags, tag_mask, noise, served_by, sinr):
@@ -113,7 +108,4 @@ if AVAILABLE:
         return types.float32(types.int32), lambda ctx, builder, sig, args: builder.bitcast(args[0], ir.FloatType())
 
     _to_bits, _from_bits = _to_bits_intrinsic, _from_bits_intrinsic
-    _jit = numba.njit(cache=True, nogil=True, error_model="numpy")  # numpy's division: no zero checks
-    serve_and_sinr, prepare, finish = _jit(_serve_and_sinr), _jit(_prepare), _jit(_finish)
-else:
-    serve_and_sinr = prepare = finish = None
+serve_and_sinr, prepare, finish = jit(_serve_and_sinr), jit(_prepare), jit(_finish)
