@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from . import flight_fused
 from .battery import BatteryModel
 from .energy import PropulsionModel
 from .kinematics import Kinematics
@@ -28,6 +29,8 @@ __all__ = ["World"]
 
 
 class World:
+    compiled = True  # the UAVs' flight in one compiled pass where numba is installed (the same numbers)
+
     def __init__(self, scenario: Scenario | None = None, n_worlds: int = 1, seed: int | None = None):
         if n_worlds < 1:
             raise ValueError(f"n_worlds must be at least 1, got {n_worlds}")
@@ -44,6 +47,7 @@ class World:
         self.bounds_hi_m = np.array([s.uav.x_max_m, s.uav.y_max_m, s.uav.h_max_m])
         self.battery = BatteryModel.from_scenario(s)
         self.battery_capacity_j = self.battery.capacity_j
+        self._propulsion_constants = flight_fused.propulsion_constants(self.propulsion)
         self.rng = np.random.default_rng(seed)
         self.reset(seed)
 
@@ -110,6 +114,8 @@ class World:
         target = np.asarray(target_pos_m, dtype=float)
         if target.shape != self.uav_pos_m.shape:
             raise ValueError(f"target_pos_m must have shape {self.uav_pos_m.shape}, got {target.shape}")
+        if self.compiled and flight_fused.AVAILABLE and self.kinematics.model == "ideal":
+            return self._step_compiled(target)
         clamped = np.minimum(np.maximum(target, self.bounds_lo_m), self.bounds_hi_m)
         pos, vel, energy = self.kinematics.advance(self.uav_pos_m, self.uav_vel_mps, clamped, self.dt_s)
         alive = self.alive
@@ -120,6 +126,20 @@ class World:
         self.battery_j, energy = self.battery.drain(self.battery_j, energy)
         self.alive = alive & ~self.battery.empty(self.battery_j)
         self.uav_pos_m, self.uav_vel_mps, self.uav_energy_j = pos, vel, energy
+        self.move_users()
+        self.steps += 1
+        return StepMetrics.compute(self.link.rate_bps, energy, self.link.served_count, self.dt_s)
+
+    def _step_compiled(self, target: np.ndarray) -> StepMetrics:
+        """:meth:`step` with the flight, the battery and the UAVs' end in one compiled pass (flight_fused): the
+        same operations in the same order, so the same numbers."""
+        pos, vel = self.uav_pos_m.copy(), self.uav_vel_mps.copy()  # new arrays, as the numpy path makes
+        battery, alive, energy = self.battery_j.copy(), self.alive.copy(), np.empty(self.alive.shape)
+        flight_fused.fly(pos, vel, np.ascontiguousarray(target), self.bounds_lo_m, self.bounds_hi_m,
+                         self.kinematics.max_horizontal_speed_mps, self.kinematics.max_vertical_speed_mps, self.dt_s,
+                         self._propulsion_constants, alive, battery, energy)
+        self.uav_pos_m, self.uav_vel_mps, self.uav_energy_j = pos, vel, energy
+        self.battery_j, self.alive = battery, alive
         self.move_users()
         self.steps += 1
         return StepMetrics.compute(self.link.rate_bps, energy, self.link.served_count, self.dt_s)
