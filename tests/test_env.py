@@ -131,3 +131,31 @@ def test_batched_worlds_match_single_worlds_with_the_same_start():
         ob, rb, *_ = batched.step(acts)
         os_, rs, *_ = single.step(acts[b:b + 1])
         assert np.array_equal(ob[b], os_[0]) and np.array_equal(rb[b], rs[0])
+
+
+def _numpy_only(env):
+    """The same environment with every compiled path of the world switched off (the numpy reference)."""
+    import dataclasses
+
+    w = env.world
+    w.compiled, w.radio = False, dataclasses.replace(w.radio, compiled=False)
+    return env
+
+
+@pytest.mark.parametrize("overrides", [{}, {"uav__count": 3, "battery__capacity_mah": 80.0},
+                                       {"uav__count": 17, "antenna__pattern": "omni"}])
+def test_compiled_world_gives_the_numpy_worlds_episode_bit_for_bit(overrides):
+    pytest.importorskip("numba")
+    compiled, plain = parallel_env(**overrides), _numpy_only(parallel_env(**overrides))
+    assert compiled.world.compiled and compiled.world.radio.compiled
+    acts = np.random.default_rng(7).integers(0, 7, (400, compiled.world.n_uavs))
+    for env in (compiled, plain):
+        env.reset(seed=21)
+    for row in acts:
+        step = dict(zip(compiled.possible_agents, map(int, row), strict=True))
+        (o1, r1, te1, tr1, i1), (o2, r2, te2, tr2, i2) = compiled.step(step), plain.step(step)
+        assert (r1, te1, tr1, i1) == (r2, te2, tr2, i2)  # rewards, ends, served users, energy per agent
+        assert all(np.array_equal(o1[a], o2[a]) for a in o1)
+        a, b = compiled.world.snapshot(), plain.world.snapshot()
+        assert all(np.array_equal(a[k], b[k]) for k in a), [k for k in a if not np.array_equal(a[k], b[k])]
+    assert compiled._batched.episode.summary() == plain._batched.episode.summary()

@@ -91,3 +91,23 @@ def test_batched_advance_matches_one_by_one(ideal):
         for j in range(6):
             p, _, e = ideal.advance(pos[b, j], np.zeros(3), target[b, j], 1.0)
             assert bp[b, j] == pytest.approx(p) and be[b, j] == pytest.approx(e)
+
+
+@pytest.mark.parametrize("overrides", [{"battery.capacity_mah": 60.0},
+                                       {"energy.climb_power": True, "kinematics.max_vertical_speed_mps": 3.0}])
+def test_compiled_flight_flies_and_drains_as_the_numpy_step_bit_for_bit(overrides):
+    pytest.importorskip("numba")
+    from sim_bridge.world import World, load_scenario
+
+    s = load_scenario(overrides=overrides)
+    compiled, plain = World(s, n_worlds=9, seed=5), World(s, n_worlds=9, seed=5)
+    plain.compiled = False
+    rng = np.random.default_rng(1)
+    for _ in range(300):  # moves short and long, out of bounds and back; with 60 mAh batteries run out
+        target = compiled.uav_pos_m + rng.choice([-40.0, 0.0, 20.0, 500.0], size=compiled.uav_pos_m.shape)
+        a, b = compiled.step(target), plain.step(target)
+        for name in ("uav_pos_m", "uav_vel_mps", "uav_energy_j", "battery_j", "alive"):
+            assert np.array_equal(getattr(compiled, name), getattr(plain, name)), name
+        assert np.array_equal(a.energy_j, b.energy_j) and np.array_equal(a.ee_bpj, b.ee_bpj)
+    if "battery.capacity_mah" in overrides:
+        assert not compiled.alive.any()
