@@ -161,11 +161,10 @@ class FleetParallelEnv(ParallelEnv):
         return self._act_space[agent]
 
     def _infos(self) -> dict[str, dict[str, Any]]:
-        link, w = self.world.link, self.world
-        return {
-            a: {"served_users": int(link.served_count[0, j]), "energy_j": float(w.uav_energy_j[0, j])}
-            for a, j in ((a, self._index[a]) for a in self.agents)
-        }
+        # tolist() makes the Python ints and floats in one call instead of one conversion per agent.
+        served, energy = self.world.link.served_count[0].tolist(), self.world.uav_energy_j[0].tolist()
+        index = self._index
+        return {a: {"served_users": served[index[a]], "energy_j": energy[index[a]]} for a in self.agents}
 
     def reset(self, seed: int | None = None, options: dict | None = None):
         obs = self._batched.reset(seed)[0]
@@ -178,11 +177,12 @@ class FleetParallelEnv(ParallelEnv):
         for agent, action in actions.items():
             acts[0, self._index[agent]] = action
         obs, rew, terminated, truncated, _ = self._batched.step(acts)
-        live = self.agents
-        o = {a: obs[0, self._index[a]] for a in live}
-        r = {a: float(rew[0, self._index[a]]) for a in live}
-        te = {a: bool(terminated[0, self._index[a]]) for a in live}
-        tr = {a: bool(truncated[0, self._index[a]]) for a in live}
+        live, index = self.agents, self._index
+        rew, terminated, truncated = rew[0].tolist(), terminated[0].tolist(), truncated[0].tolist()
+        o = {a: obs[0, index[a]] for a in live}
+        r = {a: rew[index[a]] for a in live}
+        te = {a: terminated[index[a]] for a in live}
+        tr = {a: truncated[index[a]] for a in live}
         infos = self._infos()
         self.agents = [a for a in live if not (te[a] or tr[a])]
         return o, r, te, tr, infos
