@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -94,8 +96,9 @@ def test_altitude_search_picks_what_the_full_link_search_picks(n_uavs, antenna):
     w.alive[::3, 0] = False  # a spent UAV transmits nothing
     xy = np.random.default_rng(n_uavs).uniform(0, 1000, (12, n_uavs, 2))
     heights = np.arange(210.0, 400.0 + 1e-9, 10.0)
-    assert np.array_equal(search_altitudes(w.radio, w._user_feat, w.alive, xy, heights),
-                          _search_by_full_links(w, xy, heights))
+    reference = _search_by_full_links(w, xy, heights)
+    for radio in (w.radio, dataclasses.replace(w.radio, compiled=False)):  # compiled (with numba) and numpy
+        assert np.array_equal(search_altitudes(radio, w._user_feat, w.alive, xy, heights), reference)
 
 
 def _lloyd_by_one_hot(points_m, k, rng, iterations=10):

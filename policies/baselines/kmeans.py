@@ -19,6 +19,8 @@ from typing import Any
 
 import numpy as np
 
+from sim_bridge.world import radio_fused
+
 from ..mdp import ACTION_NAMES
 
 __all__ = ["KMeansPolicy", "assign_min_distance", "kmeans_centres", "search_altitudes"]
@@ -97,10 +99,14 @@ def search_altitudes(radio: Any, user_feat: np.ndarray, active: np.ndarray, xy_m
     pos = np.empty((b, n, 3))
     pos[..., :2] = xy_m
     best_rate, best_h = np.full(b, -1.0), np.full(b, heights_m[0])
+    compiled = radio.compiled and radio_fused.AVAILABLE
     for h in heights_m:  # one altitude for the whole fleet
         pos[..., 2] = h
-        power = radio.tagged_power_w(pos, user_feat, active)
-        rate = _total_rate_bps(radio, power.max(axis=1), power.sum(axis=1))
+        if compiled:
+            rate = radio.link(pos, user_feat, active).rate_bps.sum(axis=1)
+        else:
+            power = radio.tagged_power_w(pos, user_feat, active)
+            rate = _total_rate_bps(radio, power.max(axis=1), power.sum(axis=1))
         better = rate > best_rate
         best_rate, best_h = np.where(better, rate, best_rate), np.where(better, h, best_h)
     alt = np.repeat(best_h[:, None], n, axis=1)
@@ -115,7 +121,14 @@ def search_altitudes(radio: Any, user_feat: np.ndarray, active: np.ndarray, xy_m
         trial[..., 2] = heights_m
         rows = radio.tagged_power_w(trial, user_feat, np.repeat(active[:, j, None], len(heights_m), axis=1),
                                     uav_index=j, n_uavs=n)  # [B, H, U]: UAV j at every height
+        if compiled:
+            rates = _trial_rates_compiled(radio, power, before, strongest, rows, j)  # [B, H]
         for k, h in enumerate(heights_m):
+            if compiled:
+                rate = rates[:, k]
+                better = rate > best_rate
+                best_rate, alt[:, j] = np.where(better, rate, best_rate), np.where(better, h, alt[:, j])
+                continue
             row = rows[:, k]
             total = row.copy() if before is None else before + row
             for i in range(j + 1, n):
@@ -124,6 +137,22 @@ def search_altitudes(radio: Any, user_feat: np.ndarray, active: np.ndarray, xy_m
             better = rate > best_rate
             best_rate, alt[:, j] = np.where(better, rate, best_rate), np.where(better, h, alt[:, j])
     return alt
+
+
+def _trial_rates_compiled(radio, power, before, strongest, rows, j):
+    """``[B, H]`` the users' total rate for each of UAV j's trial rows, as :func:`_total_rate_bps` sums it: two
+    compiled passes (radio_fused) around numpy's log2, taken of the connected users only (the others' rate is 0),
+    and numpy's float32 sum."""
+    b, _, u = power.shape
+    zeros = np.zeros((b, u), dtype=np.float32)
+    one_plus, where = np.empty(rows.size, dtype=np.float32), np.empty(rows.size, dtype=np.intp)
+    count = radio_fused.trial_sinr(power, zeros if before is None else before,
+                                   zeros if strongest is None else strongest, rows, j, np.float32(radio.noise_w),
+                                   np.float32(radio.sinr_threshold), one_plus, where)
+    rate = np.zeros(rows.shape, dtype=np.float32)
+    radio_fused.scatter_rate(np.log2(one_plus[:count]), where[:count], np.float32(radio.bandwidth_hz),
+                             rate.reshape(-1))
+    return rate.sum(axis=2)
 
 
 def _total_rate_bps(radio: Any, best_w: np.ndarray, total_w: np.ndarray) -> np.ndarray:

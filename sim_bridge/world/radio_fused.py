@@ -15,7 +15,7 @@ import numpy as np
 
 from .compiled import AVAILABLE, jit
 
-__all__ = ["AVAILABLE", "finish", "prepare", "serve_and_sinr"]
+__all__ = ["AVAILABLE", "finish", "prepare", "scatter_rate", "serve_and_sinr", "trial_sinr"]
 
 
 def _serve_and_sinr(d2, lobe_limit, side_gain, on_limit, rx, keep, tags, tag_mask, noise, served_by, sinr):
@@ -92,6 +92,46 @@ def _finish(rate, sinr, threshold, bandwidth, served_by, counts):
             counts[w, s + 1] += 1
 
 
+
+def _trial_sinr(power, before, strongest, rows, j, noise, threshold, one_plus, where):
+    """A search over UAV j's places: with the fleet's tagged power ``power [B, N, U]``, the sum of its rows before
+    j ``before [B, U]`` and the strongest of the others ``strongest [B, U]`` (zeros when there is none), the SINR
+    of every user for each of UAV j's trial rows ``rows [B, H, U]``, with the sum in UAV order (before, the trial
+    row, then rows j+1..) and the strongest as :meth:`RadioModel.link` takes them. Only the users above the
+    threshold get a rate: their ``1 + sinr`` and flat index go to ``one_plus`` and ``where``; returns how many."""
+    b, h, u = rows.shape
+    n = power.shape[1]
+    one = np.float32(1.0)
+    total = np.empty(u, np.float32)
+    count = 0
+    for w in range(b):
+        for t in range(h):
+            trial = rows[w, t]
+            for k in range(u):
+                total[k] = before[w, k] + trial[k]
+            for i in range(j + 1, n):
+                later = power[w, i]
+                for k in range(u):
+                    total[k] += later[k]
+            base = (w * h + t) * u
+            for k in range(u):
+                best = max(strongest[w, k], trial[k])
+                interference = total[k] - best
+                interference += noise
+                s = best / interference
+                if s > threshold:
+                    one_plus[count] = one + s
+                    where[count] = base + k
+                    count += 1
+    return count
+
+
+def _scatter_rate(log2_one_plus, where, bandwidth, rate):
+    """``rate`` (flat, zeros) gets ``log2(1 + sinr) * bandwidth`` at the connected users' indices."""
+    for c in range(where.size):
+        rate[where[c]] = log2_one_plus[c] * bandwidth
+
+
 if AVAILABLE:
     from llvmlite import ir
     from numba import types
@@ -109,3 +149,4 @@ if AVAILABLE:
 
     _to_bits, _from_bits = _to_bits_intrinsic, _from_bits_intrinsic
 serve_and_sinr, prepare, finish = jit(_serve_and_sinr), jit(_prepare), jit(_finish)
+trial_sinr, scatter_rate = jit(_trial_sinr), jit(_scatter_rate)
