@@ -121,22 +121,24 @@ def search_altitudes(radio: Any, user_feat: np.ndarray, active: np.ndarray, xy_m
         trial[..., 2] = heights_m
         rows = radio.tagged_power_w(trial, user_feat, np.repeat(active[:, j, None], len(heights_m), axis=1),
                                     uav_index=j, n_uavs=n)  # [B, H, U]: UAV j at every height
-        if compiled:
-            rates = _trial_rates_compiled(radio, power, before, strongest, rows, j)  # [B, H]
+        rates = (_trial_rates_compiled if compiled else _trial_rates)(radio, power, before, strongest, rows, j)
         for k, h in enumerate(heights_m):
-            if compiled:
-                rate = rates[:, k]
-                better = rate > best_rate
-                best_rate, alt[:, j] = np.where(better, rate, best_rate), np.where(better, h, alt[:, j])
-                continue
-            row = rows[:, k]
-            total = row.copy() if before is None else before + row
-            for i in range(j + 1, n):
-                total += power[:, i]
-            rate = _total_rate_bps(radio, row if strongest is None else np.maximum(strongest, row), total)
-            better = rate > best_rate
-            best_rate, alt[:, j] = np.where(better, rate, best_rate), np.where(better, h, alt[:, j])
+            better = rates[:, k] > best_rate
+            best_rate, alt[:, j] = np.where(better, rates[:, k], best_rate), np.where(better, h, alt[:, j])
     return alt
+
+
+def _trial_rates(radio, power, before, strongest, rows, j):
+    """``[B, H]`` the users' total rate for each of UAV j's trial rows ``rows [B, H, U]``: the sum adds the rows
+    before j, the trial row, then the rows after j, in the order ``power.sum(axis=1)`` adds them."""
+    rates = []
+    for k in range(rows.shape[1]):
+        row = rows[:, k]
+        total = row.copy() if before is None else before + row
+        for i in range(j + 1, power.shape[1]):
+            total += power[:, i]
+        rates.append(_total_rate_bps(radio, row if strongest is None else np.maximum(strongest, row), total))
+    return np.stack(rates, axis=1)
 
 
 def _trial_rates_compiled(radio, power, before, strongest, rows, j):
