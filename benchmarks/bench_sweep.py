@@ -6,9 +6,10 @@ per policy and fleet size, and the projected wall time of the letter's full grid
     python benchmarks/bench_sweep.py --rounds 3 --worlds 200 --steps 100
 
 Each policy is stepped through policies.sweep's own loop (policy_step) on ``--worlds`` worlds for ``--steps`` steps
-at 2, 6 and 12 UAVs, in alternating rounds with the baseline checkout (``--baseline-tree``, commit 0e55c1f by
-default) and this tree first on the import path, each round in a fresh process (benchmarks/_baseline.py); 4, 8
-and 10 are interpolated linearly in N (the radio's work grows with N). Networks get random weights of the shipped
+at 2, 6 and 12 UAVs by two processes, one with the baseline checkout (``--baseline-tree``, commit 0e55c1f by
+default) and one with this tree first on the import path, each cell by both back to back in alternating order
+(benchmarks/_baseline.py), by the wall clock and by CPU time; 4, 8 and 10 are interpolated linearly in N (the
+radio's work grows with N). Networks get random weights of the shipped
 shapes, so every size is measured whether or not a checkpoint exists. The two-process projection deals the grid's
 cells to two ``policies.sweep`` processes (largest first, to the less loaded one) and takes the longer of the two;
 two processes on two cores share the memory bus, so it is a floor for the clock, not a measurement. Target
@@ -19,17 +20,14 @@ asserts nothing about time.
 from __future__ import annotations
 
 import argparse
-import json
-import statistics
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _baseline import BASELINE_TREE, HERE_TREE, interleaved, load_average, paired, tree_commit  # noqa: E402
+from _baseline import BASELINE_TREE, HERE_TREE, interleaved, load_average, paired, rates, serve, tree_commit  # noqa: E402,E501
 from _common import parse_args, write  # noqa: E402
 
 MEASURED_SIZES = (2, 6, 12)
@@ -67,32 +65,36 @@ def _sweep_module():
     return sweep
 
 
-def rate(name: str, n: int, worlds: int, steps: int) -> float:
+def rate(name: str, n: int, worlds: int, steps: int) -> dict[str, float]:
+    """World steps per second of one cell, by the wall clock and by CPU time."""
     from policies.env import BatchedFleetEnv
     from sim_bridge.world import load_scenario
 
     scenario = load_scenario(overrides={"uav.count": n, "episode.max_steps": steps})
     env = BatchedFleetEnv(scenario, n_worlds=worlds, seed=0)
     policy = make(name, n, env.spec)
-    obs = env.reset(0)
     policy_step = _sweep_module().policy_step
-    start = time.perf_counter()
-    for _ in range(steps):
-        obs = policy_step(env, policy, obs)
-    return worlds * steps / (time.perf_counter() - start)
+
+    def run() -> int:
+        obs = env.reset(0)
+        for _ in range(steps):
+            obs = policy_step(env, policy, obs)
+        return worlds * steps
+
+    return rates(run, repeats=1)
 
 
-def measure(worlds: int, steps: int) -> dict[str, Any]:
-    """One round in this process: world steps/s of every measured policy and size."""
-    import sim_bridge
-
+def serve_cells(worlds: int, steps: int) -> None:
+    """The serving mode: cells ``NAME:N`` on stdin, their rates on stdout (benchmarks/_baseline.py)."""
     _sweep_module().limit_blas_threads(1)  # as policies.sweep runs
-    figures: dict[str, Any] = {"tree": str(Path(sim_bridge.__file__).parents[1])}
     for name in dict.fromkeys(FULL_POLICIES.values()):
         rate(name, 2, 4, 2)  # first-use costs out of the timing (k-means imports scipy)
-        for n in MEASURED_SIZES:
-            figures[f"{name}_n{n}"] = rate(name, n, worlds, steps)
-    return figures
+
+    def measure(cell: str) -> dict[str, float]:
+        name, n = cell.rsplit(":", 1)
+        return rate(name, int(n), worlds, steps)
+
+    serve(measure)
 
 
 def project(steps_per_s: dict[str, float], trials: int, episode_steps: int) -> dict[str, Any]:
@@ -130,34 +132,29 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=100, help="at least 50: k-means replans every 50 steps")
     p.add_argument("--trials", type=int, default=2000)
     p.add_argument("--episode-steps", type=int, default=1500)
-    p.add_argument("--rounds", type=int, default=3, help="interleaved rounds per tree [3]")
+    p.add_argument("--rounds", type=int, default=3, help="interleaved rounds [3]")
     p.add_argument("--baseline-tree", type=Path, default=BASELINE_TREE, help=f"baseline checkout [{BASELINE_TREE}]")
-    p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)  # one round, JSON on stdout
+    p.add_argument("--serve", action="store_true", help=argparse.SUPPRESS)  # measure cells named on stdin
     args = parse_args(p)
-    if args.worker:
-        print(json.dumps(measure(args.worlds, args.steps)))
+    if args.serve:
+        serve_cells(args.worlds, args.steps)
         return
     load_before = load_average()
-    runs = interleaved(Path(__file__).resolve(), ["--worlds", str(args.worlds), "--steps", str(args.steps)],
+    cells = [f"{name}:{n}" for name in dict.fromkeys(FULL_POLICIES.values()) for n in MEASURED_SIZES]
+    runs = interleaved(Path(__file__).resolve(), ["--worlds", str(args.worlds), "--steps", str(args.steps)], cells,
                        args.rounds, args.baseline_tree)
-    figures = paired(runs)
+    figures = {cell.replace(":", "_n"): f for cell, f in paired(runs).items()}
     for key, f in figures.items():
-        print(f"{key:>14}: baseline {f['baseline_median']:9.0f}, now {f['current_median']:9.0f} world steps/s, "
-              f"median paired ratio {f['median_paired_ratio']:.2f}")
-    medians = {side: {k: statistics.median(r[k] for r in runs[side]) for k in figures} for side in runs}
-    grid = {side: project(medians[side], args.trials, args.episode_steps) for side in runs}
-    # The grid's projected time per round, paired: the ratio of this tree's clock to the baseline's.
-    per_round = [project(c, args.trials, args.episode_steps)["two_processes_s"]
-                 / project(b, args.trials, args.episode_steps)["two_processes_s"]
-                 for c, b in zip(runs["current"], runs["baseline"], strict=True)]
-    cells = len(FULL_POLICIES) * len(FULL_SIZES)
-    for side in ("baseline", "current"):
-        g = grid[side]
-        print(f"full grid ({side}): {cells} cells x {args.trials} x {args.episode_steps} steps, projected "
-              f"{g['one_process_s'] / 60:.1f} min in one process, {g['two_processes_s'] / 60:.1f} min in two")
-    print(f"two-process clock, now / baseline: median paired ratio {statistics.median(per_round):.2f} (target: at "
-          f"most 25 min, {grid['current']['two_processes_s'] / 60:.1f} projected)")
-    plan = two_process_plan(medians["current"])
+        print(f"{key:>14}: baseline {f['wall']['baseline_median']:9.0f}, now {f['wall']['current_median']:9.0f} "
+              f"world steps/s; median paired ratio {f['wall']['median_paired_ratio']:.2f} by the clock, "
+              f"{f['cpu']['median_paired_ratio']:.2f} by CPU time")
+    grid = {clock: _grid(figures, clock, args.trials, args.episode_steps) for clock in ("wall", "cpu")}
+    for clock, g in grid.items():
+        print(f"full grid by {clock}: baseline {g['baseline']['two_processes_s'] / 60:.1f} min, now "
+              f"{g['current']['two_processes_s'] / 60:.1f} min in two processes "
+              f"({g['current']['one_process_s'] / 60:.1f} in one); now / baseline {g['ratio']:.2f}; the issue's "
+              f"38 min x ratio = {38 * g['ratio']:.1f} min (target 25)")
+    plan = two_process_plan({k: f["cpu"]["current_median"] for k, f in figures.items()})
     print(f"two processes: --uavs {plan[0]} and --uavs {plan[1]}")
     path = write("sweep", {
         "baseline_commit": tree_commit(args.baseline_tree), "commit": tree_commit(HERE_TREE),
@@ -165,13 +162,21 @@ def main() -> None:
         "load_average_before": load_before, "load_average_after": load_average(),
         "world_steps_per_s": figures,
         "full_grid": {"sizes": list(FULL_SIZES), "policies": list(FULL_POLICIES), "trials": args.trials,
-                      "episode_steps": args.episode_steps, "world_steps": cells * args.trials * args.episode_steps,
-                      "baseline": grid["baseline"], "current": grid["current"],
-                      "two_process_clock_median_paired_ratio": statistics.median(per_round),
-                      "two_process_clock_paired_ratios": per_round, "target_two_processes_s": 1500,
-                      "two_process_uavs": plan},
+                      "episode_steps": args.episode_steps,
+                      "world_steps": len(FULL_POLICIES) * len(FULL_SIZES) * args.trials * args.episode_steps,
+                      "by_clock": grid, "two_process_uavs": plan, "target_min": 25},
     })
     print(f"wrote {path}")
+
+
+def _grid(figures: dict[str, Any], clock: str, trials: int, episode_steps: int) -> dict[str, Any]:
+    """The full grid projected from one clock's figures for both trees, and the ratio of their two-process times
+    (this tree's rate per cell: the baseline's median times the median of the cell's paired ratios)."""
+    base = {k: f[clock]["baseline_median"] for k, f in figures.items()}
+    cur = {k: f[clock]["baseline_median"] * f[clock]["median_paired_ratio"] for k, f in figures.items()}
+    out = {"baseline": project(base, trials, episode_steps), "current": project(cur, trials, episode_steps)}
+    out["ratio"] = out["current"]["two_processes_s"] / out["baseline"]["two_processes_s"]
+    return out
 
 
 if __name__ == "__main__":
