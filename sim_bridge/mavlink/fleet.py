@@ -105,7 +105,7 @@ class SimFleet:
         self.host, self.speedup, self.lockstep = host, speedup, lockstep
         self.signing_key = signing_key
         # The same construction as policies.env.BatchedFleetEnv(scenario, 1, seed): same users, same start x, y.
-        self.world = World(scenario, n_worlds=1, seed=seed)
+        self.world = World(scenario, n_worlds=1, seed=seed, compiled=False)  # real time: no need for numba
         self.world.transmitting[:] = False
         k = self.world.kinematics
         self.copters = [SimCopter(sysid, i, scenario, k, self.world.uav_pos_m[0, i, :2].copy())

@@ -65,7 +65,7 @@ class PayloadWorld:
         if len(addresses) != n:
             raise PayloadError(f"{n} UAVs need {n} vehicle addresses, got {len(addresses)}")
         self.scenario = scenario
-        self.world = World(scenario, n_worlds=1, seed=seed)
+        self.world = World(scenario, n_worlds=1, seed=seed, compiled=False)  # real time: no need for numba
         self.world.transmitting[:] = False
         self.starts_m = self.world.uav_pos_m[0].copy()  # x, y of the environment's start, h = initial altitude
         v = scenario.vehicle

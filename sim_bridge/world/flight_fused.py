@@ -4,7 +4,7 @@
 Zeng's propulsion power (:meth:`PropulsionModel.power_w`) from the battery and stops the UAVs whose battery ran
 out: some forty small numpy calls, which for one world cost more than the arithmetic. :func:`fly` does the same
 float64 operations in the same order per UAV (IEEE arithmetic, square roots and libm's hypot), so the same numbers
-bit for bit (tests/test_kinematics.py compares both paths). Without numba, :data:`fly` is None.
+bit for bit (tests/test_kinematics.py compares both paths). Without numba, :data:`AVAILABLE` is False.
 """
 
 from __future__ import annotations
@@ -65,5 +65,12 @@ def _fly(pos, vel, target, lo, hi, max_h_mps, max_v_mps, duration, c, alive, bat
             alive[w, j] = alive[w, j] and not battery[w, j] <= 0.0
 
 
-_power_w_jit = jit(_power_w)
-fly = jit(_fly) if AVAILABLE else None
+def _define_power() -> None:
+    global _power_w_jit
+    import numba
+
+    _power_w_jit = numba.njit(cache=True, nogil=True, error_model="numpy")(_power_w)
+
+
+_power_w_jit = None  # set by _define_power
+fly = jit(_fly, _define_power)

@@ -132,21 +132,30 @@ def _scatter_rate(log2_one_plus, where, bandwidth, rate):
         rate[where[c]] = log2_one_plus[c] * bandwidth
 
 
-if AVAILABLE:
+
+def _define_bit_casts() -> None:
+    """The float32 <-> int32 bit casts the loops use, as numba intrinsics (defined when numba is first needed)."""
+    global _to_bits, _from_bits
+    if _to_bits is not None:
+        return
     from llvmlite import ir
     from numba import types
     from numba.extending import intrinsic
 
     @intrinsic
-    def _to_bits_intrinsic(typingctx, x):
+    def to_bits(typingctx, x):
         """float32 -> its int32 bit pattern (a bitcast, no conversion)."""
         return types.int32(types.float32), lambda ctx, builder, sig, args: builder.bitcast(args[0], ir.IntType(32))
 
     @intrinsic
-    def _from_bits_intrinsic(typingctx, x):
+    def from_bits(typingctx, x):
         """int32 bit pattern -> the float32 it encodes."""
         return types.float32(types.int32), lambda ctx, builder, sig, args: builder.bitcast(args[0], ir.FloatType())
 
-    _to_bits, _from_bits = _to_bits_intrinsic, _from_bits_intrinsic
-serve_and_sinr, prepare, finish = jit(_serve_and_sinr), jit(_prepare), jit(_finish)
-trial_sinr, scatter_rate = jit(_trial_sinr), jit(_scatter_rate)
+    _to_bits, _from_bits = to_bits, from_bits
+
+
+_to_bits = _from_bits = None  # set by _define_bit_casts
+serve_and_sinr = jit(_serve_and_sinr, _define_bit_casts)
+prepare, finish, scatter_rate = jit(_prepare), jit(_finish, _define_bit_casts), jit(_scatter_rate)
+trial_sinr = jit(_trial_sinr)

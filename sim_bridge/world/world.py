@@ -12,6 +12,7 @@ empty stops where it is, spends nothing more and transmits nothing.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
@@ -29,9 +30,10 @@ __all__ = ["World"]
 
 
 class World:
-    compiled = True  # the UAVs' flight in one compiled pass where numba is installed (the same numbers)
-
-    def __init__(self, scenario: Scenario | None = None, n_worlds: int = 1, seed: int | None = None):
+    def __init__(self, scenario: Scenario | None = None, n_worlds: int = 1, seed: int | None = None,
+                 compiled: bool = True):
+        """``compiled``: take the compiled paths where numba is installed (the same numbers; False spares a
+        process that steps one world in real time numba's start-up)."""
         if n_worlds < 1:
             raise ValueError(f"n_worlds must be at least 1, got {n_worlds}")
         self.scenario = scenario if scenario is not None else load_scenario()
@@ -40,7 +42,8 @@ class World:
         self.n_uavs = s.uav.count
         self.n_users = s.n_users
         self.dt_s = s.episode.dt_s
-        self.radio = RadioModel.from_scenario(s)
+        self.compiled = compiled
+        self.radio = dataclasses.replace(RadioModel.from_scenario(s), compiled=compiled)
         self.propulsion = PropulsionModel.from_scenario(s)
         self.kinematics = Kinematics.from_scenario(s)
         self.bounds_lo_m = np.array([s.uav.x_min_m, s.uav.y_min_m, s.uav.h_min_m])
