@@ -194,7 +194,7 @@ class RadioModel:
         return LinkState(served_by=served_by, sinr=sinr, rate_bps=rate, served_count=counts[:, 1:])
 
     def _link_compiled(self, uav_pos_m, user_feat, active, tag_bits, chunk, buffer) -> LinkState:
-        """:meth:`link` in three compiled passes (radio_fused) around numpy's matrix product and log2: the same
+        """:meth:`link` in four compiled passes (radio_fused) around numpy's matrix product and log2: the same
         float32 and float64 operations in the same order, so the same numbers bit for bit."""
         f32 = np.float32
         b, n, _ = uav_pos_m.shape
@@ -214,9 +214,11 @@ class RadioModel:
             radio_fused.serve_and_sinr(d2, lobe_limit[rows], f32(self.side_lobe_gain), on_limit[rows],
                                        f32(self.rx_power_at_1m_w), np.int32(~mask), tags, mask, f32(self.noise_w),
                                        served_by[rows], sinr[rows])
-        rate = np.log2(f32(1.0) + sinr)
-        counts = np.zeros((b, n + 1), dtype=np.intp)
-        radio_fused.finish(rate, sinr, f32(self.sinr_threshold), f32(self.bandwidth_hz), served_by, counts)
+        one_plus, where = np.empty(b * u, dtype=f32), np.empty(b * u, dtype=np.intp)
+        count = radio_fused.connected(sinr, f32(self.sinr_threshold), one_plus, where)
+        rate, counts = np.zeros((b, u), dtype=f32), np.zeros((b, n + 1), dtype=np.intp)
+        # log2 of the connected users alone (numpy's, element by element the same as over every user).
+        radio_fused.finish(np.log2(one_plus[:count]), where[:count], f32(self.bandwidth_hz), rate, served_by, counts)
         return LinkState(served_by=served_by, sinr=sinr, rate_bps=rate, served_count=counts[:, 1:])
 
     def sinr(self, best_w: np.ndarray, total_w: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:

@@ -15,7 +15,7 @@ import numpy as np
 
 from .compiled import AVAILABLE, jit
 
-__all__ = ["AVAILABLE", "finish", "prepare", "scatter_rate", "serve_and_sinr", "trial_sinr"]
+__all__ = ["AVAILABLE", "connected", "finish", "prepare", "scatter_rate", "serve_and_sinr", "trial_sinr"]
 
 
 def _serve_and_sinr(d2, lobe_limit, side_gain, on_limit, rx, keep, tags, tag_mask, noise, served_by, sinr):
@@ -79,18 +79,34 @@ def _prepare(uav_pos_m, ratio2, side_zero, active, uav_feat, lobe_limit, on_limi
                 lobe_limit[w, j], on_limit[w, j] = cone, inf if active[w, j] else off
 
 
-def _finish(rate, sinr, threshold, bandwidth, served_by, counts):
-    """``rate`` holds ``log2(1 + sinr)``: zero it below the threshold and scale by the bandwidth, mark the
-    unconnected users' ``served_by`` -1 and count the users of each UAV in ``counts [B, N + 1]`` (column 0: none)."""
-    b, u = sinr.shape
-    for w in range(b):
-        for k in range(u):
-            connected = sinr[w, k] > threshold
-            rate[w, k] = (rate[w, k] if connected else np.float32(0.0)) * bandwidth
-            s = served_by[w, k] if connected else -1
-            served_by[w, k] = s
-            counts[w, s + 1] += 1
+def _connected(sinr, threshold, one_plus, where):
+    """The users above the threshold: their ``1 + sinr`` and flat index into ``one_plus`` and ``where``
+    (log2 is then taken of those alone: the others' rate is 0); returns how many."""
+    s = sinr.reshape(-1)
+    one = np.float32(1.0)
+    count = 0
+    for k in range(s.size):
+        if s[k] > threshold:
+            one_plus[count] = one + s[k]
+            where[count] = k
+            count += 1
+    return count
 
+
+def _finish(log2_one_plus, where, bandwidth, rate, served_by, counts):
+    """``rate`` (zeros) gets ``log2(1 + sinr) * bandwidth`` at the connected users ``where``; the others'
+    ``served_by`` becomes -1, and ``counts [B, N + 1]`` the users of each UAV (column 0: none)."""
+    b, u = served_by.shape
+    flat_rate, flat_served = rate.reshape(-1), served_by.reshape(-1)
+    connected = np.zeros(b * u, np.bool_)
+    for c in range(where.size):
+        k = where[c]
+        flat_rate[k] = log2_one_plus[c] * bandwidth
+        connected[k] = True
+    for k in range(b * u):
+        s = flat_served[k] if connected[k] else -1
+        flat_served[k] = s
+        counts[k // u, s + 1] += 1
 
 
 def _trial_sinr(power, before, strongest, rows, j, noise, threshold, one_plus, where):
@@ -157,5 +173,5 @@ def _define_bit_casts() -> None:
 
 _to_bits = _from_bits = None  # set by _define_bit_casts
 serve_and_sinr = jit(_serve_and_sinr, _define_bit_casts)
-prepare, finish, scatter_rate = jit(_prepare), jit(_finish, _define_bit_casts), jit(_scatter_rate)
+prepare, finish, scatter_rate, connected = jit(_prepare), jit(_finish), jit(_scatter_rate), jit(_connected)
 trial_sinr = jit(_trial_sinr)
