@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import radio_fused
 from .scenario import Scenario
 
 __all__ = [
@@ -58,6 +59,7 @@ class RadioModel:
     sinr_threshold: float  # linear
     cone_slant_ratio2: float | None  # (1 / cos(half-angle))^2: inside the cone iff d^2 <= ratio2 * h^2
     side_lobe_gain: float  # linear
+    compiled: bool = True  # the link's reductions in one compiled pass where numba is installed (same numbers)
 
     @classmethod
     def from_scenario(cls, s: Scenario) -> RadioModel:
@@ -90,18 +92,36 @@ class RadioModel:
         """
         return self._power_chunk(uav_pos_m, user_features(users), active, out=None, tag_bits=0)
 
-    def _power_chunk(self, uav_pos_m, user_feat, active, out, tag_bits):
+    def tagged_power_w(self, uav_pos_m: np.ndarray, users: np.ndarray, active: np.ndarray | None = None,
+                       uav_index: int | None = None, n_uavs: int | None = None) -> np.ndarray:
+        """The power ``[B, R, U]`` that :meth:`link` takes the maximum and sum of, with its association tags: row r
+        is UAV r, or with ``uav_index`` j every row is UAV j of a fleet of ``n_uavs`` (a search over its places)."""
+        n = uav_pos_m.shape[1] if uav_index is None else n_uavs
+        return self._power_chunk(uav_pos_m, user_features(users), active, None, self.tag_bits(n), uav_index)
+
+    @staticmethod
+    def tag_bits(n_uavs: int) -> int:
+        """Low mantissa bits naming the serving UAV in a fleet of ``n_uavs`` (0: too many, found by argmax)."""
+        return max(1, (n_uavs - 1).bit_length()) if n_uavs <= _MAX_TAGGED_UAVS else 0
+
+    @staticmethod
+    def _distance2(uav_pos_m, user_feat, out):
+        """``(d2 [B, N, U] float32, h2 [B, N])``: squared 3-D distances and squared altitudes."""
         b, n, _ = uav_pos_m.shape
-        f32 = np.float32
         # Squared 3-D distance as one small matrix product per world:
         #   d^2 = (-2x, -2y, 1, x^2 + y^2 + h^2) . (ux, uy, ux^2 + uy^2, 1)
         # float32 keeps d^2 (>= h_min^2 = 44,100 m^2) to about 1e-5 relative, far inside the model's accuracy.
-        uav_feat = np.empty((b, n, 4), dtype=f32)
+        uav_feat = np.empty((b, n, 4), dtype=np.float32)
         uav_feat[..., :2] = -2.0 * uav_pos_m[..., :2]
         uav_feat[..., 2] = 1.0
         h2 = np.square(uav_pos_m[..., 2])
         uav_feat[..., 3] = np.square(uav_pos_m[..., 0]) + np.square(uav_pos_m[..., 1]) + h2
-        d2 = np.matmul(uav_feat, user_feat, out=out)
+        return np.matmul(uav_feat, user_feat, out=out), h2
+
+    def _power_chunk(self, uav_pos_m, user_feat, active, out, tag_bits, uav_index=None):
+        n = uav_pos_m.shape[1]
+        f32 = np.float32
+        d2, h2 = self._distance2(uav_pos_m, user_feat, out)
         # The gain comes in two parts: the side lobe's (1 or g inside/outside the cone) scales the power before the
         # association tags are written into its low bits (a later multiply would scramble them); the on/off part
         # (hard cone edge, inactive UAVs) multiplies after, by 0 or 1, which keeps tags exact and zeros exact zeros
@@ -133,7 +153,8 @@ class RadioModel:
             mask = np.int32((1 << tag_bits) - 1)
             bits = power.view(np.int32)
             np.bitwise_and(bits, ~mask, out=bits)
-            np.bitwise_or(bits, _uav_tags(mask, n, bits.shape[-1]), out=bits)
+            tags = _uav_tags(mask, n, bits.shape[-1]) if uav_index is None else np.int32(mask - uav_index)
+            np.bitwise_or(bits, tags, out=bits)
         if on is not None:
             power *= on
         return power
@@ -143,13 +164,14 @@ class RadioModel:
         user_feat = user_features(users)
         n_worlds, n_uavs, _ = uav_pos_m.shape
         n_users = user_feat.shape[-1]
-        tag_bits = max(1, (n_uavs - 1).bit_length()) if n_uavs <= _MAX_TAGGED_UAVS else 0
+        tag_bits = self.tag_bits(n_uavs)
         served_by = np.empty((n_worlds, n_users), dtype=np.int32)
         sinr = np.empty((n_worlds, n_users), dtype=np.float32)
         # Chunks of worlds small enough to keep the [chunk, N, U] temporaries in cache.
         chunk = max(1, _CHUNK_ELEMENTS // max(1, n_uavs * n_users))
         buffer = np.empty((min(chunk, n_worlds), n_uavs, n_users), dtype=np.float32)
-        noise = np.float32(self.noise_w)
+        if self.compiled and radio_fused.AVAILABLE and self.path_loss_exponent == 2.0:
+            return self._link_compiled(uav_pos_m, user_feat, active, tag_bits, chunk, buffer)
         for lo in range(0, n_worlds, chunk):
             hi = min(n_worlds, lo + chunk)
             rows = slice(lo, hi)
@@ -161,25 +183,63 @@ class RadioModel:
                 np.subtract(mask, np.bitwise_and(best.view(np.int32), mask), out=served_by[rows])
             else:  # argmax over a short middle axis is slow, but exact for any fleet size
                 served_by[rows] = power.argmax(axis=1)
-            # Interference = total - best. In float32 this rounds by ~1e-7 of the total, which matters only when
-            # the interference is below ~1e-6 of the signal, where the noise floor dominates it anyway; with no
-            # interferer the sum adds exact zeros and the difference is exactly 0.
-            interference = power.sum(axis=1)
-            interference -= best
-            interference += noise
-            np.divide(best, interference, out=sinr[rows])
-        connected = sinr > np.float32(self.sinr_threshold)
+            self.sinr(best, power.sum(axis=1), out=sinr[rows])
+        rate, connected = self.rate_bps(sinr)
         served_by += 1
         served_by *= connected
         served_by -= 1  # -1 where not connected, in three SIMD passes instead of a masked store
-        # log2 under where= runs without SIMD; computing every entry and zeroing the unconnected is faster.
-        rate = np.log2(np.float32(1.0) + sinr)
-        rate *= connected
-        rate *= np.float32(self.bandwidth_hz)
         # Users per UAV: one bincount over (world, serving UAV + 1), column 0 collecting the unconnected.
         keys = np.add(served_by, _count_offsets(n_worlds, n_uavs))
         counts = np.bincount(keys.ravel(), minlength=n_worlds * (n_uavs + 1)).reshape(n_worlds, n_uavs + 1)
         return LinkState(served_by=served_by, sinr=sinr, rate_bps=rate, served_count=counts[:, 1:])
+
+    def _link_compiled(self, uav_pos_m, user_feat, active, tag_bits, chunk, buffer) -> LinkState:
+        """:meth:`link` in four compiled passes (radio_fused) around numpy's matrix product and log2: the same
+        float32 and float64 operations in the same order, so the same numbers bit for bit."""
+        f32 = np.float32
+        b, n, _ = uav_pos_m.shape
+        u = user_feat.shape[-1]
+        uav_feat = np.empty((b, n, 4), dtype=f32)
+        lobe_limit, on_limit = np.empty((b, n), dtype=f32), np.empty((b, n), dtype=f32)
+        ratio2 = -1.0 if self.cone_slant_ratio2 is None else self.cone_slant_ratio2
+        radio_fused.prepare(np.ascontiguousarray(uav_pos_m, dtype=float), ratio2, self.side_lobe_gain == 0.0,
+                            np.ones((b, n), dtype=bool) if active is None else active, uav_feat, lobe_limit,
+                            on_limit)
+        mask = np.int32((1 << tag_bits) - 1)
+        tags = mask - np.arange(n, dtype=np.int32) if tag_bits else np.zeros(n, np.int32)
+        served_by, sinr = np.empty((b, u), dtype=np.int32), np.empty((b, u), dtype=f32)
+        for lo in range(0, b, chunk):
+            rows = slice(lo, min(b, lo + chunk))
+            d2 = np.matmul(uav_feat[rows], user_feat[rows], out=buffer[: rows.stop - lo])
+            radio_fused.serve_and_sinr(d2, lobe_limit[rows], f32(self.side_lobe_gain), on_limit[rows],
+                                       f32(self.rx_power_at_1m_w), np.int32(~mask), tags, mask, f32(self.noise_w),
+                                       served_by[rows], sinr[rows])
+        one_plus, where = np.empty(b * u, dtype=f32), np.empty(b * u, dtype=np.intp)
+        count = radio_fused.connected(sinr, f32(self.sinr_threshold), one_plus, where)
+        rate, counts = np.zeros((b, u), dtype=f32), np.zeros((b, n + 1), dtype=np.intp)
+        # log2 of the connected users alone (numpy's, element by element the same as over every user).
+        radio_fused.finish(np.log2(one_plus[:count]), where[:count], f32(self.bandwidth_hz), rate, served_by, counts)
+        return LinkState(served_by=served_by, sinr=sinr, rate_bps=rate, served_count=counts[:, 1:])
+
+    def sinr(self, best_w: np.ndarray, total_w: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Linear SINR from the strongest and the total received power (float32; ``total_w`` is overwritten).
+
+        Interference = total - best. In float32 this rounds by ~1e-7 of the total, which matters only when the
+        interference is below ~1e-6 of the signal, where the noise floor dominates it anyway; with no interferer
+        the sum adds exact zeros and the difference is exactly 0.
+        """
+        total_w -= best_w
+        total_w += np.float32(self.noise_w)
+        return np.divide(best_w, total_w, out=out)
+
+    def rate_bps(self, sinr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(rate, connected)``: Shannon rate (float32, 0 below the threshold) and who is above it."""
+        connected = sinr > np.float32(self.sinr_threshold)
+        # log2 under where= runs without SIMD; computing every entry and zeroing the unconnected is faster.
+        rate = np.log2(np.float32(1.0) + sinr)
+        rate *= connected
+        rate *= np.float32(self.bandwidth_hz)
+        return rate, connected
 
 
 @functools.lru_cache(maxsize=64)
