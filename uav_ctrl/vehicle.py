@@ -35,9 +35,6 @@ log = logging.getLogger(__name__)
 
 # SET_POSITION_TARGET type_mask: ignore velocity, acceleration, yaw and yaw rate (position only) = 0x0DF8.
 POSITION_ONLY_MASK = 3576
-# What this facade reads; other streams are not decoded.
-_READ = ("HEARTBEAT", "LOCAL_POSITION_NED", "GPS_GLOBAL_ORIGIN", "SYS_STATUS", "NAMED_VALUE_INT",
-         "EXTENDED_SYS_STATE", "COMMAND_ACK", "STATUSTEXT")
 AUTOPILOT_COMPONENT = mavlink.MAV_COMP_ID_AUTOPILOT1  # its clock is the vehicle's; other components only talk
 
 
@@ -232,75 +229,112 @@ class Vehicle:
 
     # -- telemetry -------------------------------------------------------------------------------------------
     def _on_message(self, msg: Any, rx_ns: int) -> None:
+        """Every decoded message: the autopilot's own (after its first heartbeat) move the clock and go to the
+        handler of their type (:data:`_HANDLERS`); other systems' and components' are dropped."""
         kind = msg.get_type()
-        src = msg.get_srcSystem()
         t = self.t
         if kind == "HEARTBEAT":
-            if msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID or msg.get_srcComponent() != 1:
-                return  # a ground station or companion on the same link, not the autopilot
-            if t.sysid is None:
-                if self.expected_sysid is not None and src != self.expected_sysid:
-                    return
-                t.sysid = src
-                self.link.set_source(src, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
-            elif src != t.sysid:
+            if not self._heartbeat(msg):
                 return
-            t.mav_type, t.autopilot, t.custom_mode = msg.type, msg.autopilot, msg.custom_mode
-            t.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-            t.heartbeats += 1
-        elif t.sysid is None or src != t.sysid:
+        elif t.sysid is None or msg.get_srcSystem() != t.sysid:
             return
         t.last_rx_wall_s = time.monotonic()
         boot_ms = getattr(msg, "time_boot_ms", None)
         # The clock is the autopilot's: another component (the radio payload) stamps its messages with a time of
         # the autopilot's that reaches us late, and must neither move the clock nor look like a reboot.
         if boot_ms is not None and msg.get_srcComponent() == AUTOPILOT_COMPONENT:
-            now_s = boot_ms / 1000.0
-            if now_s < t.time_boot_s - 1.0:  # the clock went back: the vehicle rebooted
-                old, t.time_boot_s = t.time_boot_s, now_s
-                self.energy.reset()
-                if self.on_reboot is not None:
-                    self.on_reboot(old, now_s)
-            elif now_s > t.time_boot_s:
-                t.time_boot_s = now_s
-        if kind == "LOCAL_POSITION_NED":
-            t.local_ned_m = (msg.x, msg.y, msg.z)
-            ox, oy = self._origin_area_m
-            t.pos_m, t.pos_t_s = (msg.x + ox, msg.y + oy, -msg.z), msg.time_boot_ms / 1000.0
-            if self.on_position is not None:
-                self.on_position(t.pos_t_s, rx_ns)
-        elif kind == "GPS_GLOBAL_ORIGIN":
-            origin = (msg.latitude / 1e7, msg.longitude / 1e7)
-            if origin != t.local_origin_deg and -90 < origin[0] < 90 and -180 <= origin[1] <= 180:
-                t.local_origin_deg = origin
-                self._place_local_origin()
-                log.debug("vehicle %s: local origin at %.7f, %.7f = (%.1f, %.1f) m in the area", t.sysid, *origin,
-                          *self._origin_area_m)
-        elif kind == "SYS_STATUS":
-            if msg.voltage_battery not in (0, 65535) and msg.current_battery >= 0:
-                t.power_w = msg.voltage_battery / 1000.0 * msg.current_battery / 100.0
-                self.energy.add(t.time_boot_s, t.power_w)
-            t.battery_pct = msg.battery_remaining if 0 <= msg.battery_remaining <= 100 else None  # -1: unknown
-        elif kind == "NAMED_VALUE_INT":
-            name = _text(msg.name)
-            if name == "STEP":
-                t.step_index, t.step_t_s = int(msg.value), msg.time_boot_ms / 1000.0
-            elif name == "SERVED":
-                t.served, t.served_t_s = int(msg.value), msg.time_boot_ms / 1000.0
-                if self.on_served is not None:
-                    self.on_served(t.served_t_s, rx_ns)
-        elif kind == "EXTENDED_SYS_STATE":
-            t.landed_state = msg.landed_state
-        elif kind == "COMMAND_ACK":
-            future = self._acks.get(msg.command)
-            if future is not None and not future.done():
-                future.set_result(msg.result)
-        elif kind == "STATUSTEXT":
-            text = _text(msg.text)
-            t.statustext.append((time.monotonic(), text))
-            log.debug("vehicle %s says: %s", t.sysid, text)
+            self._advance_clock(boot_ms / 1000.0)
+        handler = _HANDLERS.get(kind)
+        if handler is not None:
+            handler(self, msg, rx_ns)
         self._changed.set()
 
+    def _heartbeat(self, msg: Any) -> bool:
+        """An autopilot's HEARTBEAT (the first one names our vehicle); False for anyone else's."""
+        t, src = self.t, msg.get_srcSystem()
+        if msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID or msg.get_srcComponent() != 1:
+            return False  # a ground station or companion on the same link, not the autopilot
+        if t.sysid is None:
+            if self.expected_sysid is not None and src != self.expected_sysid:
+                return False
+            t.sysid = src
+            self.link.set_source(src, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
+        elif src != t.sysid:
+            return False
+        t.mav_type, t.autopilot, t.custom_mode = msg.type, msg.autopilot, msg.custom_mode
+        t.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        t.heartbeats += 1
+        return True
+
+    def _advance_clock(self, now_s: float) -> None:
+        t = self.t
+        if now_s < t.time_boot_s - 1.0:  # the clock went back: the vehicle rebooted
+            old, t.time_boot_s = t.time_boot_s, now_s
+            self.energy.reset()
+            if self.on_reboot is not None:
+                self.on_reboot(old, now_s)
+        elif now_s > t.time_boot_s:
+            t.time_boot_s = now_s
+
+    def _local_position(self, msg: Any, rx_ns: int) -> None:
+        t = self.t
+        t.local_ned_m = (msg.x, msg.y, msg.z)
+        ox, oy = self._origin_area_m
+        t.pos_m, t.pos_t_s = (msg.x + ox, msg.y + oy, -msg.z), msg.time_boot_ms / 1000.0
+        if self.on_position is not None:
+            self.on_position(t.pos_t_s, rx_ns)
+
+    def _global_origin(self, msg: Any, rx_ns: int) -> None:
+        t = self.t
+        origin = (msg.latitude / 1e7, msg.longitude / 1e7)
+        if origin != t.local_origin_deg and -90 < origin[0] < 90 and -180 <= origin[1] <= 180:
+            t.local_origin_deg = origin
+            self._place_local_origin()
+            log.debug("vehicle %s: local origin at %.7f, %.7f = (%.1f, %.1f) m in the area", t.sysid, *origin,
+                      *self._origin_area_m)
+
+    def _sys_status(self, msg: Any, rx_ns: int) -> None:
+        t = self.t
+        if msg.voltage_battery not in (0, 65535) and msg.current_battery >= 0:
+            t.power_w = msg.voltage_battery / 1000.0 * msg.current_battery / 100.0
+            self.energy.add(t.time_boot_s, t.power_w)
+        t.battery_pct = msg.battery_remaining if 0 <= msg.battery_remaining <= 100 else None  # -1: unknown
+
+    def _named_value_int(self, msg: Any, rx_ns: int) -> None:
+        t, name = self.t, _text(msg.name)
+        if name == "STEP":
+            t.step_index, t.step_t_s = int(msg.value), msg.time_boot_ms / 1000.0
+        elif name == "SERVED":
+            t.served, t.served_t_s = int(msg.value), msg.time_boot_ms / 1000.0
+            if self.on_served is not None:
+                self.on_served(t.served_t_s, rx_ns)
+
+    def _extended_sys_state(self, msg: Any, rx_ns: int) -> None:
+        self.t.landed_state = msg.landed_state
+
+    def _command_ack(self, msg: Any, rx_ns: int) -> None:
+        future = self._acks.get(msg.command)
+        if future is not None and not future.done():
+            future.set_result(msg.result)
+
+    def _statustext(self, msg: Any, rx_ns: int) -> None:
+        text = _text(msg.text)
+        self.t.statustext.append((time.monotonic(), text))
+        log.debug("vehicle %s says: %s", self.t.sysid, text)
+
+
+# What this facade reads, by message type (HEARTBEAT is read before: it names the vehicle); the link decodes
+# nothing else.
+_HANDLERS: dict[str, Callable[[Vehicle, Any, int], None]] = {
+    "LOCAL_POSITION_NED": Vehicle._local_position,
+    "GPS_GLOBAL_ORIGIN": Vehicle._global_origin,
+    "SYS_STATUS": Vehicle._sys_status,
+    "NAMED_VALUE_INT": Vehicle._named_value_int,
+    "EXTENDED_SYS_STATE": Vehicle._extended_sys_state,
+    "COMMAND_ACK": Vehicle._command_ack,
+    "STATUSTEXT": Vehicle._statustext,
+}
+_READ = ("HEARTBEAT", *_HANDLERS)
 
 def _text(raw: Any) -> str:
     if isinstance(raw, bytes):
