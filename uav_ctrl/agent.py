@@ -3,13 +3,15 @@
 Life of the agent, in phases (:class:`Phase`; one asyncio task supervises, decisions run on the receive path;
 ``Agent._enter`` is the one place the phase changes, logging and writing the event where there is one):
 
-- CONNECTING: wait for the autopilot's heartbeat (a log line per timeout), check it is an ArduPilot quadrotor, open
-  the neighbour bus, pick this agent's network of the checkpoint (``--agent-index``, default system id - 1).
-- STARTUP, TAKING_OFF: ask for the streams it needs (SET_MESSAGE_INTERVAL: position and SYS_STATUS at the physics
-  rate), GUIDED, arm, NAV_TAKEOFF to the checkpoint scenario's start altitude (TAKING_OFF), wait until it is reached
-  and hover one step. ``_startup`` returns its outcome (:class:`Startup`): airborne or taken over (a vehicle already
-  flying in GUIDED) -> COMMANDING; flying in another mode, or the take-off interrupted in flight -> GUEST; a refused
-  or unanswered command, or the take-off interrupted on the ground -> STARTUP again.
+- CONNECTING (:mod:`uav_ctrl.connect`): wait for the autopilot's heartbeat (a log line per timeout), check it is
+  an ArduPilot quadrotor, open the neighbour bus, pick this agent's network of the checkpoint (``--agent-index``,
+  default system id - 1).
+- STARTUP, TAKING_OFF (:mod:`uav_ctrl.startup`): ask for the streams it needs (SET_MESSAGE_INTERVAL: position and
+  SYS_STATUS at the physics rate), GUIDED, arm, NAV_TAKEOFF to the checkpoint scenario's start altitude
+  (TAKING_OFF), wait until it is reached and hover one step. A try returns its outcome (:class:`Startup`): airborne
+  or taken over (a vehicle already flying in GUIDED) -> COMMANDING; flying in another mode, or the take-off
+  interrupted in flight -> GUEST; a refused or unanswered command, or the take-off interrupted on the ground ->
+  STARTUP again.
 - COMMANDING: hold the start position (a target) until the first world step ("holding"), then decide once per
   ``dt`` of vehicle time on the datagram that closes the world step (:mod:`uav_ctrl.steps`): observation with
   :mod:`policies.mdp`, the network, exactly one position target, the neighbour message, the step's reward and its
@@ -35,9 +37,7 @@ import math
 import signal
 import time
 from collections import Counter
-from dataclasses import dataclass
 from enum import Enum
-from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
@@ -45,13 +45,16 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from policies.flight import FlightSpec
 
-from .bus import DEFAULT_FLEET, WorldLimits, open_bus
-from .bus.table import DEFAULT_MAX_AGE_S
+from .bus import WorldLimits, open_bus
+from .connect import connect
+from .options import AgentExit, AgentOptions, pause
 from .policy import AgentPolicy, CheckpointError, PolicyFile, check_swap, load_agent_policy
+from .report import agent_summary, write_summary_file
+from .startup import Startup, StartupSequence
 from .steps import StepLoop
-from .vehicle import CommandRefused, CommandTimeout, Vehicle, result_name
+from .vehicle import CommandRefused, CommandTimeout, Vehicle
 
-__all__ = ["Agent", "AgentOptions", "AgentExit", "Phase"]
+__all__ = ["Agent", "AgentExit", "AgentOptions", "Phase", "Startup"]
 
 log = logging.getLogger("uav-agent")
 
@@ -66,48 +69,6 @@ class Phase(Enum):
     GUEST = "guest"
     SILENT = "silent"
     STOPPING = "stopping"
-
-
-class Startup(Enum):
-    """How a try at the start-up ended."""
-
-    AIRBORNE = "airborne"  # took off and hovered one step: command from the start altitude
-    TAKEN_OVER = "taken-over"  # found flying in GUIDED: command from where it is
-    WAITING_FOR_GUIDED = "waiting-for-guided"  # found flying in another mode: guest until GUIDED
-    INTERRUPTED = "interrupted"  # the take-off left GUIDED: guest if still armed, else start-up again
-    RETRY = "retry"  # a command refused or unanswered, the settle cut short, telemetry silent: try again
-
-
-class AgentExit(Exception):
-    """The agent cannot fly this vehicle (wrong type, no usable policy): exit with this message and code 2."""
-
-
-@dataclass
-class AgentOptions:
-    connect: str
-    policy_path: Path
-    agent_index: int | None = None
-    sysid: int | None = None
-    bus_url: str = "udp"
-    bus_key: bytes | None = None
-    bus_stale_s: float = 2.0
-    fleet: str = DEFAULT_FLEET  # the fleet on the bus: other fleets' messages are dropped
-    bus_max_age_s: float = DEFAULT_MAX_AGE_S  # wall s a neighbour message may be old (or ahead) and still count
-    bus_username: str | None = None
-    bus_password: str | None = None
-    signing_key: bytes | None = None
-    origin_deg: tuple[float, float] | None = None
-    on_exit: str = "brake"
-    decide_on: str = "served"
-    log_path: Path | None = None
-    summary_path: Path | None = None
-    heartbeat_timeout_s: float = 5.0
-    connect_tries: int = 0  # 0: forever
-    silence_s: float = 3.0
-    neighbour_wait_s: float = 0.020  # wall s a spec-2 decision waits at most for the neighbours' step messages
-    takeoff_tolerance_m: float = 0.1
-    take_over: bool = False  # switch a vehicle found flying in another mode (BRAKE, LOITER, ...) to GUIDED
-    connect_retry_s: float = 2.0  # wall s between two tries to open a TCP link that was refused
 
 
 class Agent:
@@ -127,8 +88,8 @@ class Agent:
         self._reload = False
         self._log: IO[str] | None = None
         self.phase = Phase.CONNECTING
-        self._takeoff_alt_m = math.nan  # the altitude the last take-off asked for
-        self._origin_warned = False
+        self.startup = StartupSequence(self.vehicle, opts, self.counters, self.stopping, self._event,
+                                       on_climbing=lambda: self._enter(Phase.TAKING_OFF))
 
     # The policy and the bus live with the decisions; the agent loads, swaps and opens them.
     @property
@@ -154,7 +115,7 @@ class Agent:
             self.opts.log_path.parent.mkdir(parents=True, exist_ok=True)
             self._log = open(self.opts.log_path, "a", buffering=1 << 16)
         try:
-            if not await self._connect():
+            if not await self._connect_vehicle():
                 return 0 if self.stopping.is_set() else 1
             self._enter(Phase.STARTUP)
             self._check_vehicle()
@@ -199,55 +160,8 @@ class Agent:
                 for task in (housekeeping, stop):
                     task.cancel()
 
-    async def _open_link(self) -> bool:
-        """Open the link; a TCP vehicle that is not listening yet (SITL boots after us as often as not), or a
-        udpout one without a route yet (its socket is connected), is tried again every ``connect_retry_s`` with one
-        log line per try. A udpin address that cannot be bound is final."""
-        tries = 0
-        while not self.stopping.is_set():
-            try:
-                await self.vehicle.open()
-                if tries:
-                    log.info("connected to %s after %d refused tries", self.opts.connect, tries)
-                return True
-            except OSError as exc:
-                self.vehicle.close()
-                if self.vehicle.link.address.kind == "udpin":
-                    raise AgentExit(f"cannot open {self.opts.connect}: {exc.strerror or exc}") from None
-                tries += 1
-                self.counters["connect_refused"] += 1
-                last = bool(self.opts.connect_tries) and tries >= self.opts.connect_tries
-                log.warning("cannot connect to %s: %s (try %d%s)%s", self.opts.connect, exc.strerror or exc, tries,
-                            f" of {self.opts.connect_tries}" if self.opts.connect_tries else "",
-                            "" if last else f"; trying again in {self.opts.connect_retry_s:g} s")
-                if last:
-                    log.error("giving up: nothing listens on %s", self.opts.connect)
-                    return False
-                await self._sleep(self.opts.connect_retry_s)
-        return False
-
-    async def _connect(self) -> bool:
-        """Open the link and wait for the autopilot's heartbeat, re-opening it between tries (a log line each)."""
-        tries = 0
-        if not await self._open_link():
-            return False
-        while not self.stopping.is_set():
-            if await self.vehicle.wait_heartbeat(self.opts.heartbeat_timeout_s):
-                t = self.vehicle.t
-                log.info("heartbeat from system %d on %s: %s, %s", t.sysid, self.opts.connect, t.mode,
-                         "armed" if t.armed else "disarmed")
-                return True
-            tries += 1
-            log.warning("no heartbeat on %s within %.1f s (try %d%s)", self.opts.connect,
-                        self.opts.heartbeat_timeout_s, tries,
-                        f" of {self.opts.connect_tries}" if self.opts.connect_tries else "")
-            if self.opts.connect_tries and tries >= self.opts.connect_tries:
-                log.error("giving up: no vehicle on %s", self.opts.connect)
-                return False
-            self.vehicle.close()
-            if not await self._open_link():
-                return False
-        return False
+    async def _connect_vehicle(self) -> bool:
+        return await connect(self.vehicle, self.opts, self.counters, self.stopping)
 
     def _check_vehicle(self) -> None:
         t = self.vehicle.t
@@ -278,7 +192,7 @@ class Agent:
             except Exception:  # a bug here must not leave the vehicle without its agent: log, go on
                 self.counters["supervisor_errors"] += 1
                 log.exception("supervisor error; going on")
-                await self._sleep(1.0)
+                await pause(self.stopping, 1.0)
 
     async def _supervise_once(self) -> bool:
         """One look at the vehicle; False when the agent must end (the vehicle is gone for good)."""
@@ -286,7 +200,7 @@ class Agent:
         if time.monotonic() - v.t.last_rx_wall_s > self.opts.silence_s:
             return await self._reconnect()
         if self.phase in (Phase.STARTUP, Phase.TAKING_OFF):
-            self._act_on(await self._startup())
+            self._act_on(await self.startup.attempt(self.policy))
         elif self.phase is Phase.GUEST and v.t.in_guided and not v.t.on_ground:
             self._take_control(np.array(v.t.pos_m), "resume",
                                f"vehicle back in GUIDED at t={v.t.time_boot_s:.1f} s: commanding again")
@@ -304,7 +218,7 @@ class Agent:
         self._enter(Phase.SILENT, "silent", said, level=logging.WARNING)
         self.counters["reconnects"] += 1
         self.vehicle.close()
-        if not await self._connect():
+        if not await self._connect_vehicle():
             return False
         t = self.vehicle.t
         if t.armed and not t.on_ground and (t.in_guided or not self.opts.take_over):
@@ -319,7 +233,7 @@ class Agent:
         t = self.vehicle.t
         if outcome is Startup.AIRBORNE:
             hold_m = np.array(t.pos_m)
-            hold_m[2] = self._takeoff_alt_m  # the altitude asked for (a policy swapped in since may say another)
+            hold_m[2] = self.startup.takeoff_alt_m  # the altitude asked for (a policy swapped in since may say another)
             self._take_control(hold_m, "airborne", f"at {_fmt(t.pos_m)}: holding until the first world step")
         elif outcome is Startup.TAKEN_OVER:
             self._take_control(np.array(t.pos_m), "startup",
@@ -359,100 +273,6 @@ class Agent:
         self._enter(Phase.COMMANDING, event, why)
         self.steps.begin(hold_m)
 
-    async def _startup(self) -> Startup:
-        """One try at the start-up (the commands may be refused or go unanswered: a retry after a pause)."""
-        self.counters["startups"] += 1
-        try:
-            return await self._try_startup()
-        except CommandRefused as exc:
-            self.counters["refused_commands"] += 1
-            log.warning("start-up: %s (MAV_RESULT %d %s); retrying in 2 s", exc, exc.result, result_name(exc.result))
-            await self._sleep(2.0)
-        except CommandTimeout as exc:
-            log.warning("start-up: %s; retrying", exc)
-            await self._sleep(1.0)
-        return Startup.RETRY
-
-    async def _try_startup(self) -> Startup:
-        v, t, p = self.vehicle, self.vehicle.t, self.policy
-        assert p is not None
-        heartbeats = t.heartbeats
-        await self._request_streams()
-        # A fresh heartbeat first: after a reboot the one we hold may describe the vehicle before it.
-        await v.wait_until(lambda: t.heartbeats > heartbeats, 3.0)
-        if t.armed and not t.on_ground:
-            await self._learn_local_origin()
-            if not t.in_guided and self.opts.take_over:
-                self._event("startup", f"vehicle flying in {t.mode}: --take-over switches it to GUIDED")
-                await v.set_mode("GUIDED")
-            return Startup.TAKEN_OVER if t.in_guided else Startup.WAITING_FOR_GUIDED
-        alt = self._takeoff_alt_m = p.start_altitude_m
-        self._event("startup", f"GUIDED, arm, take off to {alt:.1f} m")
-        await v.set_mode("GUIDED")
-        await v.arm()
-        # Send NAV_TAKEOFF right after the arm is accepted, or ArduPilot disarms itself; the local origin (set
-        # by the EKF before arming is allowed) is asked for once the climb is under way.
-        await v.takeoff(alt)
-        self._enter(Phase.TAKING_OFF)
-        await self._learn_local_origin()
-        reached = await self._wait_takeoff(alt)
-        if reached is not Startup.AIRBORNE:
-            return reached
-        # Settle: hover one step at the start before taking control, so that the first observation's energy
-        # is a hover step, as the training environment's episodes begin.
-        reached_s = t.time_boot_s
-        if not await v.wait_until(lambda: t.time_boot_s >= reached_s + p.dt_s or not t.in_guided, 30.0):
-            return Startup.RETRY
-        return Startup.AIRBORNE
-
-    async def _learn_local_origin(self) -> None:
-        """Ask for GPS_GLOBAL_ORIGIN, which places the vehicle's local frame in the area (see :mod:`.vehicle`)."""
-        v = self.vehicle
-        try:
-            await v.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
-            await v.wait_until(lambda: v.t.local_origin_deg is not None, 2.0)
-        except (CommandRefused, CommandTimeout) as exc:
-            log.debug("GPS_GLOBAL_ORIGIN: %s", exc)
-        if v.t.local_origin_deg is None:
-            if not self._origin_warned:
-                self._origin_warned = True
-                log.warning("the vehicle does not tell its local origin (GPS_GLOBAL_ORIGIN): its LOCAL_NED frame "
-                            "is taken as the area's")
-        else:
-            ox, oy = v.local_origin_area_m
-            log.info("vehicle's local origin at (%.1f, %.1f) m in the area", ox, oy)
-
-    async def _request_streams(self) -> None:
-        assert self.policy is not None
-        fast = 1.0 / self.policy.physics_rate_hz
-        wanted = [(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, fast), (mavlink.MAVLINK_MSG_ID_SYS_STATUS, fast),
-                  (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 1.0), (mavlink.MAVLINK_MSG_ID_HEARTBEAT, 1.0)]
-        for msg_id, interval in wanted:
-            try:
-                await self.vehicle.set_message_interval(msg_id, interval)
-            except CommandRefused as exc:
-                log.warning("stream of message %d at %.3f s refused: %s", msg_id, interval, exc)
-
-    async def _wait_takeoff(self, alt_m: float) -> Startup:
-        """Until the vehicle is within the tolerance of ``alt_m`` (AIRBORNE), left GUIDED (INTERRUPTED), or telemetry
-        went silent or we are stopping (RETRY)."""
-        t = self.vehicle.t
-        while not self.stopping.is_set():
-            if t.pos_m is not None and t.pos_m[2] >= alt_m - self.opts.takeoff_tolerance_m:
-                return Startup.AIRBORNE
-            if not t.in_guided:
-                return Startup.INTERRUPTED
-            if time.monotonic() - t.last_rx_wall_s > self.opts.silence_s:
-                return Startup.RETRY
-            await self.vehicle.wait_change(0.5)
-        return Startup.RETRY
-
-    async def _sleep(self, seconds: float) -> None:
-        try:
-            await asyncio.wait_for(self.stopping.wait(), seconds)
-        except TimeoutError:
-            pass
-
     async def _housekeeping(self) -> None:
         """1 Hz: our heartbeat, the policy file check, log flush, the summary file."""
         tick = 0
@@ -469,7 +289,7 @@ class Agent:
                 self.counters["housekeeping_errors"] += 1
                 log.exception("housekeeping error; going on")
             tick += 1
-            await self._sleep(1.0 if tick > 2 else 0.5)
+            await pause(self.stopping, 1.0 if tick > 2 else 0.5)
 
     def _request_reload(self) -> None:
         self._reload = True
@@ -503,7 +323,6 @@ class Agent:
         except (CommandRefused, CommandTimeout) as exc:
             log.error("stopping: could not switch the vehicle to %s: %s", mode, exc)
 
-    # -- decisions (on the receive path) ---------------------------------------------------------------------
     # -- reporting -------------------------------------------------------------------------------------------
     def _event(self, event: str, text: str, level: int = logging.INFO) -> None:
         log.log(level, "%s", text)
@@ -517,27 +336,12 @@ class Agent:
             self._log.write(json.dumps(record) + "\n")
 
     def summary(self) -> dict[str, Any]:
-        lat = np.array(self.steps.latencies_ms) if self.steps.latencies_ms else None
-        c = self.counters
-        return {
-            "sysid": self.vehicle.t.sysid, "agent_index": getattr(self, "agent_index", None),
-            "policy": str(self.policy.path if self.policy else self.opts.policy_path),
-            "decisions": c["decisions"], "missed": c["missed"], "slow_decisions": c["slow_decisions"],
-            "mode": self.vehicle.t.mode, "fleet": self.opts.fleet,
-            "hover_fallbacks": c["hover_fallbacks"], "reconnects": c["reconnects"], "startups": c["startups"],
-            "reboots": c["reboots"], "guest_periods": c["guest_periods"], "swaps": c["swaps"],
-            "swaps_refused": c["swaps_refused"], "keepalive_targets": c["keepalive_targets"],
-            "energy_estimated": c["energy_estimated"], "clock_rate": round(self.steps.clock_rate, 3),
-            "neighbour_waits_timed_out": c["neighbour_waits_timed_out"], "connect_refused": c["connect_refused"],
-            "control": self.control_state(), "vehicle": self._vehicle_view(),
-            "neighbours": len(self.bus.table.all_fresh()) if self.bus is not None else None,
-            "latency_ms": None if lat is None else {
-                "p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)), "max": float(lat.max()),
-                "n": int(lat.size)},
-            "bus": dict(self.bus.counters) | {f"rx_{k}": v for k, v in self.bus.table.counters.items()}
-            if self.bus is not None else {},
-            "link": dict(self.vehicle.link.counters),
-        }
+        return agent_summary(self.vehicle, self.steps, self.counters, self.opts, getattr(self, "agent_index", None),
+                             self.control_state())
+
+    def write_summary(self) -> None:
+        if self.opts.summary_path is not None:
+            write_summary_file(self.opts.summary_path, self.summary())
 
     def control_state(self) -> str:
         """What the agent is doing with its vehicle, in one word (the launcher's table and summary read it):
@@ -553,22 +357,6 @@ class Agent:
         if phase is Phase.COMMANDING:
             return "commanding" if math.isfinite(self.steps.last_step_t_s) else "holding"
         return "idle" if phase is Phase.STOPPING else phase.value
-
-    def _vehicle_view(self) -> dict[str, Any]:
-        t = self.vehicle.t
-        return {"mode": t.mode, "armed": t.armed,
-                "pos_m": None if t.pos_m is None else [round(float(x), 2) for x in t.pos_m],
-                "battery_pct": t.battery_pct, "power_w": round(t.power_w, 2)}
-
-    def write_summary(self) -> None:
-        path = self.opts.summary_path
-        if path is None:
-            return
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        tmp.write_text(json.dumps(self.summary(), indent=2) + "\n")
-        tmp.replace(path)
-
 
 def world_limits(flight: FlightSpec) -> WorldLimits | None:
     """What a neighbour in the policy's world can report (None for a scenario that does not say: no checks)."""
