@@ -7,9 +7,11 @@ failsafes); around it, one module per idea: :mod:`.handlers` (messages in, dispa
 :mod:`.telemetry` (messages out and their streams), :mod:`.frames` (local, body and global frames). The transport
 (:mod:`.link`) and the clock (:mod:`.fleet`) sit around it all.
 
-:meth:`SimCopter.handle` takes a decoded message and returns the replies for its sender; :meth:`SimCopter.physics`
-moves the vehicle by one physics tick with the world's kinematics, energy and battery models (the very code the
-training environment runs); :meth:`SimCopter.telemetry` yields the messages whose stream interval has come.
+:func:`.handlers.handle` takes a decoded message for the vehicle and returns the replies for its sender (the link
+calls it: this module imports none of the message layer but the telemetry it owns, which names what it reads of the
+vehicle in :mod:`.reported`); :meth:`SimCopter.physics` moves the vehicle by one physics tick with the world's
+kinematics, energy and battery models (the very code the training environment runs); :meth:`SimCopter.telemetry`
+yields the messages whose stream interval has come.
 """
 
 from __future__ import annotations
@@ -25,7 +27,6 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from sim_bridge.world import Kinematics, Scenario
 from sim_bridge.world.battery import BatteryModel
 
-from . import handlers
 from .frames import EARTH_RADIUS_M, GlobalFrame
 from .ftp import FtpServer
 from .modes import CopterMode
@@ -313,10 +314,6 @@ class SimCopter:
                 self.last_controller_s = -math.inf
 
     # -- messages --------------------------------------------------------------------------------------------
-    def handle(self, msg: Any, mav: mavlink.MAVLink, now_s: float) -> list[Any]:
-        """Replies to one message from a client (already checked to be for this system)."""
-        return handlers.handle(self, msg, mav, now_s)
-
     def one_message(self, msg_id: int, mav: mavlink.MAVLink, now_s: float) -> Any | None:
         """The message ``msg_id`` now (None if this vehicle has no such message)."""
         return self.out.one_message(msg_id, mav, now_s)

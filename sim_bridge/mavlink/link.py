@@ -34,6 +34,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from mavlink_common.ratelimit import LogLimiter
 from mavlink_common.signing import GuardedCodec, RecentSignatures, StreamGuard, mavlink_timestamp_now
 
+from . import handlers
 from .copter import SimCopter
 from .tlog import Tlog
 
@@ -183,7 +184,7 @@ class VehicleLink(_Endpoint):
         if peer.controller:
             self.copter.last_controller_s = now
         accepted_before = self.copter.targets_accepted
-        replies = self.copter.handle(msg, self.mav, now)
+        replies = handlers.handle(self.copter, msg, self.mav, now)  # the replies
         if self.copter.targets_accepted != accepted_before and self.on_control is not None:
             self.on_control(self.copter)  # only a target the vehicle took counts for the lockstep clock
         for reply in replies:

@@ -11,15 +11,13 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .modes import CopterMode
-
-if TYPE_CHECKING:
-    from .copter import SimCopter
+from .reported import ReportedState
 
 __all__ = ["MESSAGE_IDS", "NAME_OF_ID", "Telemetry", "CAPABILITIES", "sensor_bits"]
 
@@ -53,7 +51,7 @@ _POSITION_CONTROL = M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | M.MAV_SYS_STATU
 _GPS_3D_FIX = 3
 
 
-def sensor_bits(c: SimCopter) -> tuple[int, int, int]:
+def sensor_bits(c: ReportedState) -> tuple[int, int, int]:
     """SYS_STATUS's (present, enabled, health) of vehicle ``c``, as ArduPilot Copter reports them with no fence
     enabled: GPS present with a fix, healthy with a 3D one; the battery unhealthy once its failsafe has started;
     altitude and position control enabled in the modes that hold them (not STABILIZE); the pre-arm check enabled while
@@ -100,7 +98,7 @@ class Stream:
 class Telemetry:
     """The messages of one vehicle: encoders by name, and the streams with their intervals."""
 
-    def __init__(self, copter: SimCopter):
+    def __init__(self, copter: ReportedState):
         self.copter = copter
         v = copter.scenario.vehicle
         self.default_intervals_s = {name: float(getattr(v, key)) for name, key in _STREAM_KEYS.items()}
