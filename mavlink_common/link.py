@@ -205,9 +205,9 @@ class MavLink:
             return
         locking = self._source is None and self.address.kind == "udpin"
         if self.wanted is not None:
-            frame_id = _single_frame_id(data)
             # While unlocked a HEARTBEAT is decoded whatever is wanted: it is what takes the lock.
-            if frame_id not in self.wanted and not (locking and frame_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT):
+            data = _wanted_frames(data, self.wanted, locking)
+            if not data:
                 self.counters["skipped"] += 1  # a stream for other clients (ATTITUDE, VFR_HUD, ...): not decoded
                 return
         parser = self._parser
@@ -311,14 +311,27 @@ def _grow_receive_buffer(sock: socket.socket | None) -> None:
         pass  # best effort: the default still works on an idle machine
 
 
-def _single_frame_id(data: bytes) -> int | None:
-    """The message id of a datagram that is exactly one MAVLink 2 frame (signed or not), else None."""
-    if len(data) < 12 or data[0] != 0xFD:
-        return None
-    size = data[1] + 12 + (13 if data[2] & 0x01 else 0)
-    if size != len(data):
-        return None
-    return data[7] | (data[8] << 8) | (data[9] << 16)
+def _wanted_frames(data: bytes, wanted: set[int | None], heartbeat: bool) -> bytes:
+    """The frames of ``data`` whose message id is ``wanted`` (and HEARTBEATs if ``heartbeat``), in order; ``data``
+    whole where it is not a run of whole MAVLink 2 frames (``None in wanted``: the parser sorts it out).
+
+    A vehicle packs a tick's stream into one datagram (ArduPilot's UDP ports, uav-sim): only the frames the owner
+    reads are decoded, the rest (another client's ATTITUDE, VFR_HUD, ...) cost a slice, not a decode."""
+    end, i = len(data), 0
+    kept: list[bytes] = []
+    while i < end:
+        if data[i] != 0xFD or end - i < 12:
+            return data if None in wanted else b""
+        size = data[i + 1] + 12 + (13 if data[i + 2] & 0x01 else 0)
+        if i + size > end:
+            return data if None in wanted else b""
+        msg_id = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+        if msg_id in wanted or (heartbeat and msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT):
+            if size == end:
+                return data  # one frame, the common case: no copy
+            kept.append(data[i:i + size])
+        i += size
+    return b"".join(kept)
 
 
 class _DatagramProtocol(asyncio.DatagramProtocol):

@@ -1,7 +1,8 @@
 """The UDP side of the simulated fleet: each vehicle's MAVLink 2 endpoint, and the fleet's one ground-station endpoint.
 
 Both are built on pymavlink's codec and asyncio. A MAVLink frame never spans UDP datagrams, so every datagram is
-parsed from a clean parser: a truncated or garbage datagram cannot swallow the next one. Nothing a client sends can
+parsed from a clean parser: a truncated or garbage datagram cannot swallow the next one. Streams go out coalesced:
+a vehicle's messages of one tick share datagrams of up to ``MAX_DATAGRAM_BYTES``. Nothing a client sends can
 raise out of here: malformed datagrams, unknown messages, messages for other systems and, with signing on,
 unsigned, forged or replayed packets (:mod:`.signing`) are dropped and counted in ``counters``.
 
@@ -37,6 +38,10 @@ from mavlink_common.signing import GuardedCodec, RecentSignatures, StreamGuard, 
 from . import handlers
 from .copter import SimCopter
 from .tlog import Tlog
+
+# The largest datagram a stream coalesces into: under an Ethernet MTU's UDP payload (1472 bytes), so that a ground
+# station on another host gets whole datagrams, unfragmented.
+MAX_DATAGRAM_BYTES = 1400
 
 __all__ = ["VehicleLink", "GcsLink", "mavlink_timestamp_now", "CONTROL_MESSAGES"]
 
@@ -246,19 +251,39 @@ class VehicleLink(_Endpoint):
             self.gcs.stream(buf)
 
     def broadcast(self, messages: list[Any]) -> None:
-        """Stream ``messages``: each packed once, to the peers and through the ground-station endpoint."""
+        """Stream ``messages``: each packed once, to the peers and through the ground-station endpoint, as few
+        datagrams as fit them (:func:`coalesce`)."""
         if not messages or self.transport is None:
             return
         addrs = self.destinations()
         gcs = self.gcs if self.gcs is not None and self.gcs.addresses else None
         if not addrs and gcs is None:
             return
-        for msg in messages:
-            buf = self._pack(msg)
+        for datagram in coalesce([self._pack(msg) for msg in messages]):
             for addr in addrs:
-                self.transport.sendto(buf, addr)
+                self.transport.sendto(datagram, addr)
             if gcs is not None:
-                gcs.stream(buf)
+                gcs.stream(datagram)
+
+
+def coalesce(packets: list[bytes], limit: int = MAX_DATAGRAM_BYTES) -> list[bytes]:
+    """Consecutive packets joined into datagrams of at most ``limit`` bytes (a packet longer than that alone).
+
+    One tick's stream of a vehicle is a few hundred bytes: one datagram instead of one per message saves most of
+    the sender's system calls and wakes each receiver once, as ArduPilot's UDP ports send their output. Receivers
+    parse every frame of a datagram (a frame still never spans two)."""
+    datagrams: list[bytes] = []
+    run: list[bytes] = []
+    size = 0
+    for packet in packets:
+        if run and size + len(packet) > limit:
+            datagrams.append(b"".join(run))
+            run, size = [], 0
+        run.append(packet)
+        size += len(packet)
+    if run:
+        datagrams.append(b"".join(run))
+    return datagrams
 
 
 class GcsLink(_Endpoint):
