@@ -1,21 +1,24 @@
-"""The agent daemon: decision latency, memory, and how many UAVs this machine flies in real time.
+"""The agent daemon: decision latency, memory, and how many UAVs this machine flies in real time, against a baseline.
 
-    python benchmarks/bench_agent.py                      # writes runs/bench-*/agent.json (or --update)
-    python benchmarks/bench_agent.py --sizes 10,30,50 --episode-steps 60
+    python benchmarks/bench_agent.py        # this tree against /work/base-0e55c1f: runs/bench-*/agent.json
+    python benchmarks/bench_agent.py --rounds 3 --sizes 30,50 --letter-sizes 50 --episode-steps 60
+    python benchmarks/bench_agent.py --baseline none --sizes 50   # this tree alone
 
-Every figure comes from real processes on loopback: one ``uav-sim`` and one ``uav-agent`` per UAV, flying a 6-UAV
-checkpoint (UAV j flies network (j - 1) mod 6): the letter recipe's for the agent's own latency (it observes
-only itself), the shipped one (it observes its neighbours, so each decision also waits for their messages of the
-step) for the second latency figure and the real-time fleet.
+Every figure comes from real processes on loopback: one ``uav-sim`` and one ``uav-agent`` per UAV (all from one
+tree: this one, or the baseline checkout's, by ``PYTHONPATH``), flying a 6-UAV checkpoint of this tree (UAV j flies
+network (j - 1) mod 6): the letter recipe's for the agent's own latency (it observes only itself), the shipped one
+(it observes its neighbours, so each decision also waits for their messages of the step) for the second latency
+figure and the real-time fleet.
 
 - ``decision_latency_p50_ms`` / ``_p99_ms``: measured inside each agent, from the arrival of the datagram that
   closes a world step (NAMED_VALUE_INT SERVED) to the return of ``sendto`` of its position target: observation,
-  inference and the target on the wire. Target p99 < 1 ms; the letter reports 5.6 ms per decision.
-- ``agent_rss_mb``: peak resident memory (VmHWM) of one agent process. Target < 80 MB.
+  inference and the target on the wire; 6 UAVs at speed-up 10, ``--rounds`` rounds alternating the trees (the
+  order flips each round), the medians per tree and the median of the paired ratios baseline / new.
+- ``agent_rss_mb``: peak resident memory (VmHWM) of one agent process.
 - ``uavs_realtime``: the largest fleet (agent processes and one ``uav-sim`` at speed-up 1) whose decisions are
   under 1 % late over ``--episode-steps`` world steps, as every smaller size tried. A decision is late when its
   target reached the vehicle after the step's first physics tick had run (``target_late`` in the simulator's
-  record), or when the agent missed the step altogether. Target 50.
+  record), or when the agent missed the step altogether.
 Prints figures and writes JSON; asserts nothing about time.
 """
 
@@ -26,6 +29,7 @@ import json
 import os
 import random
 import signal
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -40,7 +44,6 @@ from _common import parse_args, write  # noqa: E402
 from policies.checkpoint import load_policy, shipped_policy_path  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-ENV = {**os.environ, "PYTHONPATH": str(REPO)}
 
 
 def _peak_rss_mb(pid: int) -> float | None:
@@ -53,17 +56,22 @@ def _peak_rss_mb(pid: int) -> float | None:
     return None
 
 
-def fly(n: int, speedup: float, episode_steps: int, folder: Path, climb_mps: float, policy: Path) -> dict:
-    """One fleet of ``n``: start everything, wait for ``episode_steps`` world steps of the episode, stop."""
+DEFAULT_BASELINE = REPO.parent / "base-0e55c1f"
+
+
+def _start_sim(tree: Path, n: int, speedup: float, folder: Path, climb_mps: float) -> tuple[subprocess.Popen, int]:
     base = random.randrange(20000, 60000 - 10 * n)
-    record = folder / "record.jsonl"
     sim = subprocess.Popen(
         [sys.executable, "-m", "sim_bridge", "--uavs", str(n), "--base-port", str(base), "--speedup", str(speedup),
-         "--record", str(record), "--set", f"kinematics.takeoff_climb_rate_mps={climb_mps}"],
-        stdout=subprocess.PIPE, stderr=open(folder / "sim.stderr", "w"), text=True, cwd=REPO, env=ENV)
+         "--record", str(folder / "record.jsonl"), "--set", f"kinematics.takeoff_climb_rate_mps={climb_mps}"],
+        stdout=subprocess.PIPE, stderr=open(folder / "sim.stderr", "w"), text=True, cwd=tree, env=_env(tree))
     for _ in range(n):
         if not sim.stdout.readline():
             raise RuntimeError(f"uav-sim did not start: {(folder / 'sim.stderr').read_text()}")
+    return sim, base
+
+
+def _start_agents(tree: Path, n: int, base: int, policy: Path, folder: Path) -> list[subprocess.Popen]:
     n_networks = load_policy(policy).n_agents
     bus = f"udp://239.255.{random.randrange(1, 250)}.{random.randrange(1, 250)}:{random.randrange(20000, 60000)}"
     agents = []
@@ -72,36 +80,44 @@ def fly(n: int, speedup: float, episode_steps: int, folder: Path, climb_mps: flo
                "--policy", str(policy), "--agent-index", str((s - 1) % n_networks), "--bus", bus,
                "--log", str(folder / f"agent-{s}.jsonl"), "--summary", str(folder / f"agent-{s}.json")]
         agents.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=open(folder / f"agent-{s}.err", "w"),
-                                       cwd=REPO, env=ENV))
-    started = time.monotonic()
-    rss: list[float] = []
-    try:
-        deadline = started + 600
-        while time.monotonic() < deadline:
-            time.sleep(1.0)
-            if record.exists() and sum(1 for _ in record.open()) > episode_steps:
-                break
-            if sim.poll() is not None:
-                raise RuntimeError(f"uav-sim exited: {(folder / 'sim.stderr').read_text()[-2000:]}")
-        rss = [r for r in (_peak_rss_mb(a.pid) for a in agents) if r is not None]
-    finally:
-        for a in agents:
-            a.send_signal(signal.SIGTERM)
-        for a in agents:
+                                       cwd=tree, env=_env(tree)))
+    return agents
+
+
+def _env(tree: Path) -> dict[str, str]:
+    return {**os.environ, "PYTHONPATH": str(tree)}
+
+
+def _wait_steps(sim: subprocess.Popen, folder: Path, steps: int, timeout_s: float = 600) -> None:
+    """Until the simulator's record holds ``steps`` world steps after step 0."""
+    record, deadline = folder / "record.jsonl", time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        time.sleep(1.0)
+        if record.exists() and sum(1 for _ in record.open()) > steps:
+            return
+        if sim.poll() is not None:
+            raise RuntimeError(f"uav-sim exited: {(folder / 'sim.stderr').read_text()[-2000:]}")
+
+
+def _stop(agents: list[subprocess.Popen], sim: subprocess.Popen) -> None:
+    """SIGTERM the agents, then the simulator; one still there after 20 s is killed."""
+    for group in (agents, [sim]):
+        for proc in group:
+            proc.send_signal(signal.SIGTERM)
+        for proc in group:
             try:
-                a.wait(20)
+                proc.wait(20)
             except subprocess.TimeoutExpired:
-                a.kill()
-        sim.send_signal(signal.SIGTERM)
-        try:
-            sim.wait(20)
-        except subprocess.TimeoutExpired:
-            sim.kill()
-    rows = [json.loads(line) for line in record.read_text().splitlines()][1:episode_steps + 1]  # steps 1..
+                proc.kill()
+                proc.wait()
+
+
+def _read_run(folder: Path, n: int, steps: int) -> dict:
+    """What the record (late targets) and the agents' logs and summaries (latencies, missed steps) say."""
+    rows = [json.loads(line) for line in (folder / "record.jsonl").read_text().splitlines()][1:steps + 1]
     slots = sum(len(r["vehicles"]) for r in rows)
     late = sum(bool(v.get("target_late")) for r in rows for v in r["vehicles"])
-    latencies = []
-    missed = decisions = 0
+    latencies, missed, decisions = [], 0, 0
     for s in range(1, n + 1):
         summary = json.loads((folder / f"agent-{s}.json").read_text())
         missed += summary["missed"]
@@ -111,75 +127,121 @@ def fly(n: int, speedup: float, episode_steps: int, folder: Path, climb_mps: flo
             if row.get("type") == "decision":
                 latencies.append(row["latency_ms"])
     lat = np.array(latencies)
-    return {
-        "uavs": n, "speedup": speedup, "episode_steps": len(rows), "wall_s": round(time.monotonic() - started, 1),
-        "late_targets": late, "target_slots": slots, "missed": missed, "decisions": decisions,
-        "late_fraction": (late + missed) / max(1, slots),
-        "latency_p50_ms": float(np.percentile(lat, 50)), "latency_p99_ms": float(np.percentile(lat, 99)),
-        "latency_max_ms": float(lat.max()), "agent_rss_mb_max": max(rss) if rss else None,
-    }
+    return {"uavs": n, "episode_steps": len(rows), "late_targets": late, "target_slots": slots, "missed": missed,
+            "decisions": decisions, "late_fraction": (late + missed) / max(1, slots),
+            "latency_p50_ms": float(np.percentile(lat, 50)), "latency_p99_ms": float(np.percentile(lat, 99)),
+            "latency_max_ms": float(lat.max())}
+
+
+def fly(tree: Path, n: int, speedup: float, episode_steps: int, folder: Path, climb_mps: float,
+        policy: Path) -> dict:
+    """One fleet of ``n`` on ``tree``'s code: start everything, wait for ``episode_steps`` world steps, stop."""
+    folder.mkdir(parents=True)
+    started = time.monotonic()
+    sim, base = _start_sim(tree, n, speedup, folder, climb_mps)
+    agents = _start_agents(tree, n, base, policy, folder)
+    try:
+        _wait_steps(sim, folder, episode_steps)
+        rss = [r for r in (_peak_rss_mb(a.pid) for a in agents) if r is not None]
+    finally:
+        _stop(agents, sim)
+    return {**_read_run(folder, n, episode_steps), "speedup": speedup, "wall_s": round(time.monotonic() - started, 1),
+            "agent_rss_mb_max": max(rss) if rss else None, "load_average_1min": os.getloadavg()[0]}
+
+
+def latency_rounds(trees: dict[str, Path], policies: dict[str, Path], rounds: int, tmp: Path,
+                   climb_mps: float) -> dict[str, dict[str, list[dict]]]:
+    """6 UAVs at speed-up 10 for 300 steps, per policy and tree, in alternating rounds."""
+    runs = {name: {tree: [] for tree in trees} for name in policies}
+    order = list(trees)
+    for r in range(rounds):
+        for tree in order if r % 2 == 0 else order[::-1]:
+            for name, policy in policies.items():
+                run = fly(trees[tree], 6, 10.0, 300, tmp / f"latency-{name}-{tree}-{r}", climb_mps, policy)
+                runs[name][tree].append(run)
+                print(f"round {r + 1}, {tree}, 6 UAVs at speed-up 10, {policy.name}: p50 {run['latency_p50_ms']:.3f}"
+                      f" ms, p99 {run['latency_p99_ms']:.3f} ms, {100 * run['late_fraction']:.2f} % late; RSS "
+                      f"{run['agent_rss_mb_max']:.1f} MB (load {run['load_average_1min']:.1f})", flush=True)
+    return runs
+
+
+def _latency_figures(runs: dict[str, dict[str, list[dict]]]) -> dict[str, object]:
+    out: dict[str, object] = {}
+    for name, by_tree in runs.items():
+        for tree, rs in by_tree.items():
+            for q in ("p50", "p99"):
+                out[f"{name}_{tree}_latency_{q}_ms"] = statistics.median(r[f"latency_{q}_ms"] for r in rs)
+            out[f"{name}_{tree}_late_fraction"] = statistics.median(r["late_fraction"] for r in rs)
+        if "baseline" in by_tree:
+            for q in ("p50", "p99"):
+                out[f"{name}_median_paired_ratio_{q}"] = statistics.median(
+                    b[f"latency_{q}_ms"] / c[f"latency_{q}_ms"] for b, c in zip(by_tree["baseline"], by_tree["new"],
+                                                                                strict=True))
+    return out
+
+
+def realtime(trees: dict[str, Path], plan: list[tuple[str, Path, list[int]]], steps: int, tmp: Path,
+             climb_mps: float) -> tuple[dict[str, int], list[dict]]:
+    """Real-time fleets of each size per policy and tree; the largest size under 1 % late (with every smaller)."""
+    best, runs = {}, []
+    for tree in trees:
+        for name, policy, sizes in plan:
+            key, tried = f"{name}_{tree}", []
+            best[key] = 0
+            for n in sizes:
+                run = fly(trees[tree], n, 1.0, steps, tmp / f"rt-{key}-{n}", climb_mps, policy)
+                run |= {"policy": policy.name, "tree": tree}
+                runs.append(run)
+                tried.append(run)
+                print(f"{tree}, {n} UAVs in real time, {policy.name}: {100 * run['late_fraction']:.2f} % late "
+                      f"({run['late_targets']} late, {run['missed']} missed of {run['target_slots']}), p99 "
+                      f"{run['latency_p99_ms']:.3f} ms (load {run['load_average_1min']:.1f})", flush=True)
+                if all(r["late_fraction"] < 0.01 for r in tried):
+                    best[key] = n
+    return best, runs
+
+
+def _commit(tree: Path) -> str | None:
+    done = subprocess.run(["git", "-C", str(tree), "rev-parse", "HEAD"], capture_output=True, text=True)
+    return done.stdout.strip() or None
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--sizes", default="10,20,30,40,50,60", help="fleet sizes to try in real time")
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--baseline", default=str(DEFAULT_BASELINE), metavar="DIR",
+                   help="checkout of the code to compare against ('none': this tree alone)")
+    p.add_argument("--rounds", type=int, default=3, help="alternating rounds of the 6-UAV latency runs")
+    p.add_argument("--sizes", default="30,50", help="fleet sizes to try in real time with the shipped policy")
     p.add_argument("--letter-sizes", default="50",
-                   help="fleet sizes to try in real time with the letter recipe's policy (no neighbour wait) [50]")
-    p.add_argument("--episode-steps", type=int, default=60, help="world steps per real-time run [60]")
+                   help="fleet sizes to try in real time with the letter recipe's policy (no neighbour wait)")
+    p.add_argument("--realtime-trees", default="new", help="trees whose real-time fleets are flown (new,baseline)")
+    p.add_argument("--episode-steps", type=int, default=60, help="world steps per real-time run")
     p.add_argument("--climb-mps", type=float, default=30.0,
-                   help="take-off climb rate of the simulated vehicles (only shortens the wait) [30]")
+                   help="take-off climb rate of the simulated vehicles (only shortens the wait)")
     args = parse_args(p)
-    runs = []
-    shipped, letter = shipped_policy_path(6), shipped_policy_path(6, "mad_ddqn_letter")
+    trees = {"new": REPO} if args.baseline == "none" else {"baseline": Path(args.baseline), "new": REPO}
+    policies = {"letter": shipped_policy_path(6, "mad_ddqn_letter"), "shipped": shipped_policy_path(6)}
+    sizes = {name: [int(x) for x in text.split(",") if x] for name, text in
+             (("shipped", args.sizes), ("letter", args.letter_sizes))}
+    figures: dict[str, object] = {"baseline_commit": _commit(trees["baseline"]) if "baseline" in trees else None,
+                                  "commit": _commit(REPO), "rounds": args.rounds,
+                                  "decision_latency_target_p99_ms": 0.7, "neighbour_policy_target_p99_ms": 5.0,
+                                  "uavs_realtime_target": 50, "load_average_1min_before": os.getloadavg()[0]}
     with tempfile.TemporaryDirectory(prefix="bench-agent-") as tmp:
-        latency = {}
-        for name, policy in (("letter", letter), ("shipped", shipped)):
-            folder = Path(tmp) / f"latency-{name}"
-            folder.mkdir()
-            latency[name] = run = fly(6, 10.0, 300, folder, args.climb_mps, policy)
-            print(f"6 UAVs at speed-up 10, {policy.name}: p50 {run['latency_p50_ms']:.3f} ms, p99 "
-                  f"{run['latency_p99_ms']:.3f} ms, max {run['latency_max_ms']:.2f} ms; agent peak RSS "
-                  f"{run['agent_rss_mb_max']:.1f} MB", flush=True)
-        folder = Path(tmp) / "single"
-        folder.mkdir()
-        single = fly(1, 1.0, args.episode_steps, folder, args.climb_mps, letter)
-        print(f"1 UAV in real time: p50 {single['latency_p50_ms']:.3f} ms, p99 {single['latency_p99_ms']:.3f} ms",
-              flush=True)
-        best = {}
-        for name, policy, sizes in (("shipped", shipped, args.sizes), ("letter", letter, args.letter_sizes)):
-            best[name], tried = 0, []
-            for n in (int(x) for x in sizes.split(",") if x):
-                folder = Path(tmp) / f"rt-{name}-{n}"
-                folder.mkdir()
-                run = fly(n, 1.0, args.episode_steps, folder, args.climb_mps, policy)
-                run["policy"] = policy.name
-                runs.append(run)
-                tried.append(run)
-                print(f"{n} UAVs in real time, {policy.name}: {100 * run['late_fraction']:.2f} % late "
-                      f"({run['late_targets']} late, {run['missed']} missed of {run['target_slots']}), p99 "
-                      f"{run['latency_p99_ms']:.3f} ms, RSS {run['agent_rss_mb_max']:.1f} MB", flush=True)
-                if all(r["late_fraction"] < 0.01 for r in tried):
-                    best[name] = n  # the largest size such that it and every smaller one tried stayed under 1 %
-    own = latency["letter"]  # the agent's own path: a policy that does not wait for its neighbours (spec 1)
-    path = write("agent", {
-        "decision_latency_p50_ms": round(own["latency_p50_ms"], 4),
-        "decision_latency_p99_ms": round(own["latency_p99_ms"], 4),
-        "decision_latency_policy": letter.name,
-        "decision_latency_target_p99_ms": 1.0, "letter_decision_ms": 5.6,
-        "p99_over_target": round(own["latency_p99_ms"] / 1.0, 3),
-        "letter_over_p99": round(5.6 / own["latency_p99_ms"], 2),
-        "neighbour_policy_latency_p50_ms": round(latency["shipped"]["latency_p50_ms"], 4),
-        "neighbour_policy_latency_p99_ms": round(latency["shipped"]["latency_p99_ms"], 4),
-        "neighbour_policy": shipped.name,
-        "single_agent_realtime_latency_p50_ms": round(single["latency_p50_ms"], 4),
-        "single_agent_realtime_latency_p99_ms": round(single["latency_p99_ms"], 4),
-        "agent_rss_mb": round(max(r["agent_rss_mb_max"] for r in latency.values()), 1), "agent_rss_target_mb": 80,
-        "uavs_realtime": best["shipped"], "uavs_realtime_target": 50, "uavs_realtime_policy": shipped.name,
-        "uavs_realtime_letter_policy": best["letter"],
-        "latency_runs": latency, "single_agent_run": single, "realtime_runs": runs,
-    })
-    print(f"uavs_realtime {best['shipped']} with {shipped.name}, {best['letter']} with {letter.name} (target 50); "
-          f"wrote {path}")
+        runs = latency_rounds(trees, policies, args.rounds, Path(tmp), args.climb_mps)
+        figures |= _latency_figures(runs)
+        plan = [(name, policies[name], sizes[name]) for name in ("shipped", "letter")]
+        rt_trees = {t: trees[t] for t in args.realtime_trees.split(",") if t in trees}
+        best, rt_runs = realtime(rt_trees, plan, args.episode_steps, Path(tmp), args.climb_mps)
+    figures |= {f"uavs_realtime_{key}": n for key, n in best.items()}
+    figures["agent_rss_mb"] = round(max(r["agent_rss_mb_max"] for rs in runs.values() for t in rs.values()
+                                        for r in t), 1)
+    figures |= {"latency_runs": runs, "realtime_runs": rt_runs, "load_average_1min_after": os.getloadavg()[0]}
+    for key, value in figures.items():
+        if not key.endswith("_runs"):
+            print(f"{key}: {value}")
+    print(f"wrote {write('agent', figures)}")
 
 
 if __name__ == "__main__":

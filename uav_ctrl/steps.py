@@ -228,40 +228,16 @@ class StepLoop:
 
     def _decide(self, t_s: float, rx_ns: int, published: bool = False) -> None:
         self._finish_step()  # no position report came since the last decision
-        v, p = self.vehicle, self.policy
-        t = v.t
-        if not self.commanding or p is None or t.pos_m is None:
+        if not self._may_decide(t_s):
             return
-        if not t.in_guided:
-            self.on_left_guided()
-            return
-        if t_s <= self.last_step_t_s + 1e-6:
-            self.counters["duplicate_steps"] += 1
-            return
-        dt = p.dt_s
-        contiguous = math.isfinite(self.last_step_t_s)
-        if contiguous:
-            gap = round((t_s - self.last_step_t_s) / dt)
-            if gap > 1:
-                self.counters["missed"] += gap - 1
-                contiguous = False
-        energy_j = v.energy.energy_between(self.last_step_t_s if contiguous else t_s - dt, t_s)
-        if energy_j is None:
-            energy_j = t.power_w * dt
-            self.counters["energy_estimated"] += 1
+        p, t = self.policy, self.vehicle.t
+        contiguous, energy_j = self._step_energy(t_s, p.dt_s)
         served = int(t.served or 0)
         pos = np.array(t.pos_m, dtype=float)
-        observed: list = []
-        # Read once at the decision: by the time the step is logged, a neighbour may have told its next step.
-        fresh = self.bus.table.all_fresh()
-        if getattr(p.spec, "neighbour_slots", 0):  # spec 2: what the neighbours last broadcast, nearest first
-            heard = observed = [n for n in fresh if n.distance_m(pos) <= p.spec.broadcast_range_m]
-            obs = encode_neighbour_observation(
-                p.spec, pos, np.float64(served), np.float64(energy_j),
-                np.array([n.pos_m for n in heard], dtype=float).reshape(-1, 3),
-                np.array([n.served for n in heard], dtype=float))
-        else:
-            obs = encode_observation(p.spec, pos, np.float64(served), np.float64(energy_j))
+        # Read once at the decision: by the time the step is logged, a neighbour may have told its next step. A
+        # spec-1 observation does not need it: read after the target went out (no event runs in between).
+        fresh = self.bus.table.all_fresh() if getattr(p.spec, "neighbour_slots", 0) else None
+        obs, observed = self._observe(p, pos, served, energy_j, fresh)
         q = p.q_values(obs)
         if np.isfinite(obs).all() and np.isfinite(q).all():
             action = int(q.argmax())
@@ -273,11 +249,53 @@ class StepLoop:
             return
         sent_ns = self._send_target(target, t_s)
         self.last_step_t_s = t_s
+        if fresh is None:
+            fresh = self.bus.table.all_fresh()
         # The rest (bus message, reward, log) waits for a later position report of this step: at a step boundary
         # every agent of the fleet decides at once, and N agents' bus messages (N^2 receptions) would compete
         # with the decisions still to come. Each agent takes its own physics tick (by system id) to spread them.
         self._pending = _Step(t_s, self._step_of(t_s), pos, served, energy_j, obs, q, action, target,
                               (sent_ns - rx_ns) / 1e6, contiguous, t.mode, observed, fresh, published)
+
+    def _may_decide(self, t_s: float) -> bool:
+        """Whether a decision is due at ``t_s`` (commanding, a policy and a position, in GUIDED, a new step)."""
+        t = self.vehicle.t
+        if not self.commanding or self.policy is None or t.pos_m is None:
+            return False
+        if not t.in_guided:
+            self.on_left_guided()
+            return False
+        if t_s <= self.last_step_t_s + 1e-6:
+            self.counters["duplicate_steps"] += 1
+            return False
+        return True
+
+    def _step_energy(self, t_s: float, dt: float) -> tuple[bool, float]:
+        """(whether the step follows the last decided one, the energy spent over it), counting missed steps."""
+        contiguous = math.isfinite(self.last_step_t_s)
+        if contiguous:
+            gap = round((t_s - self.last_step_t_s) / dt)
+            if gap > 1:
+                self.counters["missed"] += gap - 1
+                contiguous = False
+        energy_j = self.vehicle.energy.energy_between(self.last_step_t_s if contiguous else t_s - dt, t_s)
+        if energy_j is None:
+            energy_j = self.vehicle.t.power_w * dt
+            self.counters["energy_estimated"] += 1
+        return contiguous, energy_j
+
+    @staticmethod
+    def _observe(p: AgentPolicy, pos: np.ndarray, served: int, energy_j: float,
+                 fresh: list | None) -> tuple[np.ndarray, list]:
+        """The observation, and (spec 2) the neighbours it holds: what they last broadcast, nearest first."""
+        if fresh is None:
+            return encode_observation(p.spec, pos, np.float64(served), np.float64(energy_j)), []
+        heard = [n for n in fresh if n.distance_m(pos) <= p.spec.broadcast_range_m]
+        obs = encode_neighbour_observation(
+            p.spec, pos, np.float64(served), np.float64(energy_j),
+            np.array([n.pos_m for n in heard], dtype=float).reshape(-1, 3),
+            np.array([n.served for n in heard], dtype=float))
+        return obs, heard
 
     def _finish_step(self) -> None:
         step, self._pending = self._pending, None

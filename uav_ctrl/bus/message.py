@@ -56,6 +56,8 @@ class BusMessageError(ValueError):
 
 
 def _int_field(name: str, value, lo: int, hi: int) -> int:
+    if type(value) is int and lo <= value <= hi:  # what every decoded message holds: the checks below say the same
+        return value
     if isinstance(value, bool):
         raise ValueError(f"{name} must be an integer in {lo}..{hi}, not a bool")
     try:
@@ -82,6 +84,8 @@ def check_fleet(fleet: str) -> str:
 
 
 def _finite_field(name: str, value) -> float:
+    if type(value) is float and math.isfinite(value):  # the common case, as below
+        return value
     if isinstance(value, bool | str | bytes):  # float() would take "1.5" and True
         raise ValueError(f"{name} must be a finite number, got {value!r}")
     try:

@@ -62,6 +62,9 @@ class _Protocol(asyncio.DatagramProtocol):
         self._bus = bus
 
     def datagram_received(self, data: bytes, addr) -> None:
+        if data == self._bus.last_sent:  # our own, looped back (every agent of a host binds the group's port)
+            self._bus.table.counters["own"] += 1  # as the table counts it: not decoded only to be dropped
+            return
         self._bus.table.offer(data, source=f"{addr[0]}:{addr[1]}")
 
     def error_received(self, exc: OSError) -> None:
@@ -87,6 +90,7 @@ class UdpMulticastBus(NeighbourBus):
         self._key = key
         self._transport: asyncio.DatagramTransport | None = None
         self._log = LogLimiter(logger)
+        self.last_sent = b""  # the datagram we sent last
 
     async def __aenter__(self) -> Self:
         try:
@@ -120,7 +124,8 @@ class UdpMulticastBus(NeighbourBus):
             self._send_failed(BlockingIOError("send buffer full"))
             return
         errors_before = self.counters["send_errors"]
-        self._transport.sendto(encode(msg, self._key), (self.group, self.port))
+        self.last_sent = encode(msg, self._key)
+        self._transport.sendto(self.last_sent, (self.group, self.port))
         if self.counters["send_errors"] == errors_before:  # sendto reports immediate errors via error_received
             self.counters["sent"] += 1
 
