@@ -43,33 +43,12 @@ def fly(out: Path, *args: str, timeout_s: float = 1800) -> dict[str, Any]:
 def analyse(out: Path) -> dict[str, Any]:
     """Fleet figures, per-vehicle-step energy (hover / moving), the speed the vehicles kept and the decisions."""
     summary = json.loads((out / "summary.json").read_text())
-    rows = []
-    for line in (out / "record.jsonl").read_text().splitlines():
-        try:
-            rows.append(json.loads(line))
-        except ValueError:
-            continue
     steps = summary["run"]["steps"]
-    rows = sorted((r for r in rows if 0 <= r.get("step", -1) <= steps), key=lambda r: r["step"])
-    hover, moving, model_hover, model_moving = [], [], [], []
-    for prev, row in zip(rows, rows[1:], strict=False):
-        for a, b in zip(prev["vehicles"], row["vehicles"], strict=True):
-            if None in (a["x_m"], b["x_m"]):
-                continue
-            moved = float(np.linalg.norm(np.subtract([b["x_m"], b["y_m"], b["h_m"]], [a["x_m"], a["y_m"], a["h_m"]])))
-            (hover if moved < HOVER_M else moving).append(b["energy_j"])
-            if "model_energy_j" in b:
-                (model_hover if moved < HOVER_M else model_moving).append(b["model_energy_j"])
+    rows = sorted((r for r in _json_lines(out / "record.jsonl") if 0 <= r.get("step", -1) <= steps),
+                  key=lambda r: r["step"])
     agents = summary["agents"]
-    latencies: list[float] = []
-    for j in range(len(agents)):
-        for line in (out / "agents" / f"agent-{j + 1}.jsonl").read_text().splitlines():
-            try:
-                d = json.loads(line)
-            except ValueError:
-                continue
-            if d.get("type") == "decision":
-                latencies.append(d["latency_ms"])
+    latencies = [d["latency_ms"] for j in range(len(agents))
+                 for d in _json_lines(out / "agents" / f"agent-{j + 1}.jsonl") if d.get("type") == "decision"]
     speed = None
     if len(rows) > 2 and "wall_s" in rows[0]:
         speed = (rows[-1]["t_s"] - rows[1]["t_s"]) / (rows[-1]["wall_s"] - rows[1]["wall_s"])
@@ -84,9 +63,7 @@ def analyse(out: Path) -> dict[str, Any]:
         "model_ee_mbpj": round(fleet["model_ee_bpj"] / 1e6, 4) if fleet.get("model_ee_bpj") else None,
         "outage": None if fleet["outage"] is None else round(fleet["outage"], 4),
         "energy_source": fleet.get("energy_source"),
-        "energy_per_step_j": {
-            "hover": _mean(hover), "moving": _mean(moving), "hover_steps": len(hover), "moving_steps": len(moving),
-            "model_hover": _mean(model_hover), "model_moving": _mean(model_moving)},
+        "energy_per_step_j": _step_energies(rows),
         "vehicle_speed_x": None if speed is None else round(speed, 3),
         "decisions": decisions,
         "missed": [a.get("missed") for a in agents],
@@ -94,6 +71,32 @@ def analyse(out: Path) -> dict[str, Any]:
         "decisions_on_time": all(d >= steps for d in decisions) and all(a.get("missed") == 0 for a in agents),
         "latency_ms": {"p50": _pct(latencies, 50), "p99": _pct(latencies, 99), "n": len(latencies)},
     }
+
+
+def _json_lines(path: Path) -> list[dict[str, Any]]:
+    """The JSON lines of ``path`` (a line cut short by a process killed mid-write is skipped)."""
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            rows.append(json.loads(line))
+        except ValueError:
+            continue
+    return rows
+
+
+def _step_energies(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Mean energy of a vehicle-step, hovering (moved under HOVER_M) or moving, as measured and as modelled."""
+    hover, moving, model_hover, model_moving = [], [], [], []
+    for prev, row in zip(rows, rows[1:], strict=False):
+        for a, b in zip(prev["vehicles"], row["vehicles"], strict=True):
+            if None in (a["x_m"], b["x_m"]):
+                continue
+            moved = float(np.linalg.norm(np.subtract([b["x_m"], b["y_m"], b["h_m"]], [a["x_m"], a["y_m"], a["h_m"]])))
+            (hover if moved < HOVER_M else moving).append(b["energy_j"])
+            if "model_energy_j" in b:
+                (model_hover if moved < HOVER_M else model_moving).append(b["model_energy_j"])
+    return {"hover": _mean(hover), "moving": _mean(moving), "hover_steps": len(hover), "moving_steps": len(moving),
+            "model_hover": _mean(model_hover), "model_moving": _mean(model_moving)}
 
 
 def _mean(values: list[float]) -> float | None:

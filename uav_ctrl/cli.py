@@ -83,6 +83,17 @@ def _parser() -> argparse.ArgumentParser:
                    help="network of the stacked checkpoint to fly [system id - 1]")
     p.add_argument("--sysid", type=int, metavar="ID",
                    help="fly only the vehicle with this system id [the first autopilot heard]")
+    _add_bus_options(p)
+    _add_vehicle_options(p)
+    p.add_argument("--log", type=Path, metavar="FILE", help="decision log: one JSON line per decision and event [none]")
+    p.add_argument("--summary", type=Path, metavar="FILE",
+                   help="JSON summary, refreshed every few seconds and written at exit [none]")
+    p.add_argument("-v", "--verbose", action="store_true")
+    return p
+
+
+def _add_bus_options(p: argparse.ArgumentParser) -> None:
+    """The neighbour bus: where, which fleet, its key, what counts as fresh."""
     p.add_argument("--bus", default="udp", metavar="URL",
                    help="neighbour bus: udp (multicast 239.255.76.68:14499 on loopback), udp://GROUP:PORT[?iface=IP]"
                         " or mqtt://[USER:PASSWORD@]HOST:PORT [udp]")
@@ -103,6 +114,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--neighbour-wait", type=_positive, default=0.020, metavar="SECONDS",
                    help="a policy that observes its neighbours (spec 2) waits at most this long (wall clock) for "
                         "their messages of the step, and never past the vehicle's next physics tick [0.02]")
+
+
+def _add_vehicle_options(p: argparse.ArgumentParser) -> None:
+    """The vehicle's link and how the agent treats it (signing, frames, take-over, exit, step clock, retries)."""
     p.add_argument("--signing-key", type=Path, metavar="FILE",
                    help="MAVLink 2 signing key file (32 bytes raw, or 64 hex digits) [none: unsigned]")
     p.add_argument("--origin", type=_origin, metavar="LAT,LON",
@@ -120,11 +135,6 @@ def _parser() -> argparse.ArgumentParser:
                    help="seconds per heartbeat wait [5]")
     p.add_argument("--connect-tries", type=_tries, default=0, metavar="N",
                    help="heartbeat waits (and refused TCP connects) before giving up (0: forever) [0]")
-    p.add_argument("--log", type=Path, metavar="FILE", help="decision log: one JSON line per decision and event [none]")
-    p.add_argument("--summary", type=Path, metavar="FILE",
-                   help="JSON summary, refreshed every few seconds and written at exit [none]")
-    p.add_argument("-v", "--verbose", action="store_true")
-    return p
 
 
 def options_from_args(args: argparse.Namespace) -> AgentOptions:
