@@ -6,9 +6,9 @@
 
 Every figure comes from real processes on loopback: one ``uav-sim`` and one ``uav-agent`` per UAV (all from one
 tree: this one, or the baseline checkout's, by ``PYTHONPATH``), flying a 6-UAV checkpoint of this tree (UAV j flies
-network (j - 1) mod 6): the letter recipe's for the agent's own latency (it observes only itself), the shipped one
-(it observes its neighbours, so each decision also waits for their messages of the step) for the second latency
-figure and the real-time fleet.
+network (j - 1) mod 6): the letter recipe's for the agent's own latency (it observes only itself) and, with the
+shipped one, the real-time fleet. The second latency figure flies the shipped 8-UAV checkpoint's networks 0-5 (it
+observes its neighbours, so each decision also waits for their messages of the step).
 
 - ``decision_latency_p50_ms`` / ``_p99_ms``: measured inside each agent, from the arrival of the datagram that
   closes a world step (NAMED_VALUE_INT SERVED) to the return of ``sendto`` of its position target: observation,
@@ -149,19 +149,20 @@ def fly(tree: Path, n: int, speedup: float, episode_steps: int, folder: Path, cl
             "agent_rss_mb_max": max(rss) if rss else None, "load_average_1min": os.getloadavg()[0]}
 
 
-def latency_rounds(trees: dict[str, Path], policies: dict[str, Path], rounds: int, tmp: Path,
-                   climb_mps: float) -> dict[str, dict[str, list[dict]]]:
-    """6 UAVs at speed-up 10 for 300 steps, per policy and tree, in alternating rounds."""
+def latency_rounds(trees: dict[str, Path], policies: dict[str, Path], rounds: int, tmp: Path, climb_mps: float,
+                   uavs: int = 6, speedup: float = 10.0) -> dict[str, dict[str, list[dict]]]:
+    """``uavs`` UAVs at ``speedup`` for 300 steps, per policy and tree, in alternating rounds."""
     runs = {name: {tree: [] for tree in trees} for name in policies}
     order = list(trees)
     for r in range(rounds):
         for tree in order if r % 2 == 0 else order[::-1]:
             for name, policy in policies.items():
-                run = fly(trees[tree], 6, 10.0, 300, tmp / f"latency-{name}-{tree}-{r}", climb_mps, policy)
+                run = fly(trees[tree], uavs, speedup, 300, tmp / f"latency-{name}-{tree}-{r}", climb_mps, policy)
                 runs[name][tree].append(run)
-                print(f"round {r + 1}, {tree}, 6 UAVs at speed-up 10, {policy.name}: p50 {run['latency_p50_ms']:.3f}"
-                      f" ms, p99 {run['latency_p99_ms']:.3f} ms, {100 * run['late_fraction']:.2f} % late; RSS "
-                      f"{run['agent_rss_mb_max']:.1f} MB (load {run['load_average_1min']:.1f})", flush=True)
+                print(f"round {r + 1}, {tree}, {uavs} UAVs at speed-up {speedup:g}, {policy.name}: p50 "
+                      f"{run['latency_p50_ms']:.3f} ms, p99 {run['latency_p99_ms']:.3f} ms, "
+                      f"{100 * run['late_fraction']:.2f} % late; RSS {run['agent_rss_mb_max']:.1f} MB (load "
+                      f"{run['load_average_1min']:.1f})", flush=True)
     return runs
 
 
@@ -211,7 +212,9 @@ def main() -> None:
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--baseline", default=str(DEFAULT_BASELINE), metavar="DIR",
                    help="checkout of the code to compare against ('none': this tree alone)")
-    p.add_argument("--rounds", type=int, default=3, help="alternating rounds of the 6-UAV latency runs")
+    p.add_argument("--rounds", type=int, default=3, help="alternating rounds of the latency runs")
+    p.add_argument("--latency-uavs", type=int, default=6, help="UAVs of the latency runs")
+    p.add_argument("--latency-speedup", type=float, default=10.0, help="speed-up of the latency runs")
     p.add_argument("--sizes", default="30,50", help="fleet sizes to try in real time with the shipped policy")
     p.add_argument("--letter-sizes", default="50",
                    help="fleet sizes to try in real time with the letter recipe's policy (no neighbour wait)")
@@ -221,17 +224,21 @@ def main() -> None:
                    help="take-off climb rate of the simulated vehicles (only shortens the wait)")
     args = parse_args(p)
     trees = {"new": REPO} if args.baseline == "none" else {"baseline": Path(args.baseline), "new": REPO}
-    policies = {"letter": shipped_policy_path(6, "mad_ddqn_letter"), "shipped": shipped_policy_path(6)}
+    # The agent's own path (spec 1, the letter recipe's) and the neighbour wait (spec 2: the shipped 8-UAV
+    # checkpoint, the smallest shipped fleet size whose policy observes its neighbours, networks 0-5 flying).
+    policies = {"letter": shipped_policy_path(6, "mad_ddqn_letter"), "neighbours": shipped_policy_path(8)}
     sizes = {name: [int(x) for x in text.split(",") if x] for name, text in
              (("shipped", args.sizes), ("letter", args.letter_sizes))}
     figures: dict[str, object] = {"baseline_commit": _commit(trees["baseline"]) if "baseline" in trees else None,
-                                  "commit": _commit(REPO), "rounds": args.rounds,
+                                  "commit": _commit(REPO), "rounds": args.rounds, "latency_uavs": args.latency_uavs,
+                                  "latency_speedup": args.latency_speedup,
                                   "decision_latency_target_p99_ms": 0.7, "neighbour_policy_target_p99_ms": 5.0,
                                   "uavs_realtime_target": 50, "load_average_1min_before": os.getloadavg()[0]}
     with tempfile.TemporaryDirectory(prefix="bench-agent-") as tmp:
-        runs = latency_rounds(trees, policies, args.rounds, Path(tmp), args.climb_mps)
+        runs = latency_rounds(trees, policies, args.rounds, Path(tmp), args.climb_mps, args.latency_uavs,
+                              args.latency_speedup)
         figures |= _latency_figures(runs)
-        plan = [(name, policies[name], sizes[name]) for name in ("shipped", "letter")]
+        plan = [("shipped", shipped_policy_path(6), sizes["shipped"]), ("letter", policies["letter"], sizes["letter"])]
         rt_trees = {t: trees[t] for t in args.realtime_trees.split(",") if t in trees}
         best, rt_runs = realtime(rt_trees, plan, args.episode_steps, Path(tmp), args.climb_mps)
     figures |= {f"uavs_realtime_{key}": n for key, n in best.items()}
