@@ -312,19 +312,20 @@ def _grow_receive_buffer(sock: socket.socket | None) -> None:
 
 
 def _wanted_frames(data: bytes, wanted: set[int | None], heartbeat: bool) -> bytes:
-    """The frames of ``data`` whose message id is ``wanted`` (and HEARTBEATs if ``heartbeat``), in order; ``data``
-    whole where it is not a run of whole MAVLink 2 frames (``None in wanted``: the parser sorts it out).
+    """The frames of ``data`` whose message id is ``wanted`` (and HEARTBEATs if ``heartbeat``), in order; from
+    where ``data`` stops being whole MAVLink 2 frames, the rest as it is if ``None in wanted`` (the parser sorts it
+    out and counts it), else nothing.
 
     A vehicle packs a tick's stream into one datagram (ArduPilot's UDP ports, uav-sim): only the frames the owner
     reads are decoded, the rest (another client's ATTITUDE, VFR_HUD, ...) cost a slice, not a decode."""
     end, i = len(data), 0
     kept: list[bytes] = []
     while i < end:
-        if data[i] != 0xFD or end - i < 12:
-            return data if None in wanted else b""
-        size = data[i + 1] + 12 + (13 if data[i + 2] & 0x01 else 0)
-        if i + size > end:
-            return data if None in wanted else b""
+        size = data[i + 1] + 12 + (13 if data[i + 2] & 0x01 else 0) if end - i >= 12 else 0
+        if data[i] != 0xFD or not size or i + size > end:
+            if None in wanted:
+                kept.append(data[i:])
+            break
         msg_id = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
         if msg_id in wanted or (heartbeat and msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT):
             if size == end:

@@ -31,13 +31,15 @@ def _free_udp_port() -> int:
         return s.getsockname()[1]
 
 
-def _exchange(datagrams: list[bytes], key: bytes | None = None) -> tuple[list, MavLink]:
-    """Send ``datagrams`` from a plain socket to a udpin link; returns what the link decoded."""
+def _exchange(datagrams: list[bytes], key: bytes | None = None, wanted: set | None = None) -> tuple[list, MavLink]:
+    """Send ``datagrams`` from a plain socket to a udpin link (decoding only ``wanted`` message ids, if given);
+    returns what the link decoded."""
     port = _free_udp_port()
     received = []
 
     async def run():
         link = MavLink(f"udpin:127.0.0.1:{port}", lambda msg, rx_ns: received.append(msg), signing_key=key)
+        link.wanted = wanted
         await link.open()
         sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -59,6 +61,24 @@ def test_a_truncated_datagram_does_not_swallow_the_next_valid_one():
     received, link = _exchange([whole[:9], _heartbeat(mav, custom_mode=5), b"\xfd\xff garbage", whole])
     assert [m.custom_mode for m in received] == [5, 4]  # both whole frames, none spliced with the fragments
     assert link.counters["messages"] == 2
+
+
+def test_of_a_datagram_of_several_frames_only_the_wanted_ones_are_decoded_in_order():
+    """A vehicle packs a tick's stream into one datagram (uav-sim, ArduPilot): the link decodes what its owner reads."""
+    mav = _vehicle()
+    m = mavlink
+    wanted = {m.MAVLINK_MSG_ID_HEARTBEAT, m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, m.MAVLINK_MSG_ID_NAMED_VALUE_INT, None}
+    tick = b"".join([mav.attitude_encode(1, 0, 0, 0, 0, 0, 0).pack(mav),
+                     mav.local_position_ned_encode(1000, 1.0, 2.0, -3.0, 0, 0, 0).pack(mav),
+                     mav.vfr_hud_encode(0, 0, 0, 0, 0, 0).pack(mav),
+                     mav.named_value_int_encode(1000, b"SERVED", 7).pack(mav)])
+    others = mav.attitude_encode(2, 0, 0, 0, 0, 0, 0).pack(mav) + mav.vfr_hud_encode(0, 0, 0, 0, 0, 0).pack(mav)
+    received, link = _exchange([_heartbeat(mav), tick, others, tick[:-3]], wanted=wanted)
+    kinds = [msg.get_type() for msg in received]
+    # The cut copy still holds a whole LOCAL_POSITION_NED; its cut SERVED never completes.
+    assert kinds == ["HEARTBEAT", "LOCAL_POSITION_NED", "NAMED_VALUE_INT", "LOCAL_POSITION_NED"]
+    assert received[1].z == -3.0 and received[2].value == 7
+    assert link.counters["skipped"] == 1  # the datagram of others' streams: not decoded at all
 
 
 def test_garbage_never_raises_and_is_counted():

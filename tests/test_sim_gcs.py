@@ -380,3 +380,12 @@ def test_mavproxy_on_the_gcs_endpoint_gets_parameters_by_ftp_at_once_without_a_f
     assert "ARMING_CHECK" in (tmp_path / "mav.parm").read_text()
     assert summary_counts(err)["other system"] == 0
     print(f"MAVProxy: parameters {received - detected:.2f} s after it detected the vehicle")
+
+
+def test_a_vehicles_stream_goes_out_in_datagrams_of_whole_packets_under_an_ethernet_mtu():
+    from sim_bridge.mavlink.link import MAX_DATAGRAM_BYTES, coalesce
+
+    packets = [bytes([i]) * 300 for i in range(10)] + [b"x" * 2000]  # a packet over the limit travels alone
+    datagrams = coalesce(packets)
+    assert b"".join(datagrams) == b"".join(packets)  # in order, nothing lost or cut
+    assert [len(d) for d in datagrams] == [1200, 1200, 600, 2000] and MAX_DATAGRAM_BYTES < 1472
