@@ -138,7 +138,13 @@ def fly(tree: Path, n: int, speedup: float, episode_steps: int, folder: Path, cl
     """One fleet of ``n`` on ``tree``'s code: start everything, wait for ``episode_steps`` world steps, stop."""
     folder.mkdir(parents=True)
     started = time.monotonic()
-    sim, base = _start_sim(tree, n, speedup, folder, climb_mps)
+    for tries in range(3):  # random ports: another process on the machine may hold one
+        try:
+            sim, base = _start_sim(tree, n, speedup, folder, climb_mps)
+            break
+        except RuntimeError as exc:
+            if "already in use" not in str(exc) or tries == 2:
+                raise
     agents = _start_agents(tree, n, base, policy, folder)
     try:
         _wait_steps(sim, folder, episode_steps)

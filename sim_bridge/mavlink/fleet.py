@@ -340,7 +340,8 @@ class SimFleet:
         for copter, served, vlink in zip(self.copters, link.served_count[0], self.links, strict=True):
             copter.served_users = int(served)
             copter.energy_step_j = 0.0
-            vlink.broadcast(copter.out.step_messages(vlink.mav, self.vehicle_s, self.steps))
+            # One datagram each: a controller's step starts at SERVED's arrival, with nothing else to decode first.
+            vlink.broadcast(copter.out.step_messages(vlink.mav, self.vehicle_s, self.steps), together=False)
         if self._record is not None:
             self._record.write(step_row(self.vehicle_s, self.steps, metrics, copter_entries(self.copters, energy, late),
                                         w.user_xy_m[0].T))

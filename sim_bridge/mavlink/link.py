@@ -2,7 +2,8 @@
 
 Both are built on pymavlink's codec and asyncio. A MAVLink frame never spans UDP datagrams, so every datagram is
 parsed from a clean parser: a truncated or garbage datagram cannot swallow the next one. Streams go out coalesced:
-a vehicle's messages of one tick share datagrams of up to ``MAX_DATAGRAM_BYTES``. Nothing a client sends can
+a vehicle's messages of one tick share datagrams of up to ``MAX_DATAGRAM_BYTES`` (a world step's STEP and SERVED
+go one a datagram: SERVED starts a controller's step). Nothing a client sends can
 raise out of here: malformed datagrams, unknown messages, messages for other systems and, with signing on,
 unsigned, forged or replayed packets (:mod:`.signing`) are dropped and counted in ``counters``.
 
@@ -250,16 +251,17 @@ class VehicleLink(_Endpoint):
         if addrs is None and self.gcs is not None:
             self.gcs.stream(buf)
 
-    def broadcast(self, messages: list[Any]) -> None:
+    def broadcast(self, messages: list[Any], together: bool = True) -> None:
         """Stream ``messages``: each packed once, to the peers and through the ground-station endpoint, as few
-        datagrams as fit them (:func:`coalesce`)."""
+        datagrams as fit them (:func:`coalesce`), or (``together=False``) one datagram each."""
         if not messages or self.transport is None:
             return
         addrs = self.destinations()
         gcs = self.gcs if self.gcs is not None and self.gcs.addresses else None
         if not addrs and gcs is None:
             return
-        for datagram in coalesce([self._pack(msg) for msg in messages]):
+        packets = [self._pack(msg) for msg in messages]
+        for datagram in coalesce(packets) if together else packets:
             for addr in addrs:
                 self.transport.sendto(datagram, addr)
             if gcs is not None:
