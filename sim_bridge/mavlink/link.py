@@ -1,7 +1,9 @@
 """The UDP side of the simulated fleet: each vehicle's MAVLink 2 endpoint, and the fleet's one ground-station endpoint.
 
 Both are built on pymavlink's codec and asyncio. A MAVLink frame never spans UDP datagrams, so every datagram is
-parsed from a clean parser: a truncated or garbage datagram cannot swallow the next one. Nothing a client sends can
+parsed from a clean parser: a truncated or garbage datagram cannot swallow the next one. Streams go out coalesced:
+a vehicle's messages of one tick share datagrams of up to ``MAX_DATAGRAM_BYTES`` (a world step's STEP and SERVED
+go one a datagram: SERVED starts a controller's step). Nothing a client sends can
 raise out of here: malformed datagrams, unknown messages, messages for other systems and, with signing on,
 unsigned, forged or replayed packets (:mod:`.signing`) are dropped and counted in ``counters``.
 
@@ -34,8 +36,13 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from mavlink_common.ratelimit import LogLimiter
 from mavlink_common.signing import GuardedCodec, RecentSignatures, StreamGuard, mavlink_timestamp_now
 
+from . import handlers
 from .copter import SimCopter
 from .tlog import Tlog
+
+# The largest datagram a stream coalesces into: under an Ethernet MTU's UDP payload (1472 bytes), so that a ground
+# station on another host gets whole datagrams, unfragmented.
+MAX_DATAGRAM_BYTES = 1400
 
 __all__ = ["VehicleLink", "GcsLink", "mavlink_timestamp_now", "CONTROL_MESSAGES"]
 
@@ -183,7 +190,7 @@ class VehicleLink(_Endpoint):
         if peer.controller:
             self.copter.last_controller_s = now
         accepted_before = self.copter.targets_accepted
-        replies = self.copter.handle(msg, self.mav, now)
+        replies = handlers.handle(self.copter, msg, self.mav, now)  # the replies
         if self.copter.targets_accepted != accepted_before and self.on_control is not None:
             self.on_control(self.copter)  # only a target the vehicle took counts for the lockstep clock
         for reply in replies:
@@ -244,20 +251,41 @@ class VehicleLink(_Endpoint):
         if addrs is None and self.gcs is not None:
             self.gcs.stream(buf)
 
-    def broadcast(self, messages: list[Any]) -> None:
-        """Stream ``messages``: each packed once, to the peers and through the ground-station endpoint."""
+    def broadcast(self, messages: list[Any], together: bool = True) -> None:
+        """Stream ``messages``: each packed once, to the peers and through the ground-station endpoint, as few
+        datagrams as fit them (:func:`coalesce`), or (``together=False``) one datagram each."""
         if not messages or self.transport is None:
             return
         addrs = self.destinations()
         gcs = self.gcs if self.gcs is not None and self.gcs.addresses else None
         if not addrs and gcs is None:
             return
-        for msg in messages:
-            buf = self._pack(msg)
+        packets = [self._pack(msg) for msg in messages]
+        for datagram in coalesce(packets) if together else packets:
             for addr in addrs:
-                self.transport.sendto(buf, addr)
+                self.transport.sendto(datagram, addr)
             if gcs is not None:
-                gcs.stream(buf)
+                gcs.stream(datagram)
+
+
+def coalesce(packets: list[bytes], limit: int = MAX_DATAGRAM_BYTES) -> list[bytes]:
+    """Consecutive packets joined into datagrams of at most ``limit`` bytes (a packet longer than that alone).
+
+    One tick's stream of a vehicle is a few hundred bytes: one datagram instead of one per message saves most of
+    the sender's system calls and wakes each receiver once, as ArduPilot's UDP ports send their output. Receivers
+    parse every frame of a datagram (a frame still never spans two)."""
+    datagrams: list[bytes] = []
+    run: list[bytes] = []
+    size = 0
+    for packet in packets:
+        if run and size + len(packet) > limit:
+            datagrams.append(b"".join(run))
+            run, size = [], 0
+        run.append(packet)
+        size += len(packet)
+    if run:
+        datagrams.append(b"".join(run))
+    return datagrams
 
 
 class GcsLink(_Endpoint):
