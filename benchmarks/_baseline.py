@@ -25,7 +25,8 @@ from typing import Any
 
 HERE_TREE = Path(__file__).resolve().parents[1]
 BASELINE_COMMIT = "0e55c1f"
-BASELINE_TREE = Path(os.environ.get("MAD_BASELINE_TREE", f"/work/base-{BASELINE_COMMIT}"))
+# The baseline's checkout, beside this one: git worktree add --detach ../base-0e55c1f 0e55c1f
+BASELINE_TREE = Path(os.environ.get("MAD_BASELINE_TREE", HERE_TREE.parent / f"base-{BASELINE_COMMIT}"))
 
 
 def tree_commit(tree: Path) -> str:

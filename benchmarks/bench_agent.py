@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _baseline import BASELINE_TREE  # noqa: E402
 from _common import parse_args, write  # noqa: E402
 
 from policies.checkpoint import load_policy, shipped_policy_path  # noqa: E402
@@ -56,7 +57,7 @@ def _peak_rss_mb(pid: int) -> float | None:
     return None
 
 
-DEFAULT_BASELINE = REPO.parent / "base-0e55c1f"
+DEFAULT_BASELINE = BASELINE_TREE  # (benchmarks/_baseline.py)
 
 
 def _start_sim(tree: Path, n: int, speedup: float, folder: Path, climb_mps: float) -> tuple[subprocess.Popen, int]:

@@ -39,6 +39,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _baseline import BASELINE_TREE  # noqa: E402
 from _common import parse_args, write  # noqa: E402
 
 from sim_bridge.mavlink import SimFleet  # noqa: E402
@@ -109,7 +110,7 @@ def tlog_write_us(packets: int = 200_000) -> float:
 
 
 REPO = Path(__file__).resolve().parents[1]
-DEFAULT_BASELINE = REPO.parent / "base-0e55c1f"
+DEFAULT_BASELINE = BASELINE_TREE  # (benchmarks/_baseline.py)
 FLEET_MAX = 250  # vehicles per fleet in a real-time run (system ids 1..255)
 
 
