@@ -176,9 +176,6 @@ class Side:
             self.proc.wait()
 
 
-def baseline_commit(root: Path) -> str:
-    out = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True)
-    return out.stdout.strip() or "unknown"
 
 
 def measure(sides: list[Side], rounds: int) -> dict[str, list[float]]:
@@ -229,7 +226,9 @@ def figures_of(times: dict[str, list[float]], args: argparse.Namespace) -> dict[
                 ratios[f"authors_n4_store_learn / {mine}"] = paired(times, "authors_n4_store_learn", mine)
         figures["authors_dir"] = str(args.authors_dir)
     if args.baseline is not None:
-        figures["baseline_commit"] = baseline_commit(args.baseline)
+        from _baseline import tree_commit  # (main put benchmarks/ on the path)
+
+        figures["baseline_commit"] = tree_commit(args.baseline)
         for key in times:
             if key.startswith("ours_"):
                 ratios[f"{key.replace('ours_', 'baseline_')} / {key}"] = paired(times, key.replace("ours_",
