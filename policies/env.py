@@ -22,7 +22,16 @@ from pettingzoo import ParallelEnv
 
 from sim_bridge.world import EpisodeMetrics, Scenario, StepMetrics, World, load_scenario
 
-from .mdp import N_ACTIONS, AgentSpec, action_targets, fleet_observation, neighbourhood_totals, reward
+from . import mdp_fused
+from .mdp import (
+    N_ACTIONS,
+    OBS_CEILING,
+    AgentSpec,
+    action_targets,
+    fleet_observation,
+    neighbourhood_totals,
+    reward,
+)
 from .rewards import fleet_ee_difference
 
 __all__ = ["BatchedFleetEnv", "FleetParallelEnv", "parallel_env", "make_scenario"]
@@ -74,13 +83,20 @@ class BatchedFleetEnv:
         self.max_steps = self.scenario.episode.max_steps
         self._init_episode()
 
+    @property
+    def _compiled_mdp(self) -> bool:
+        """Whether the MDP around a step runs compiled (policies.mdp_fused, the same numbers): the letter's MDP on
+        a world whose compiled paths are on."""
+        return (self.world.compiled and not self.energy_level_weight
+                and mdp_fused.applies(self.spec, self.reward_kind))
+
     def _init_episode(self) -> None:
         w = self.world
         self._served_prev = w.link.served_count.copy()
         self._energy_prev = w.uav_energy_j.copy()
         served = w.link.served_count
         self._neighbourhood_prev = neighbourhood_totals(self.spec, w.uav_pos_m, served, served, served, w.alive)[0]
-        self.episode = EpisodeMetrics(self.n_worlds, w.n_users)
+        self.episode = EpisodeMetrics(self.n_worlds, w.n_users, w.compiled)
         self._obs = fleet_observation(self.spec, w.uav_pos_m, served, w.uav_energy_j, w.alive)
 
     @property
@@ -103,7 +119,12 @@ class BatchedFleetEnv:
         actions = np.asarray(actions)
         if actions.shape != (self.n_worlds, self.n_agents):
             raise ValueError(f"actions must have shape {(self.n_worlds, self.n_agents)}, got {actions.shape}")
-        return self.step_to(action_targets(self.spec, self.world.uav_pos_m, actions))
+        if self._compiled_mdp and actions.dtype.kind in "iu":
+            spec, pos = self.spec, self.world.uav_pos_m
+            target = np.empty(pos.shape)
+            if mdp_fused.targets(pos, actions, spec.action_moves_m, spec.bounds_lo_m, spec.bounds_hi_m, target):
+                return self.step_to(target)
+        return self.step_to(action_targets(self.spec, self.world.uav_pos_m, actions))  # (or its error)
 
     def step_to(self, target_pos_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
                                                           dict[str, Any]]:
@@ -113,6 +134,8 @@ class BatchedFleetEnv:
         was_alive = w.alive
         metrics: StepMetrics = w.step(target_pos_m)
         served, energy = w.link.served_count, w.uav_energy_j
+        if self._compiled_mdp:
+            return self._after_step_compiled(metrics, was_alive)
         neighbourhood, before = neighbourhood_totals(self.spec, w.uav_pos_m, served, self._served_prev,
                                                      self._neighbourhood_prev, w.alive)
         if self.reward_kind == "letter":
@@ -127,8 +150,25 @@ class BatchedFleetEnv:
             rew = rew - self.energy_level_weight * (energy - hover_j) / hover_j
         rew *= was_alive
         self._served_prev, self._energy_prev, self._neighbourhood_prev = served, energy, neighbourhood
-        self.episode.add(metrics, w.link.rate_bps, w.dt_s)
         self._obs = fleet_observation(self.spec, w.uav_pos_m, served, energy, w.alive)
+        return self._finish_step(metrics, rew)
+
+    def _after_step_compiled(self, metrics: StepMetrics, was_alive: np.ndarray):
+        """:meth:`step_to`'s neighbourhoods, rewards and observations in one compiled pass (letter MDP)."""
+        w, spec = self.world, self.spec
+        served, energy = w.link.served_count, w.uav_energy_j
+        neighbourhood, rew = np.empty(served.shape), np.empty(served.shape)
+        obs = np.empty(served.shape + (spec.obs_dim,), dtype=np.float32)
+        mdp_fused.letter_step(w.uav_pos_m, served, self._served_prev, self._neighbourhood_prev, energy,
+                              self._energy_prev, w.alive, was_alive, spec.broadcast_range_m**2, spec.coop_tie,
+                              spec.obs_offset, spec.obs_scale, OBS_CEILING, neighbourhood, rew, obs)
+        self._served_prev, self._energy_prev, self._neighbourhood_prev = served, energy, neighbourhood
+        self._obs = obs
+        return self._finish_step(metrics, rew)
+
+    def _finish_step(self, metrics: StepMetrics, rew: np.ndarray):
+        w = self.world
+        self.episode.add(metrics, w.link.rate_bps, w.dt_s)
         terminated = ~w.alive
         truncated = np.full(terminated.shape, w.steps >= self.max_steps)
         return self._obs, rew, terminated, truncated, {"metrics": metrics}

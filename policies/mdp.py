@@ -39,6 +39,7 @@ __all__ = [
     "ACTION_NAMES",
     "ACTION_UNIT_MOVES",
     "N_ACTIONS",
+    "OBS_CEILING",
     "OBS_DIM",
     "NEIGHBOUR_FEATURES",
     "SPEC_VERSION",
@@ -183,7 +184,7 @@ def _readonly(values: Any) -> np.ndarray:
     return array
 
 
-_OBS_CEILING = np.array([1.0, 1.0, 1.0, 1.0, np.inf], dtype=np.float32)  # the energy feature has no top
+OBS_CEILING = np.array([1.0, 1.0, 1.0, 1.0, np.inf], dtype=np.float32)  # the energy feature has no top
 
 
 def encode_observation(
@@ -199,7 +200,7 @@ def encode_observation(
     # A real vehicle may report a position a little outside the bounds: keep the features in [0, 1].
     # (two whole-array ufuncs, not np.clip on a strided slice: its Python wrapper cost a fifth of a one-world call)
     np.maximum(obs, 0.0, out=obs)
-    np.minimum(obs, _OBS_CEILING, out=obs)
+    np.minimum(obs, OBS_CEILING, out=obs)
     return obs
 
 

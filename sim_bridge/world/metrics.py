@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import metrics_fused
+
 __all__ = ["StepMetrics", "EpisodeMetrics", "jain_index"]
 
 
@@ -34,9 +36,17 @@ class StepMetrics:
 
     @classmethod
     def compute(
-        cls, rate_bps: np.ndarray, uav_energy_j: np.ndarray, served_count: np.ndarray, dt_s: float
+        cls, rate_bps: np.ndarray, uav_energy_j: np.ndarray, served_count: np.ndarray, dt_s: float,
+        compiled: bool = False,
     ) -> StepMetrics:
-        """From the users' rates ``[B, U]``, the UAVs' step energy ``[B, N]`` and users served per UAV ``[B, N]``."""
+        """From the users' rates ``[B, U]``, the UAVs' step energy ``[B, N]`` and users served per UAV ``[B, N]``;
+        ``compiled``: in one compiled pass where numba is installed (:mod:`.metrics_fused`, the same numbers)."""
+        if compiled and metrics_fused.AVAILABLE:
+            out = cls(*np.empty((5, rate_bps.shape[0])))
+            square = np.einsum("...i,...i->...", rate_bps, rate_bps, dtype=np.float64)  # as jain_index sums it
+            metrics_fused.step_metrics(rate_bps, uav_energy_j, served_count, square, dt_s, out.bits, out.energy_j,
+                                       out.ee_bpj, out.outage, out.jain)
+            return out
         rate_sum = rate_bps.sum(axis=-1, dtype=np.float64)
         bits = rate_sum * dt_s
         energy = uav_energy_j.sum(axis=-1)
@@ -48,7 +58,9 @@ class StepMetrics:
 class EpisodeMetrics:
     """Accumulates :class:`StepMetrics` (and each user's bits) over an episode of ``B`` worlds."""
 
-    def __init__(self, n_worlds: int, n_users: int):
+    def __init__(self, n_worlds: int, n_users: int, compiled: bool = False):
+        """``compiled``: :meth:`add` in one compiled pass where numba is installed (the same numbers)."""
+        self.compiled = compiled and metrics_fused.AVAILABLE
         self.steps = 0
         self.bits = np.zeros(n_worlds)
         self.energy_j = np.zeros(n_worlds)
@@ -58,6 +70,10 @@ class EpisodeMetrics:
 
     def add(self, step: StepMetrics, rate_bps: np.ndarray, dt_s: float) -> None:
         self.steps += 1
+        if self.compiled:
+            metrics_fused.episode_add(step.bits, step.energy_j, step.outage, step.ee_bpj, rate_bps, np.float32(dt_s),
+                                      self.bits, self.energy_j, self._outage_sum, self._ee_sum, self.user_bits)
+            return
         self.bits += step.bits
         self.energy_j += step.energy_j
         self._outage_sum += step.outage

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -162,16 +163,15 @@ class RadioModel:
     def link(self, uav_pos_m: np.ndarray, users: np.ndarray, active: np.ndarray | None = None) -> LinkState:
         """Association, SINR and rate for ``uav_pos_m [B, N, 3]`` and ``users`` (see :meth:`received_power_w`)."""
         user_feat = user_features(users)
+        if self.compiled and radio_fused.AVAILABLE and self.path_loss_exponent == 2.0:
+            return self._link_compiled(uav_pos_m, user_feat, active)
         n_worlds, n_uavs, _ = uav_pos_m.shape
         n_users = user_feat.shape[-1]
         tag_bits = self.tag_bits(n_uavs)
         served_by = np.empty((n_worlds, n_users), dtype=np.int32)
         sinr = np.empty((n_worlds, n_users), dtype=np.float32)
-        # Chunks of worlds small enough to keep the [chunk, N, U] temporaries in cache.
-        chunk = max(1, _CHUNK_ELEMENTS // max(1, n_uavs * n_users))
+        chunk = _chunk_worlds(n_uavs, n_users)
         buffer = np.empty((min(chunk, n_worlds), n_uavs, n_users), dtype=np.float32)
-        if self.compiled and radio_fused.AVAILABLE and self.path_loss_exponent == 2.0:
-            return self._link_compiled(uav_pos_m, user_feat, active, tag_bits, chunk, buffer)
         for lo in range(0, n_worlds, chunk):
             hi = min(n_worlds, lo + chunk)
             rows = slice(lo, hi)
@@ -193,33 +193,45 @@ class RadioModel:
         counts = np.bincount(keys.ravel(), minlength=n_worlds * (n_uavs + 1)).reshape(n_worlds, n_uavs + 1)
         return LinkState(served_by=served_by, sinr=sinr, rate_bps=rate, served_count=counts[:, 1:])
 
-    def _link_compiled(self, uav_pos_m, user_feat, active, tag_bits, chunk, buffer) -> LinkState:
-        """:meth:`link` in four compiled passes (radio_fused) around numpy's matrix product and log2: the same
-        float32 and float64 operations in the same order, so the same numbers bit for bit."""
-        f32 = np.float32
+    def _link_compiled(self, uav_pos_m, user_feat, active) -> LinkState:
+        """:meth:`link` in three compiled passes (radio_fused) around numpy's matrix product and log2: the same
+        float32 and float64 operations in the same order, so the same numbers bit for bit. Its temporaries are
+        kept between calls (:func:`_scratch`): for one world, making them cost as much as the passes."""
         b, n, _ = uav_pos_m.shape
         u = user_feat.shape[-1]
-        uav_feat = np.empty((b, n, 4), dtype=f32)
-        lobe_limit, on_limit = np.empty((b, n), dtype=f32), np.empty((b, n), dtype=f32)
-        ratio2 = -1.0 if self.cone_slant_ratio2 is None else self.cone_slant_ratio2
-        radio_fused.prepare(np.ascontiguousarray(uav_pos_m, dtype=float), ratio2, self.side_lobe_gain == 0.0,
-                            np.ones((b, n), dtype=bool) if active is None else active, uav_feat, lobe_limit,
-                            on_limit)
-        mask = np.int32((1 << tag_bits) - 1)
-        tags = mask - np.arange(n, dtype=np.int32) if tag_bits else np.zeros(n, np.int32)
-        served_by, sinr = np.empty((b, u), dtype=np.int32), np.empty((b, u), dtype=f32)
-        for lo in range(0, b, chunk):
+        chunk = _chunk_worlds(n, u)
+        uav_feat, lobe_limit, on_limit, buffer, one_plus, where, all_on = _scratch(b, n, u, min(chunk, b))
+        ratio2, side_zero, side_gain, rx, noise, threshold, bandwidth = self._compiled_scalars
+        keep, mask, tags = _compiled_tags(n)
+        if uav_pos_m.dtype != np.float64 or not uav_pos_m.flags.c_contiguous:
+            uav_pos_m = np.ascontiguousarray(uav_pos_m, dtype=float)
+        radio_fused.prepare(uav_pos_m, ratio2, side_zero, all_on if active is None else active, uav_feat,
+                            lobe_limit, on_limit)
+        served_by, sinr = np.empty((b, u), dtype=np.int32), np.empty((b, u), dtype=np.float32)
+        count = 0
+        if chunk >= b:  # one chunk: the whole arrays, no views to make
+            np.matmul(uav_feat, user_feat, out=buffer)
+            count = radio_fused.serve_and_sinr(buffer, lobe_limit, side_gain, on_limit, rx, keep, tags, mask, noise,
+                                               served_by, sinr, threshold, one_plus, where, 0, 0)
+        for lo in range(0, b, chunk) if chunk < b else ():
             rows = slice(lo, min(b, lo + chunk))
             d2 = np.matmul(uav_feat[rows], user_feat[rows], out=buffer[: rows.stop - lo])
-            radio_fused.serve_and_sinr(d2, lobe_limit[rows], f32(self.side_lobe_gain), on_limit[rows],
-                                       f32(self.rx_power_at_1m_w), np.int32(~mask), tags, mask, f32(self.noise_w),
-                                       served_by[rows], sinr[rows])
-        one_plus, where = np.empty(b * u, dtype=f32), np.empty(b * u, dtype=np.intp)
-        count = radio_fused.connected(sinr, f32(self.sinr_threshold), one_plus, where)
-        rate, counts = np.zeros((b, u), dtype=f32), np.zeros((b, n + 1), dtype=np.intp)
+            count = radio_fused.serve_and_sinr(d2, lobe_limit[rows], side_gain, on_limit[rows], rx, keep, tags, mask,
+                                               noise, served_by[rows], sinr[rows], threshold, one_plus, where,
+                                               lo * u, count)
+        rate, counts = np.zeros((b, u), dtype=np.float32), np.zeros((b, n + 1), dtype=np.intp)
         # log2 of the connected users alone (numpy's, element by element the same as over every user).
-        radio_fused.finish(np.log2(one_plus[:count]), where[:count], f32(self.bandwidth_hz), rate, served_by, counts)
+        log2 = np.log2(one_plus[:count], out=one_plus[:count])
+        radio_fused.finish(log2, where[:count], bandwidth, rate, served_by, counts)
         return LinkState(served_by=served_by, sinr=sinr, rate_bps=rate, served_count=counts[:, 1:])
+
+    @functools.cached_property
+    def _compiled_scalars(self) -> tuple:
+        """The numbers the compiled link passes take, typed once (a frozen dataclass caches into its __dict__)."""
+        f32 = np.float32
+        return (-1.0 if self.cone_slant_ratio2 is None else self.cone_slant_ratio2, self.side_lobe_gain == 0.0,
+                f32(self.side_lobe_gain), f32(self.rx_power_at_1m_w), f32(self.noise_w), f32(self.sinr_threshold),
+                f32(self.bandwidth_hz))
 
     def sinr(self, best_w: np.ndarray, total_w: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """Linear SINR from the strongest and the total received power (float32; ``total_w`` is overwritten).
@@ -248,6 +260,42 @@ def _uav_tags(mask: int, n_uavs: int, n_users: int) -> np.ndarray:
     tags = np.repeat((mask - np.arange(n_uavs, dtype=np.int32))[:, None], n_users, axis=1)
     tags.flags.writeable = False
     return tags
+
+
+@functools.lru_cache(maxsize=64)
+def _compiled_tags(n_uavs: int) -> tuple[np.int32, np.int32, np.ndarray]:
+    """``(keep, mask, tags)`` of the compiled link for a fleet of ``n_uavs``: the power's bits to keep, the tag
+    bits, and UAV j's tag ``mask - j`` (all 0 for a fleet too large to tag)."""
+    tag_bits = RadioModel.tag_bits(n_uavs)
+    mask = np.int32((1 << tag_bits) - 1)
+    tags = mask - np.arange(n_uavs, dtype=np.int32) if tag_bits else np.zeros(n_uavs, np.int32)
+    tags.flags.writeable = False
+    return np.int32(~mask), mask, tags
+
+
+_SCRATCH = threading.local()
+
+
+def _scratch(n_worlds: int, n_uavs: int, n_users: int, chunk: int) -> tuple[np.ndarray, ...]:
+    """The compiled link's temporaries for this shape, made once per thread and reused: UAV features, the two
+    limits, the distance buffer of one chunk, the connected users' ``1 + sinr`` and indices, and all-active."""
+    cache = _SCRATCH.__dict__.setdefault("buffers", {})
+    key = (n_worlds, n_uavs, n_users, chunk)
+    if key not in cache:
+        if len(cache) > 8:  # a handful of shapes in one process; drop the oldest rather than grow
+            cache.pop(next(iter(cache)))
+        f32, b, n = np.float32, n_worlds, n_uavs
+        all_on = np.ones((b, n), dtype=bool)
+        all_on.flags.writeable = False
+        cache[key] = (np.empty((b, n, 4), f32), np.empty((b, n), f32), np.empty((b, n), f32),
+                      np.empty((chunk, n, n_users), f32), np.empty(b * n_users, f32),
+                      np.empty(b * n_users, np.intp), all_on)
+    return cache[key]
+
+
+def _chunk_worlds(n_uavs: int, n_users: int) -> int:
+    """Worlds per chunk: small enough to keep the [chunk, N, U] temporaries in cache."""
+    return max(1, _CHUNK_ELEMENTS // max(1, n_uavs * n_users))
 
 
 @functools.lru_cache(maxsize=64)

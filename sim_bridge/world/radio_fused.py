@@ -15,20 +15,23 @@ import numpy as np
 
 from .compiled import AVAILABLE, jit
 
-__all__ = ["AVAILABLE", "connected", "finish", "prepare", "scatter_rate", "serve_and_sinr", "trial_sinr"]
+__all__ = ["AVAILABLE", "finish", "prepare", "scatter_rate", "serve_and_sinr", "trial_sinr"]
 
 
-def _serve_and_sinr(d2, lobe_limit, side_gain, on_limit, rx, keep, tags, tag_mask, noise, served_by, sinr):
+def _serve_and_sinr(d2, lobe_limit, side_gain, on_limit, rx, keep, tags, tag_mask, noise, served_by, sinr,
+                    threshold, one_plus, where, base, count):
     """For each world b and user k of ``d2 [c, N, U]`` (float32): UAV j's power ``rx / d2``, times ``side_gain``
     beyond ``lobe_limit[b, j]``, its low bits replaced (``& keep | tags[j]``), zero beyond ``on_limit[b, j]``;
     then the strongest (its UAV from the tag, or the first largest when ``tag_mask`` is 0), the sum in UAV order
-    and ``sinr = best / ((sum - best) + noise)``, written to ``served_by [c, U]`` and ``sinr [c, U]``."""
+    and ``sinr = best / ((sum - best) + noise)``, written to ``served_by [c, U]`` and ``sinr [c, U]``. The users
+    above ``threshold`` append their ``1 + sinr`` and flat index (``base`` + b U + k) to ``one_plus`` and ``where``
+    from position ``count`` on (log2 is then taken of those alone: the others' rate is 0); returns the new count."""
     c, n, u = d2.shape
     row = np.empty(u, np.float32)
     best = np.empty(u, np.float32)
     total = np.empty(u, np.float32)
     index = np.zeros(u, np.int32)
-    zero = np.float32(0.0)
+    zero, one = np.float32(0.0), np.float32(1.0)
     for b in range(c):
         for j in range(n):
             dist2 = d2[b, j]  # a 1-D view: plain unit-stride loops the compiler vectorises
@@ -56,6 +59,11 @@ def _serve_and_sinr(d2, lobe_limit, side_gain, on_limit, rx, keep, tags, tag_mas
             interference = total[k] - best[k]
             interference += noise
             out_sinr[k] = best[k] / interference
+        for k in range(u):  # branch-free compaction: always write, advance only past a connected user
+            one_plus[count] = one + out_sinr[k]
+            where[count] = base + b * u + k
+            count += out_sinr[k] > threshold
+    return count
 
 
 
@@ -79,34 +87,22 @@ def _prepare(uav_pos_m, ratio2, side_zero, active, uav_feat, lobe_limit, on_limi
                 lobe_limit[w, j], on_limit[w, j] = cone, inf if active[w, j] else off
 
 
-def _connected(sinr, threshold, one_plus, where):
-    """The users above the threshold: their ``1 + sinr`` and flat index into ``one_plus`` and ``where``
-    (log2 is then taken of those alone: the others' rate is 0); returns how many."""
-    s = sinr.reshape(-1)
-    one = np.float32(1.0)
-    count = 0
-    for k in range(s.size):
-        if s[k] > threshold:
-            one_plus[count] = one + s[k]
-            where[count] = k
-            count += 1
-    return count
-
-
 def _finish(log2_one_plus, where, bandwidth, rate, served_by, counts):
     """``rate`` (zeros) gets ``log2(1 + sinr) * bandwidth`` at the connected users ``where``; the others'
     ``served_by`` becomes -1, and ``counts [B, N + 1]`` the users of each UAV (column 0: none)."""
     b, u = served_by.shape
-    flat_rate, flat_served = rate.reshape(-1), served_by.reshape(-1)
+    flat_rate = rate.reshape(-1)
     connected = np.zeros(b * u, np.bool_)
     for c in range(where.size):
         k = where[c]
         flat_rate[k] = log2_one_plus[c] * bandwidth
         connected[k] = True
-    for k in range(b * u):
-        s = flat_served[k] if connected[k] else -1
-        flat_served[k] = s
-        counts[k // u, s + 1] += 1
+    for w in range(b):  # row by row: no division per user to find its world
+        row, count, base = served_by[w], counts[w], w * u
+        for k in range(u):
+            s = row[k] if connected[base + k] else -1
+            row[k] = s
+            count[s + 1] += 1
 
 
 def _trial_sinr(power, before, strongest, rows, j, noise, threshold, one_plus, where):
@@ -173,5 +169,5 @@ def _define_bit_casts() -> None:
 
 _to_bits = _from_bits = None  # set by _define_bit_casts
 serve_and_sinr = jit(_serve_and_sinr, _define_bit_casts)
-prepare, finish, scatter_rate, connected = jit(_prepare), jit(_finish), jit(_scatter_rate), jit(_connected)
+prepare, finish, scatter_rate = jit(_prepare), jit(_finish), jit(_scatter_rate)
 trial_sinr = jit(_trial_sinr)

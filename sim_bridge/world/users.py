@@ -21,6 +21,7 @@ import math
 
 import numpy as np
 
+from . import mobility_fused
 from .scenario import Scenario
 
 __all__ = ["place_static_users", "GaussMarkovUsers", "box_muller"]
@@ -79,6 +80,8 @@ class GaussMarkovUsers:
         # Constant parts of the update, precomputed once: (1 - alpha) * mean.
         self._speed_pull = (1 - self._alpha) * self.mean_speed_mps
         self._dir_pull = (1 - self._alpha) * self.mean_direction_rad
+        self._fused: tuple[np.ndarray, ...] | None = None  # step_compiled's buffers and constants
+        self._fused_consts: np.ndarray | None = None
 
     def tile(self, n_worlds: int) -> None:
         """Copy the state of a one-world instance to ``n_worlds`` identical worlds (a fixed layout)."""
@@ -114,6 +117,29 @@ class GaussMarkovUsers:
         direction += self._dir_pull
         noise_dir *= self._dir_noise
         direction += noise_dir
+
+    def step_compiled(self, dt_s: float, rng: np.random.Generator, user_feat: np.ndarray) -> None:
+        """:meth:`step` in two compiled passes (:mod:`.mobility_fused`, the same numbers bit for bit), writing the
+        new positions and their norms into the last ``n`` columns of the radio's ``user_feat [B, 4, U]`` too."""
+        if self.still:
+            return
+        speed = self.speed_mps
+        uniforms = rng.random((2,) + speed.shape, dtype=np.float32)  # the draw of the numpy path
+        f32 = np.float32
+        if self._fused is None or self._fused[0].shape[1] != speed.size:
+            self._fused = (np.empty((2, speed.size), f32), np.empty((2, speed.size), f32),
+                           np.empty((2, speed.size), f32), np.empty(speed.size, f32))
+        heading_angle, cos_, sin_, log1p_minus_u0 = self._fused
+        mobility_fused.angles(self.direction_rad, uniforms, np.float32(2.0 * math.pi), heading_angle, log1p_minus_u0)
+        np.cos(heading_angle, out=cos_)
+        np.sin(heading_angle, out=sin_)
+        np.log1p(log1p_minus_u0, out=log1p_minus_u0)
+        if self._fused_consts is None or self._fused_consts[0] != f32(dt_s):
+            self._fused_consts = np.array([dt_s, *self._size, math.pi, self._alpha, 1 - self._alpha,
+                                           self._speed_noise, self._dir_noise, *self._speed_lim, -2.0], dtype=f32)
+        consts = self._fused_consts
+        mobility_fused.move(self.xy_m, speed, self.direction_rad, self.mean_direction_rad, self._speed_pull,
+                            self._dir_pull, cos_, sin_, log1p_minus_u0, consts, user_feat)
 
     def _reflect(self) -> None:
         """Fold positions back into the area and mirror the headings of the users that crossed an edge.

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from . import flight_fused
+from . import flight_fused, mobility_fused
 from .battery import BatteryModel
 from .energy import PropulsionModel
 from .kinematics import Kinematics
@@ -93,7 +93,11 @@ class World:
 
     def move_users(self) -> LinkState:
         """Advance the mobile users by one step of ``dt`` and re-evaluate the radio (the UAVs stay put)."""
-        if not self.mobile.still:
+        if self.mobile.still:
+            pass
+        elif self.compiled and mobility_fused.AVAILABLE:
+            self.mobile.step_compiled(self.dt_s, self.rng, self._user_feat)
+        else:
             self.mobile.step(self.dt_s, self.rng)
             self._copy_mobile_users()
         return self.refresh_link()
@@ -131,7 +135,7 @@ class World:
         self.uav_pos_m, self.uav_vel_mps, self.uav_energy_j = pos, vel, energy
         self.move_users()
         self.steps += 1
-        return StepMetrics.compute(self.link.rate_bps, energy, self.link.served_count, self.dt_s)
+        return StepMetrics.compute(self.link.rate_bps, energy, self.link.served_count, self.dt_s, self.compiled)
 
     def _step_compiled(self, target: np.ndarray) -> StepMetrics:
         """:meth:`step` with the flight, the battery and the UAVs' end in one compiled pass (flight_fused): the
@@ -145,7 +149,7 @@ class World:
         self.battery_j, self.alive = battery, alive
         self.move_users()
         self.steps += 1
-        return StepMetrics.compute(self.link.rate_bps, energy, self.link.served_count, self.dt_s)
+        return StepMetrics.compute(self.link.rate_bps, energy, self.link.served_count, self.dt_s, self.compiled)
 
     # -- views -----------------------------------------------------------------------------------------------
     @property

@@ -147,7 +147,8 @@ def _numpy_only(env):
 def test_compiled_world_gives_the_numpy_worlds_episode_bit_for_bit(overrides):
     pytest.importorskip("numba")
     compiled, plain = parallel_env(**overrides), _numpy_only(parallel_env(**overrides))
-    assert compiled.world.compiled and compiled.world.radio.compiled
+    assert compiled.world.compiled and compiled.world.radio.compiled and compiled._batched._compiled_mdp
+    assert not plain._batched._compiled_mdp
     acts = np.random.default_rng(7).integers(0, 7, (400, compiled.world.n_uavs))
     for env in (compiled, plain):
         env.reset(seed=21)
@@ -159,3 +160,25 @@ def test_compiled_world_gives_the_numpy_worlds_episode_bit_for_bit(overrides):
         a, b = compiled.world.snapshot(), plain.world.snapshot()
         assert all(np.array_equal(a[k], b[k]) for k in a), [k for k in a if not np.array_equal(a[k], b[k])]
     assert compiled._batched.episode.summary() == plain._batched.episode.summary()
+
+
+@pytest.mark.parametrize("overrides", [{}, {"uav__count": 4, "battery__capacity_mah": 60.0, "antenna__pattern": "omni"}])
+def test_compiled_batched_env_gives_the_numpy_envs_history_bit_for_bit(overrides):
+    """Many worlds at once (more than one of the radio's chunks): observations, rewards, ends, the step's metrics
+    and the episode totals of the compiled world and MDP equal the numpy path's, through battery deaths."""
+    pytest.importorskip("numba")
+    compiled = BatchedFleetEnv(n_worlds=70, seed=4, **overrides)
+    plain = BatchedFleetEnv(n_worlds=70, seed=4, **overrides)
+    _numpy_only(plain)
+    assert compiled._compiled_mdp and not plain._compiled_mdp
+    assert np.array_equal(compiled.reset(seed=4), plain.reset(seed=4))
+    acts = np.random.default_rng(3).integers(0, 7, (150, 70, compiled.n_agents))
+    for row in acts:
+        a, b = compiled.step(row), plain.step(row)
+        for x, y in zip(a[:4], b[:4], strict=True):
+            assert np.array_equal(x, y)
+        for name in ("bits", "energy_j", "ee_bpj", "outage", "jain"):
+            assert np.array_equal(getattr(a[4]["metrics"], name), getattr(b[4]["metrics"], name)), name
+    assert compiled.episode.summary() == plain.episode.summary()
+    if overrides:
+        assert not compiled.world.alive.all()  # the small battery emptied: the deaths were compared too

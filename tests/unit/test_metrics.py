@@ -28,6 +28,30 @@ def test_episode_ee_is_total_bits_over_total_joules_not_mean_of_ratios():
     assert ep.outage[0] == pytest.approx(0.5)
 
 
+@pytest.mark.parametrize("n_worlds, n_users, n_uavs", [(1, 400, 6), (3, 5, 2), (4, 130, 12), (2, 1000, 17),
+                                                        (1, 4099, 9)])
+def test_compiled_metrics_sum_as_numpy_does_bit_for_bit(n_worlds, n_users, n_uavs):
+    """The compiled step metrics and episode totals (numpy's pairwise sums, blocks of 128 and the tree above them)
+    give the numpy path's float64 bits, a world with no rate (Jain 0, EE 0 with no energy) included."""
+    pytest.importorskip("numba")
+    rng = np.random.default_rng(n_users)
+    plain, compiled = EpisodeMetrics(n_worlds, n_users), EpisodeMetrics(n_worlds, n_users, compiled=True)
+    assert compiled.compiled
+    for _ in range(3):
+        rate = (rng.random((n_worlds, n_users), dtype=np.float32) * 3e6 * (rng.random((n_worlds, n_users)) > 0.3))
+        rate = rate.astype(np.float32)
+        energy = rng.random((n_worlds, n_uavs)) * 400.0
+        rate[0], energy[-1] = 0.0, 0.0
+        served = rng.integers(0, 40, (n_worlds, n_uavs + 1))[:, 1:]  # a strided view, as the radio gives it
+        a, b = (StepMetrics.compute(rate, energy, served, 0.5, compiled=c) for c in (False, True))
+        for name in ("bits", "energy_j", "ee_bpj", "outage", "jain"):
+            assert np.array_equal(getattr(a, name), getattr(b, name)), name
+        plain.add(a, rate, 0.5)
+        compiled.add(b, rate, 0.5)
+    assert plain.summary() == compiled.summary()
+    assert np.array_equal(plain.user_bits, compiled.user_bits)
+
+
 def test_jain_index():
     assert jain_index(np.array([1.0, 1.0, 1.0, 1.0])) == pytest.approx(1.0)
     assert jain_index(np.array([1.0, 0.0, 0.0, 0.0])) == pytest.approx(0.25)
