@@ -48,15 +48,15 @@ def _move(xy, speed, direction, mean_direction, speed_pull, dir_pull, cos_, sin_
             x = xy[0, w, i] + dist * cos_[0, k]
             y = xy[1, w, i] + dist * sin_[0, k]
             d, m = direction[w, i], mean_direction[w, i]
-            # Reflection: off a north/south wall (x) d -> pi - d, off an east/west wall (y) d -> -d.
-            if x < zero or x > size_x:
-                x = min(max(-x if x < zero else np.float32(2) * size_x - x, zero), size_x)
-                d, m = pi - d, pi - m
-                dir_pull[w, i] = one_minus_alpha * m
-            if y < zero or y > size_y:
-                y = min(max(-y if y < zero else np.float32(2) * size_y - y, zero), size_y)
-                d, m = -d, -m
-                dir_pull[w, i] = one_minus_alpha * m
+            # Reflection, as selects: off a north/south wall (x) d -> pi - d, off an east/west wall (y) d -> -d,
+            # and the pull follows the mirrored mean.
+            cross_x = (x < zero) | (x > size_x)
+            x = min(max(-x if x < zero else np.float32(2) * size_x - x, zero), size_x) if cross_x else x
+            d, m = (pi - d, pi - m) if cross_x else (d, m)
+            cross_y = (y < zero) | (y > size_y)
+            y = min(max(-y if y < zero else np.float32(2) * size_y - y, zero), size_y) if cross_y else y
+            d, m = (-d, -m) if cross_y else (d, m)
+            dir_pull[w, i] = one_minus_alpha * m if cross_x | cross_y else dir_pull[w, i]
             mean_direction[w, i] = m
             xy[0, w, i], xy[1, w, i] = x, y
             feat[w, 0, first + i], feat[w, 1, first + i] = x, y

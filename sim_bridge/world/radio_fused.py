@@ -27,28 +27,29 @@ def _serve_and_sinr(d2, lobe_limit, side_gain, on_limit, rx, keep, tags, tag_mas
     above ``threshold`` append their ``1 + sinr`` and flat index (``base`` + b U + k) to ``one_plus`` and ``where``
     from position ``count`` on (log2 is then taken of those alone: the others' rate is 0); returns the new count."""
     c, n, u = d2.shape
-    row = np.empty(u, np.float32)
     best = np.empty(u, np.float32)
     total = np.empty(u, np.float32)
     index = np.zeros(u, np.int32)
     zero, one = np.float32(0.0), np.float32(1.0)
     for b in range(c):
+        # One loop per UAV that folds its power straight into the strongest and the sum (1-D views: plain
+        # unit-stride loops the compiler vectorises); the index of the strongest is kept only where no tag holds it.
         for j in range(n):
-            dist2 = d2[b, j]  # a 1-D view: plain unit-stride loops the compiler vectorises
+            dist2 = d2[b, j]
             lo, on, tag = lobe_limit[b, j], on_limit[b, j], tags[j]
-            for k in range(u):
-                d = dist2[k]
-                p = rx / d
-                p = p * side_gain if d > lo else p
-                p = _from_bits((_to_bits(p) & keep) | tag)
-                row[k] = p if d <= on else zero
             if j == 0:
-                best[:] = row
-                total[:] = row
+                for k in range(u):
+                    p = _power(dist2[k], rx, lo, side_gain, keep, tag, on, zero)
+                    best[k], total[k] = p, p
                 index[:] = 0
+            elif tag_mask:
+                for k in range(u):
+                    p = _power(dist2[k], rx, lo, side_gain, keep, tag, on, zero)
+                    best[k] = p if p > best[k] else best[k]
+                    total[k] += p
             else:
                 for k in range(u):
-                    p = row[k]
+                    p = _power(dist2[k], rx, lo, side_gain, keep, tag, on, zero)
                     bigger = p > best[k]
                     best[k] = p if bigger else best[k]
                     index[k] = j if bigger else index[k]
@@ -91,18 +92,22 @@ def _finish(log2_one_plus, where, bandwidth, rate, served_by, counts):
     """``rate`` (zeros) gets ``log2(1 + sinr) * bandwidth`` at the connected users ``where``; the others'
     ``served_by`` becomes -1, and ``counts [B, N + 1]`` the users of each UAV (column 0: none)."""
     b, u = served_by.shape
-    flat_rate = rate.reshape(-1)
-    connected = np.zeros(b * u, np.bool_)
+    flat_rate, flat_served = rate.reshape(-1), served_by.reshape(-1)
     for c in range(where.size):
         k = where[c]
         flat_rate[k] = log2_one_plus[c] * bandwidth
-        connected[k] = True
-    for w in range(b):  # row by row: no division per user to find its world
-        row, count, base = served_by[w], counts[w], w * u
+        flat_served[k] = -2 - flat_served[k]  # marks a connected user (below -1) without an array of flags
+    local = np.zeros(counts.shape[1], np.int64)
+    for w in range(b):  # row by row, counting into a small local histogram: no division to find the world
+        row, count = served_by[w], counts[w]
+        local[:] = 0
         for k in range(u):
-            s = row[k] if connected[base + k] else -1
+            v = row[k]
+            s = -2 - v if v < -1 else -1
             row[k] = s
-            count[s + 1] += 1
+            local[s + 1] += 1
+        for j in range(local.size):
+            count[j] += local[j]
 
 
 def _trial_sinr(power, before, strongest, rows, j, noise, threshold, one_plus, where):
@@ -145,11 +150,22 @@ def _scatter_rate(log2_one_plus, where, bandwidth, rate):
 
 
 
+def _lobe_power(d, rx, lobe_limit, side_gain, keep, tag, on_limit, zero):
+    """One UAV's power at one user (float32): ``rx / d`` (``d`` the squared distance), times ``side_gain`` beyond
+    ``lobe_limit``, its low bits replaced by the tag (``& keep | tag``), zero beyond ``on_limit``."""
+    p = rx / d
+    p = p * side_gain if d > lobe_limit else p
+    p = _from_bits((_to_bits(p) & keep) | tag)
+    return p if d <= on_limit else zero
+
+
 def _define_bit_casts() -> None:
-    """The float32 <-> int32 bit casts the loops use, as numba intrinsics (defined when numba is first needed)."""
-    global _to_bits, _from_bits
+    """The float32 <-> int32 bit casts the loops use, as numba intrinsics, and the power of one UAV at one user
+    built on them (defined when numba is first needed)."""
+    global _to_bits, _from_bits, _power
     if _to_bits is not None:
         return
+    import numba
     from llvmlite import ir
     from numba import types
     from numba.extending import intrinsic
@@ -165,9 +181,10 @@ def _define_bit_casts() -> None:
         return types.float32(types.int32), lambda ctx, builder, sig, args: builder.bitcast(args[0], ir.FloatType())
 
     _to_bits, _from_bits = to_bits, from_bits
+    _power = numba.njit(inline="always", cache=True, error_model="numpy")(_lobe_power)
 
 
-_to_bits = _from_bits = None  # set by _define_bit_casts
+_to_bits = _from_bits = _power = None  # set by _define_bit_casts
 serve_and_sinr = jit(_serve_and_sinr, _define_bit_casts)
 prepare, finish, scatter_rate = jit(_prepare), jit(_finish), jit(_scatter_rate)
 trial_sinr = jit(_trial_sinr)
