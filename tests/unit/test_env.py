@@ -182,3 +182,15 @@ def test_compiled_batched_env_gives_the_numpy_envs_history_bit_for_bit(overrides
     assert compiled.episode.summary() == plain.episode.summary()
     if overrides:
         assert not compiled.world.alive.all()  # the small battery emptied: the deaths were compared too
+
+
+@pytest.mark.parametrize("bad", [7, -1])
+def test_an_action_outside_the_table_is_refused_naming_the_moves(bad):
+    """On the compiled MDP's path as on numpy's: no step is taken, the error names the allowed actions."""
+    for env in (BatchedFleetEnv(n_worlds=2, seed=0), _numpy_only(BatchedFleetEnv(n_worlds=2, seed=0))):
+        pos = env.world.uav_pos_m.copy()
+        acts = np.full((2, env.n_agents), 6)
+        acts[1, 2] = bad
+        with pytest.raises(ValueError, match=r"actions must lie in 0\.\.6 \(\+x, -x, \+y, -y, \+z, -z, hover\)"):
+            env.step(acts)
+        assert np.array_equal(env.world.uav_pos_m, pos) and env.steps == 0
