@@ -5,9 +5,11 @@
 
 Every (policy, size) cell runs ``--episodes`` episodes, stepped in batches of ``--batch`` worlds; batch c's worlds
 come from stream ``world`` index c of ``--seed`` (:mod:`policies.seeding`), so every policy meets the same worlds,
-episode for episode, and a baseline's own draws (``baseline`` index c) are independent of them. Each finished cell
-is written to ``--out/cells/<policy>_n<N>.json`` (per-episode EE, outage, energy); a rerun skips cells already
-there with the same episodes, steps, seed, batch and scenario, so a stopped grid resumes by cell. A policy that does
+episode for episode, and a baseline's own draws (``baseline`` index c) are independent of them. A fleet size's
+cells run together (:func:`run_cells`): its policies step the same worlds at once and the ground users move once for
+all of them, with the numbers of each cell run alone. Each finished cell is written to
+``--out/cells/<policy>_n<N>.json`` (per-episode EE, outage, energy); a rerun skips cells already there with the
+same episodes, steps, seed, batch and scenario, so a stopped grid resumes by cell (by the sizes it finished). A policy that does
 not exist for a size (no shipped checkpoint) is skipped with a note.
 
 From the cells: per policy and size the mean and the 95 % interval of the mean (Student t) of episode EE (total
@@ -47,11 +49,11 @@ from sim_bridge.world.scenario import SETUPS
 from ..checkpoint import CheckpointError
 from ..progress import StepProgress
 from ..seeding import derive_seed
-from .engine import run_episodes
+from .engine import run_episodes_together
 from .judging import t975
 from .registry import GRID_ALTITUDE_M, Unavailable, make_policy, policy_names, policy_source
 
-__all__ = ["METRICS", "limit_blas_threads", "main", "run_cell", "summarise"]
+__all__ = ["METRICS", "limit_blas_threads", "main", "run_cell", "run_cells", "summarise"]
 
 log = logging.getLogger(__name__)
 
@@ -63,19 +65,32 @@ QUICK = {"episodes": 16, "steps": 200}
 def run_cell(name: str, scenario: Scenario, episodes: int, steps: int, seed: int, batch: int,
              grid_altitude_m: float = GRID_ALTITUDE_M, progress: Any = None, setup: str = "letter") -> dict[str, Any]:
     """Per-episode metrics of policy ``name`` on the grid's worlds (see the module docstring)."""
+    return run_cells([name], scenario, episodes, steps, seed, batch, grid_altitude_m, progress, setup)[0]
+
+
+def run_cells(names: list[str], scenario: Scenario, episodes: int, steps: int, seed: int, batch: int,
+              grid_altitude_m: float = GRID_ALTITUDE_M, progress: Any = None,
+              setup: str = "letter") -> list[dict[str, Any]]:
+    """:func:`run_cell` of several policies of one fleet size at once, batch by batch on the same worlds, whose
+    users move once for all of them (:func:`policies.evaluation.engine.run_episodes_together`): the same numbers
+    as one cell at a time. A cell's ``wall_s`` is the time its policy spent deciding and stepping."""
     n = scenario.uav.count
     scenario = scenario.with_overrides({"episode.max_steps": steps})
-    per_episode: dict[str, list[float]] = {m: [] for m in METRICS}
-    started = time.perf_counter()
+    per_episode: list[dict[str, list[float]]] = [{m: [] for m in METRICS} for _ in names]
+    wall_s = [0.0] * len(names)
     for c, lo in enumerate(range(0, episodes, batch)):
         size = min(batch, episodes - lo)
-        policy = make_policy(name, n, scenario, derive_seed(seed, "baseline", c), grid_altitude_m, setup)
-        episode = run_episodes(policy, scenario, size, steps, derive_seed(seed, "world", c), advance=progress)
-        for m in METRICS:
-            per_episode[m].extend(np.asarray(getattr(episode, m), dtype=float).tolist())
-    return {"policy": name, "uavs": n, "episodes": episodes, "steps": steps, "seed": seed, "batch": batch,
-            "source": policy_source(name, n, setup), "wall_s": round(time.perf_counter() - started, 2),
-            "per_episode": per_episode}
+        policies = [make_policy(name, n, scenario, derive_seed(seed, "baseline", c), grid_altitude_m, setup)
+                    for name in names]
+        episodes_c, seconds = run_episodes_together(policies, scenario, size, steps, derive_seed(seed, "world", c),
+                                                    advance=progress)
+        for i, episode in enumerate(episodes_c):
+            wall_s[i] += seconds[i]
+            for m in METRICS:
+                per_episode[i][m].extend(np.asarray(getattr(episode, m), dtype=float).tolist())
+    return [{"policy": name, "uavs": n, "episodes": episodes, "steps": steps, "seed": seed, "batch": batch,
+             "source": policy_source(name, n, setup), "wall_s": round(wall_s[i], 2), "per_episode": per_episode[i]}
+            for i, name in enumerate(names)]
 
 
 def _interval(x: np.ndarray) -> float:
@@ -268,19 +283,24 @@ def _plan(req: GridRequest, args: argparse.Namespace) -> tuple[list[tuple], list
 
 
 def _run(plan: list[tuple], req: GridRequest, args: argparse.Namespace) -> list[dict[str, Any]]:
-    """Run the planned cells, writing each to its file as it finishes (so a stopped grid resumes by cell)."""
+    """Run the planned cells, a fleet size's together (:func:`run_cells`), writing each to its file as its size
+    finishes (so a stopped grid resumes by cell)."""
     cells = []
+    by_size: dict[int, list[tuple]] = {}
+    for entry in plan:
+        by_size.setdefault(entry[1], []).append(entry)
     with StepProgress(len(plan) * req.episodes * req.steps, "grid", enabled=not args.no_progress and bool(plan)) as bar:
-        for name, _n, scenario, path in plan:
-            cell = run_cell(name, scenario, req.episodes, req.steps, args.seed, args.batch, args.grid_altitude,
-                            bar.advance, args.setup)
-            cell["key"] = req.key
-            cells.append(cell)
-            if path is not None:
-                path.parent.mkdir(parents=True, exist_ok=True)
-                tmp = path.with_suffix(".tmp")
-                tmp.write_text(json.dumps(cell) + "\n")
-                tmp.replace(path)
+        for group in by_size.values():
+            names, scenario, paths = [e[0] for e in group], group[0][2], [e[3] for e in group]
+            for cell, path in zip(run_cells(names, scenario, req.episodes, req.steps, args.seed, args.batch,
+                                            args.grid_altitude, bar.advance, args.setup), paths, strict=True):
+                cell["key"] = req.key
+                cells.append(cell)
+                if path is not None:
+                    path.parent.mkdir(parents=True, exist_ok=True)
+                    tmp = path.with_suffix(".tmp")
+                    tmp.write_text(json.dumps(cell) + "\n")
+                    tmp.replace(path)
     return cells
 
 

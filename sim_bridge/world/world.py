@@ -88,12 +88,28 @@ class World:
         self._mobile_feat = self._user_feat[:, :, n_static:]
         update_user_norms(self._user_feat)
         self._copy_mobile_users()
+        self._users_leader: World | None = None  # see share_users
         self.steps = 0
         return self.refresh_link()
 
+    def share_users(self, leader: World) -> None:
+        """Take ``leader``'s ground users instead of moving a copy of them: worlds that differ only in their UAVs
+        (one per policy in the evaluation grid) then move their users once. Both must have been reset to the same
+        worlds (their users are compared here); in every step the leader steps first (checked), and the next
+        :meth:`reset` ends the sharing."""
+        if (leader is self or leader.n_worlds != self.n_worlds or leader.steps != self.steps
+                or not np.array_equal(leader._user_feat, self._user_feat)):
+            raise ValueError("share_users needs another world reset to the same worlds: the same users at the same "
+                             "step")
+        self._user_feat, self.user_xy_m, self._mobile_feat = leader._user_feat, leader.user_xy_m, leader._mobile_feat
+        self.mobile, self._users_leader = leader.mobile, leader
+
     def move_users(self) -> LinkState:
-        """Advance the mobile users by one step of ``dt`` and re-evaluate the radio (the UAVs stay put)."""
-        if self.mobile.still:
+        """Advance the mobile users by one step of ``dt`` and re-evaluate the radio (the UAVs stay put); users
+        shared with a leader (:meth:`share_users`) are the ones it moved in its step, which must come first."""
+        if self._users_leader is not None:
+            self._check_leader_stepped()
+        elif self.mobile.still:
             pass
         elif self.compiled and mobility_fused.AVAILABLE:
             self.mobile.step_compiled(self.dt_s, self.rng, self._user_feat)
@@ -101,6 +117,12 @@ class World:
             self.mobile.step(self.dt_s, self.rng)
             self._copy_mobile_users()
         return self.refresh_link()
+
+    def _check_leader_stepped(self) -> None:
+        """With shared users, the leader must have taken this step (and moved them) already."""
+        if self._users_leader.steps != self.steps + 1:
+            raise RuntimeError(f"users shared with a world at step {self._users_leader.steps}: it must step before "
+                               f"this one (step {self.steps}) does")
 
     def _copy_mobile_users(self) -> None:
         """Write the mobility model's contiguous positions (and their norms) into the radio's user features."""
@@ -121,6 +143,8 @@ class World:
         target = np.asarray(target_pos_m, dtype=float)
         if target.shape != self.uav_pos_m.shape:
             raise ValueError(f"target_pos_m must have shape {self.uav_pos_m.shape}, got {target.shape}")
+        if self._users_leader is not None:
+            self._check_leader_stepped()  # before anything moves
         if self.compiled and flight_fused.AVAILABLE and self.kinematics.model == "ideal":
             return self._step_compiled(target)
         clamped = np.minimum(np.maximum(target, self.bounds_lo_m), self.bounds_hi_m)

@@ -107,3 +107,38 @@ def test_a_cell_is_run_again_when_its_policy_file_changed(tmp_path, caplog):
     caplog.clear()
     shutil.copy(shipped_policy_path(2, "mad_ddqn_letter"), policy)  # other metadata: another file
     assert sweep_main(args) == 0 and "1 cells to run" in caplog.text and "another policy file" in caplog.text
+
+
+def test_a_sizes_cells_run_together_give_each_cells_numbers_alone():
+    """run_cells steps a fleet size's policies on the same worlds at once, their users moved once: each cell's
+    per-episode metrics equal the cell run alone (k-means reads the users; MADDPG moves by targets)."""
+    from policies.evaluation.grid import run_cell, run_cells
+    from sim_bridge.world import load_scenario
+
+    names = ["kmeans", "random", "mad-ddqn", "maddpg", "climb"]
+    scenario = load_scenario(overrides={"uav.count": 4})
+    together = run_cells(names, scenario, episodes=5, steps=60, seed=2, batch=3)
+    for name, cell in zip(names, together, strict=True):
+        alone = run_cell(name, scenario, episodes=5, steps=60, seed=2, batch=3)
+        assert cell["policy"] == name and cell["per_episode"] == alone["per_episode"], name
+
+
+def test_shared_users_refuse_other_worlds_and_a_follower_stepping_first():
+    from sim_bridge.world import World, load_scenario
+
+    s = load_scenario(overrides={"uav.count": 3})
+    leader, follower, other = World(s, n_worlds=2, seed=1), World(s, n_worlds=2, seed=1), World(s, n_worlds=2, seed=2)
+    with pytest.raises(ValueError, match="same users at the same step"):
+        other.share_users(leader)
+    follower.share_users(leader)
+    pos = follower.uav_pos_m.copy()
+    with pytest.raises(RuntimeError, match="must step before this one"):
+        follower.step(follower.uav_pos_m + 20.0)
+    assert np.array_equal(follower.uav_pos_m, pos) and follower.steps == 0  # refused before anything moved
+    leader.step(leader.uav_pos_m)
+    follower.step(follower.uav_pos_m)
+    alone = World(s, n_worlds=2, seed=1)
+    alone.step(alone.uav_pos_m)
+    assert np.array_equal(follower.link.rate_bps, alone.link.rate_bps)
+    follower.reset(1)  # a reset ends the sharing: its own users again
+    assert follower._user_feat is not leader._user_feat
