@@ -204,15 +204,42 @@ class MavLink:
             self._foreign(addr)  # before parsing: nobody else's frames cost a decode or reach the handler
             return
         locking = self._source is None and self.address.kind == "udpin"
-        if self.wanted is not None:
-            # While unlocked a HEARTBEAT is decoded whatever is wanted: it is what takes the lock.
-            data = _wanted_frames(data, self.wanted, locking)
-            if not data:
+        # While unlocked a HEARTBEAT is decoded whatever is wanted: it is what takes the lock.
+        frames, rest = _split_frames(data, self.wanted, locking)
+        if not frames and not rest:
+            if self.wanted is not None:
                 self.counters["skipped"] += 1  # a stream for other clients (ATTITUDE, VFR_HUD, ...): not decoded
+            return
+        messages = self._decode_frames(frames)
+        if messages is None:
+            return
+        if rest:  # not whole MAVLink 2 frames: the byte parser sorts it out (and counts it); a frame never spans
+            parser = self._parser  # datagrams, so it starts empty
+            parser.buf, parser.buf_index = bytearray(), 0
+            more = self._parse_buffer(rest)
+            if more is None:
                 return
-        parser = self._parser
-        parser.buf, parser.buf_index = bytearray(), 0  # a frame never spans datagrams
-        self._parse(data, rx_ns, addr if locking else None)
+            messages += more
+        self._deliver(messages, rx_ns, addr if locking else None)
+
+    def _decode_frames(self, frames: list[bytearray]) -> list[Any] | None:
+        """The messages of whole MAVLink 2 frames, decoded one by one with the codec's ``decode`` (what its byte
+        parser calls per frame, without feeding it byte by byte); a frame it refuses becomes BAD_DATA as the
+        parser makes it. None (counted) if the codec raised anything else: the datagram is dropped."""
+        parser, messages = self._parser, []
+        try:
+            for frame in frames:
+                if frame[2] & ~mavlink.MAVLINK_IFLAG_SIGNED:  # as the parser refuses it, before decoding
+                    messages.append(mavlink.MAVLink_bad_data(frame, f"invalid incompat_flags 0x{frame[2]:x}"))
+                    continue
+                try:
+                    messages.append(parser.decode(frame))
+                except mavlink.MAVError as reason:
+                    messages.append(mavlink.MAVLink_bad_data(frame, reason.message))
+        except Exception:  # pymavlink raises on some corrupt input even in robust mode
+            self.counters["malformed"] += 1
+            return None
+        return messages
 
     def _foreign(self, addr: tuple[str, int]) -> None:
         n = self.counters["foreign_source"] = self.counters["foreign_source"] + 1
@@ -221,15 +248,21 @@ class MavLink:
 
     def _stream(self, data: bytes, rx_ns: int) -> None:
         self.counters["segments"] += 1
-        self._parse(data, rx_ns)
+        messages = self._parse_buffer(data)
+        if messages is not None:
+            self._deliver(messages, rx_ns)
 
-    def _parse(self, data: bytes, rx_ns: int, lock_from: tuple[str, int] | None = None) -> int:
+    def _parse_buffer(self, data: bytes) -> list[Any] | None:
+        """The messages the codec's byte parser completes with ``data``; None (counted, the parser emptied) if it
+        raised."""
         try:
-            messages = self._parser.parse_buffer(data) or []
+            return self._parser.parse_buffer(data) or []
         except Exception:  # pymavlink raises on some corrupt input even in robust mode
             self.counters["malformed"] += 1
             self._parser.buf, self._parser.buf_index = bytearray(), 0
-            return 0
+            return None
+
+    def _deliver(self, messages: list[Any], rx_ns: int, lock_from: tuple[str, int] | None = None) -> int:
         used = 0
         for msg in messages:
             kind = msg.get_type()
@@ -311,28 +344,26 @@ def _grow_receive_buffer(sock: socket.socket | None) -> None:
         pass  # best effort: the default still works on an idle machine
 
 
-def _wanted_frames(data: bytes, wanted: set[int | None], heartbeat: bool) -> bytes:
-    """The frames of ``data`` whose message id is ``wanted`` (and HEARTBEATs if ``heartbeat``), in order; from
-    where ``data`` stops being whole MAVLink 2 frames, the rest as it is if ``None in wanted`` (the parser sorts it
-    out and counts it), else nothing.
+def _split_frames(data: bytes, wanted: set[int | None] | None, heartbeat: bool) -> tuple[list[bytearray], bytes]:
+    """``(frames, rest)``: the whole MAVLink 2 frames of ``data`` whose message id is ``wanted`` (all if ``wanted``
+    is None; HEARTBEATs too if ``heartbeat``), in order, and from where ``data`` stops being whole MAVLink 2 frames,
+    the rest as it is if ``wanted`` is None or holds ``None`` (the parser sorts it out and counts it), else b"".
 
     A vehicle packs a tick's stream into one datagram (ArduPilot's UDP ports, uav-sim): only the frames the owner
     reads are decoded, the rest (another client's ATTITUDE, VFR_HUD, ...) cost a slice, not a decode."""
     end, i = len(data), 0
-    kept: list[bytes] = []
+    frames: list[bytearray] = []
+    buf = None  # a bytearray copy of data, made once a frame is kept (the codec's decode appends to its slices)
     while i < end:
         size = data[i + 1] + 12 + (13 if data[i + 2] & 0x01 else 0) if end - i >= 12 else 0
         if data[i] != 0xFD or not size or i + size > end:
-            if None in wanted:
-                kept.append(data[i:])
-            break
+            return frames, data[i:] if wanted is None or None in wanted else b""
         msg_id = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
-        if msg_id in wanted or (heartbeat and msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT):
-            if size == end:
-                return data  # one frame, the common case: no copy
-            kept.append(data[i:i + size])
+        if wanted is None or msg_id in wanted or (heartbeat and msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT):
+            buf = bytearray(data) if buf is None else buf
+            frames.append(buf if size == end else buf[i:i + size])  # one frame, the common case: no slice
         i += size
-    return b"".join(kept)
+    return frames, b""
 
 
 class _DatagramProtocol(asyncio.DatagramProtocol):
