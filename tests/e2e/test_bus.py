@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import hashlib
+import hmac
 import json
 import logging
 import socket
 import struct
 
+import numpy as np
 import pytest
 
 from tests.support.broker import mosquitto  # noqa: F401  (fixture)
@@ -101,6 +104,27 @@ def test_message_round_trips_unsigned_and_signed():
     assert len(new_boot()) == 16 and new_boot() != new_boot()
 
 
+def _json_dumps_encoding(m: NeighbourMessage, key: bytes | None = None) -> bytes:
+    """The v2 wire format as json.dumps writes it (what encode wrote before it formatted the JSON itself)."""
+    body = json.dumps({"v": BUS_VERSION, "fleet": m.fleet, "sysid": m.sysid, "seq": m.seq, "boot": m.boot,
+                       "sent_s": m.sent_s, "t_s": m.t_s, "step": m.step, "pos_m": list(m.pos_m), "served": m.served},
+                      separators=(",", ":"), allow_nan=False).encode()
+    return body if key is None else body + b"#" + hmac.new(key, body, hashlib.sha256).hexdigest().encode()
+
+
+@pytest.mark.parametrize("key", [None, KEY])
+def test_encode_writes_the_bytes_json_dumps_writes(key):
+    rng = np.random.default_rng(5)
+    floats = [0.0, -0.0, 1.0, 1e-7, 123456789.123, 1e16, 2.5e-300, 4294967.295, 1e300, -1e300]
+    for i in range(400):
+        pos = tuple(float(x) for x in rng.choice(floats, 3) * rng.choice([1.0, rng.uniform(-2, 2)]))
+        m = NeighbourMessage(sysid=np.int64(1 + i % 255), seq=int(rng.integers(0, 2**63 - 1)), boot=new_boot(),
+                             t_s=float(rng.choice([0.0, 1.5, 4294967.295, rng.uniform(0, 4e6)])), pos_m=pos,
+                             served=int(rng.integers(0, 2**31 - 1)), step=None if i % 3 == 0 else i * 97,
+                             fleet=["default", "f1", "A-b_c.9", "x" * 32][i % 4], sent_s=rng.uniform(-1e10, 1e10))
+        assert encode(m, key) == _json_dumps_encoding(m, key)
+
+
 @pytest.mark.parametrize(("field", "value"), [
     ("sysid", 0), ("sysid", 256), ("sysid", True), ("sysid", 2.0), ("seq", -1), ("boot", "0123456789ABCDEF"),
     ("boot", "0123"), ("t_s", float("nan")), ("t_s", -1.0), ("t_s", 1e308), ("t_s", -1e308), ("t_s", 10**310),
@@ -135,10 +159,18 @@ def _json(**changes) -> bytes:
     (_json(seq=1.5), "malformed"),
     (_json(pos_m=[1, 2]), "malformed"),
     (_json(boot="nothex!!nothex!!"), "malformed"),
+    (_json(boot=["0123456789abcdef"]), "malformed"),
+    (_json(fleet=["default"]), "malformed"),
+    (_json(fleet={"a": 1}), "malformed"),
+    (b" " + _json() + b"\n", None),  # whitespace around the object: JSON, as json.loads takes it
+    (_json() + b"{}", "malformed"),
     (_json(v=1), "version"),
     (_json(v="2"), "version"),
 ])
 def test_decode_refuses_bad_datagrams_with_the_reason(data, reason):
+    if reason is None:
+        assert decode(data) == msg(sent_s=SENT_S)
+        return
     with pytest.raises(BusMessageError) as err:
         decode(data)
     assert err.value.reason == reason

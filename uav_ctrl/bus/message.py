@@ -16,6 +16,7 @@ the world is released, or from a vehicle without a radio payload).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import hmac
 import json
@@ -35,6 +36,13 @@ MAX_STEP = 2**31 - 1
 
 REASONS = frozenset({"oversized", "malformed", "version", "unsigned", "forged", "other_fleet"})
 _FIELDS = ("v", "fleet", "sysid", "seq", "boot", "sent_s", "t_s", "step", "pos_m", "served")
+_FIELD_SET = frozenset(_FIELDS)
+# The wire format's JSON, written without json.dumps: the same bytes (tested against it) at a fraction of the CPU.
+# Every field is checked on construction, so nothing needs escaping: fleet and boot are [A-Za-z0-9_.-] and hex, the
+# numbers are ints and finite floats, which %d and %r write as json.dumps does (int.__repr__, float.__repr__).
+_BODY = ('{"v":%d,"fleet":"%s","sysid":%d,"seq":%d,"boot":"%s","sent_s":%r,"t_s":%r,"step":%s,'
+         '"pos_m":[%r,%r,%r],"served":%d}')
+_JSON = json.JSONDecoder()  # json.loads without its per-call type checks and decoder lookup
 _FLEET_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,31}")
 _SIG_SEP = b"#"
 _SIG_HEX_LEN = 2 * hashlib.sha256().digest_size
@@ -83,6 +91,27 @@ def check_fleet(fleet: str) -> str:
     return fleet
 
 
+def _checked_fleet(fleet) -> str:
+    """:func:`check_fleet`, remembered for strings: a bus hears the same few fleet names in every message."""
+    return _checked_fleet_str(fleet) if type(fleet) is str else check_fleet(fleet)
+
+
+@functools.lru_cache(maxsize=64)
+def _checked_fleet_str(fleet: str) -> str:
+    return check_fleet(fleet)  # a refusal raises, and is not remembered
+
+
+def _is_boot(boot) -> bool:
+    """Whether ``boot`` is a boot nonce (16 lowercase hex characters), remembered: every agent of a fleet keeps
+    its own while it runs."""
+    return type(boot) is str and len(boot) == 16 and _is_boot_str(boot)
+
+
+@functools.lru_cache(maxsize=1024)
+def _is_boot_str(boot: str) -> bool:
+    return _BOOT_RE.fullmatch(boot) is not None
+
+
 def _finite_field(name: str, value) -> float:
     if type(value) is float and math.isfinite(value):  # the common case, as below
         return value
@@ -113,10 +142,10 @@ class NeighbourMessage:
 
     def __post_init__(self):
         set_ = object.__setattr__  # frozen: coerce once here
-        set_(self, "fleet", check_fleet(self.fleet))
+        set_(self, "fleet", _checked_fleet(self.fleet))
         set_(self, "sysid", _int_field("sysid", self.sysid, 1, 255))
         set_(self, "seq", _int_field("seq", self.seq, 0, _MAX_SEQ))
-        if not isinstance(self.boot, str) or not _BOOT_RE.fullmatch(self.boot):
+        if not _is_boot(self.boot):
             raise ValueError(f"boot must be 16 lowercase hex characters, got {_short(self.boot)}")
         set_(self, "sent_s", _finite_field("sent_s", self.sent_s))
         set_(self, "t_s", _finite_field("t_s", self.t_s))
@@ -130,7 +159,8 @@ class NeighbourMessage:
             raise ValueError(f"pos_m must be 3 finite numbers (x, y, h), got {_short(self.pos_m)}") from None
         if len(coords) != 3:
             raise ValueError(f"pos_m must be 3 finite numbers (x, y, h), got {len(coords)}")
-        set_(self, "pos_m", tuple(_finite_field(f"pos_m[{i}]", c) for i, c in enumerate(coords)))
+        x, y, h = coords
+        set_(self, "pos_m", (_finite_field("pos_m[0]", x), _finite_field("pos_m[1]", y), _finite_field("pos_m[2]", h)))
         set_(self, "served", _int_field("served", self.served, 0, _MAX_SERVED))
 
 
@@ -151,16 +181,14 @@ def check_key(key: bytes | None) -> bytes | None:
 
 
 def _tag(key: bytes, body: bytes) -> bytes:
-    return hmac.new(key, body, hashlib.sha256).hexdigest().encode("ascii")
+    return hmac.digest(key, body, "sha256").hex().encode("ascii")  # one-shot: OpenSSL's HMAC, no hmac.HMAC object
 
 
 def encode(msg: NeighbourMessage, key: bytes | None = None) -> bytes:
     """The datagram/payload for ``msg``; signed when a key is given."""
-    body = json.dumps(
-        {"v": BUS_VERSION, "fleet": msg.fleet, "sysid": msg.sysid, "seq": msg.seq, "boot": msg.boot,
-         "sent_s": msg.sent_s, "t_s": msg.t_s, "step": msg.step, "pos_m": list(msg.pos_m), "served": msg.served},
-        separators=(",", ":"), allow_nan=False,
-    ).encode("utf-8")
+    x, y, h = msg.pos_m
+    body = (_BODY % (BUS_VERSION, msg.fleet, msg.sysid, msg.seq, msg.boot, msg.sent_s, msg.t_s,
+                     "null" if msg.step is None else "%d" % msg.step, x, y, h, msg.served)).encode("ascii")
     data = body if key is None else body + _SIG_SEP + _tag(key, body)
     if len(data) > MAX_MESSAGE_BYTES:  # cannot happen with checked fields; guards future fields
         raise ValueError(f"encoded message has {len(data)} bytes, more than MAX_MESSAGE_BYTES={MAX_MESSAGE_BYTES}")
@@ -175,6 +203,16 @@ def _split_signature(data: bytes) -> tuple[bytes, bytes | None]:
     return data, None
 
 
+def _json_object(text: str):
+    """``json.loads(text)``; a text that is one JSON object and nothing else (what encode writes) skips its
+    whitespace scans."""
+    if text[:1] == "{":
+        obj, end = _JSON.raw_decode(text)
+        if end == len(text):
+            return obj
+    return _JSON.decode(text)  # whitespace around it, or what follows it: as json.loads takes or refuses it
+
+
 def decode(data: bytes, key: bytes | None = None, fleet: str | None = None) -> NeighbourMessage:
     """The message in ``data``; BusMessageError(reason, text) if it is refused. With ``fleet``, a message of another
     fleet is refused as ``other_fleet`` before its signature is checked (it was signed with another fleet's key)."""
@@ -185,7 +223,7 @@ def decode(data: bytes, key: bytes | None = None, fleet: str | None = None) -> N
         raise BusMessageError("oversized", f"{len(data)} bytes, more than {MAX_MESSAGE_BYTES}")
     body, tag = _split_signature(data)
     try:
-        obj = json.loads(body.decode("utf-8"))
+        obj = _json_object(body.decode("utf-8"))
     except (UnicodeDecodeError, ValueError) as exc:
         obj, error = None, f"not UTF-8 JSON: {exc}"
     else:
@@ -203,7 +241,7 @@ def decode(data: bytes, key: bytes | None = None, fleet: str | None = None) -> N
         raise BusMessageError("malformed", "no version field 'v'")
     if type(obj["v"]) is not int or obj["v"] != BUS_VERSION:
         raise BusMessageError("version", f"version {_short(obj['v'])}; this bus speaks version {BUS_VERSION}")
-    if set(obj) != set(_FIELDS):
+    if obj.keys() != _FIELD_SET:
         missing, unknown = sorted(set(_FIELDS) - set(obj)), sorted(set(obj) - set(_FIELDS))
         raise BusMessageError("malformed", f"missing fields {missing}, unknown fields {_short(unknown)}; "
                                            f"version {BUS_VERSION} has {list(_FIELDS)}")
