@@ -188,7 +188,7 @@ def encode(msg: NeighbourMessage, key: bytes | None = None) -> bytes:
     """The datagram/payload for ``msg``; signed when a key is given."""
     x, y, h = msg.pos_m
     body = (_BODY % (BUS_VERSION, msg.fleet, msg.sysid, msg.seq, msg.boot, msg.sent_s, msg.t_s,
-                     "null" if msg.step is None else "%d" % msg.step, x, y, h, msg.served)).encode("ascii")
+                     "null" if msg.step is None else str(msg.step), x, y, h, msg.served)).encode("ascii")
     data = body if key is None else body + _SIG_SEP + _tag(key, body)
     if len(data) > MAX_MESSAGE_BYTES:  # cannot happen with checked fields; guards future fields
         raise ValueError(f"encoded message has {len(data)} bytes, more than MAX_MESSAGE_BYTES={MAX_MESSAGE_BYTES}")
