@@ -290,11 +290,10 @@ class StepLoop:
         """The observation, and (spec 2) the neighbours it holds: what they last broadcast, nearest first."""
         if fresh is None:
             return encode_observation(p.spec, pos, np.float64(served), np.float64(energy_j)), []
-        heard = [n for n in fresh if n.distance_m(pos) <= p.spec.broadcast_range_m]
-        obs = encode_neighbour_observation(
-            p.spec, pos, np.float64(served), np.float64(energy_j),
-            np.array([n.pos_m for n in heard], dtype=float).reshape(-1, 3),
-            np.array([n.served for n in heard], dtype=float))
+        spec, at_m = p.spec, tuple(pos.tolist())  # math.dist of two tuples: no numpy scalars per neighbour
+        heard = [n for n in fresh if n.distance_m(at_m) <= spec.broadcast_range_m]
+        obs = encode_neighbour_observation(spec, pos, np.float64(served), np.float64(energy_j),
+                                           [n.pos_m for n in heard], [n.served for n in heard])
         return obs, heard
 
     def _finish_step(self) -> None:

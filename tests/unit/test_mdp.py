@@ -124,6 +124,35 @@ def test_neighbour_slots_hold_the_nearest_heard_neighbours_offsets_and_users_the
     assert encode_neighbour_observation(letter, own, 40, 168.48, neighbours, np.ones(4)).shape == (5,)
 
 
+def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
+    return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+@pytest.mark.parametrize("slots", [0, 1, 3, 7])
+def test_one_uavs_observation_is_the_batched_code_bit_for_bit(scenario, slots):
+    """A drone's call (``pos_m (3,)``, every step) takes a path of Python floats: the fleet's array code's numbers,
+    to the bit (NaN, -0.0, positions outside the bounds, neighbours at the range, ties in distance)."""
+    spec = AgentSpec.from_scenario(scenario, neighbour_slots=slots)
+    rng = np.random.default_rng(slots)
+    r_m = spec.broadcast_range_m
+    for i in range(600):
+        own = rng.uniform(-200, 1200, 3) if i % 5 else rng.choice([0.0, -0.0, 50.0, 950.0, np.nan], 3)
+        m = int(rng.integers(0, 9))
+        nb = own + rng.uniform(-1.3, 1.3, (m, 3)) * r_m
+        if m >= 2 and i % 3 == 0:
+            nb[1] = own + (nb[0] - own)[[1, 0, 2]]  # the same distance as neighbour 0
+            nb[0, 0] = own[0] + r_m  # exactly at the range
+        served = rng.integers(0, spec.n_users + 50, m).astype(float)
+        c = float(rng.choice([0, 7, spec.n_users, spec.n_users + 9]))
+        e = float(rng.choice([0.0, -0.0, 168.48, 1e300, np.inf, rng.uniform(0, 2000)]))
+        one = encode_neighbour_observation(spec, own, np.float64(c), np.float64(e), nb, served)
+        batched = encode_neighbour_observation(spec, own[None], np.array([c]), np.array([e]), nb[None],
+                                               served[None], np.ones((1, m), dtype=bool))[0]
+        assert _same_bits(one, batched), (i, one, batched)
+        own_only = encode_observation(spec, own, np.float64(c), np.float64(e))
+        assert _same_bits(own_only, encode_observation(spec, own[None], np.array([c]), np.array([e]))[0])
+
+
 def test_the_fleet_observation_gives_each_uav_the_others_and_never_itself(scenario):
     spec = AgentSpec.from_scenario(scenario, neighbour_slots=2)
     pos = np.array([[[100.0, 100, 300], [200, 100, 300], [900, 900, 300]]])
