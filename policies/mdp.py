@@ -30,6 +30,7 @@ import dataclasses
 import functools
 import math
 import numbers
+import struct
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -191,7 +192,6 @@ def _readonly(values: Any) -> np.ndarray:
 
 
 OBS_CEILING = np.array([1.0, 1.0, 1.0, 1.0, np.inf], dtype=np.float32)  # the energy feature has no top
-_OBS_CEILING_VALUES = tuple(OBS_CEILING.tolist())
 
 
 def encode_observation(
@@ -217,11 +217,22 @@ def _own_features(spec: AgentSpec, pos_m: Any, served_count: Any, energy_j: Any)
     """One UAV's :func:`encode_observation` as Python floats, each step rounded to float32 where the array code
     rounds (storing into its float32 array, after each float64 ``-=`` and ``/=``): bit for bit the same (tested)."""
     x, y, h = pos_m
-    obs = array.array("f", (x, y, h, served_count, energy_j)).tolist()
-    offset, scale = spec._obs_affine
-    obs = array.array("f", [v - o for v, o in zip(obs, offset, strict=True)]).tolist()
-    obs = array.array("f", [v / d for v, d in zip(obs, scale, strict=True)]).tolist()
-    return [_clip(v, 0.0, top) for v, top in zip(obs, _OBS_CEILING_VALUES, strict=True)]
+    (ox, oy, oh, oc, oe), (sx, sy, sh, sc, se) = spec._obs_affine
+    x, y, h, c, e = _float32(x, y, h, served_count, energy_j)
+    x, y, h, c, e = _float32(x - ox, y - oy, h - oh, c - oc, e - oe)
+    x, y, h, c, e = _float32(x / sx, y / sy, h / sh, c / sc, e / se)
+    return [_clip(x, 0.0, 1.0), _clip(y, 0.0, 1.0), _clip(h, 0.0, 1.0), _clip(c, 0.0, 1.0), _clip(e, 0.0, math.inf)]
+
+
+def _float32(*values: float) -> tuple[float, ...]:
+    """Five floats rounded to float32 as numpy's casts round them (to nearest, +-inf beyond the range)."""
+    try:
+        return _FIVE_FLOAT32.unpack(_FIVE_FLOAT32.pack(*values))
+    except OverflowError:  # struct refuses a finite value beyond float32's range, which the cast makes inf
+        return tuple(array.array("f", values))
+
+
+_FIVE_FLOAT32 = struct.Struct("5f")
 
 
 def _clip(v: float, lo: float, hi: float) -> float:
