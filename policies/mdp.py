@@ -25,12 +25,10 @@ arrays with any leading dimensions ``[..., N]`` (N UAVs).
 
 from __future__ import annotations
 
-import array
 import dataclasses
 import functools
 import math
 import numbers
-import struct
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -174,11 +172,6 @@ class AgentSpec:
         return _readonly([self.x_min_m, self.y_min_m, self.h_min_m, 0.0, 0.0])
 
     @functools.cached_property
-    def _obs_affine(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
-        """``(obs_offset, obs_scale)`` as Python floats (one UAV's observation, :func:`_own_features`)."""
-        return tuple(self.obs_offset.tolist()), tuple(self.obs_scale.tolist())
-
-    @functools.cached_property
     def obs_scale(self) -> np.ndarray:
         """Divisors of the observation: ``(x_max - x_min, y_max - y_min, h_max - h_min, n_users, energy_scale)``."""
         span = self.bounds_hi_m - self.bounds_lo_m
@@ -198,8 +191,6 @@ def encode_observation(
     spec: AgentSpec, pos_m: np.ndarray, served_count: np.ndarray, energy_j: np.ndarray
 ) -> np.ndarray:
     """``[..., N, 5]`` float32 observations from positions ``[..., N, 3]``, users served and last step's energy."""
-    if np.ndim(pos_m) == 1:  # one UAV (the agent daemon, every step): the same numbers without the array calls
-        return np.array(_own_features(spec, pos_m, served_count, energy_j), dtype=np.float32)
     obs = np.empty(pos_m.shape[:-1] + (OBS_DIM,), dtype=np.float32)
     obs[..., :3] = pos_m
     obs[..., 3] = served_count
@@ -211,62 +202,6 @@ def encode_observation(
     np.maximum(obs, 0.0, out=obs)
     np.minimum(obs, OBS_CEILING, out=obs)
     return obs
-
-
-def _own_features(spec: AgentSpec, pos_m: Any, served_count: Any, energy_j: Any) -> list[float]:
-    """One UAV's :func:`encode_observation` as Python floats, each step rounded to float32 where the array code
-    rounds (storing into its float32 array, after each float64 ``-=`` and ``/=``): bit for bit the same (tested)."""
-    x, y, h = pos_m
-    (ox, oy, oh, oc, oe), (sx, sy, sh, sc, se) = spec._obs_affine
-    x, y, h, c, e = _float32(x, y, h, served_count, energy_j)
-    x, y, h, c, e = _float32(x - ox, y - oy, h - oh, c - oc, e - oe)
-    x, y, h, c, e = _float32(x / sx, y / sy, h / sh, c / sc, e / se)
-    return [_clip(x, 0.0, 1.0), _clip(y, 0.0, 1.0), _clip(h, 0.0, 1.0), _clip(c, 0.0, 1.0), _clip(e, 0.0, math.inf)]
-
-
-def _float32(*values: float) -> tuple[float, ...]:
-    """Five floats rounded to float32 as numpy's casts round them (to nearest, +-inf beyond the range)."""
-    try:
-        return _FIVE_FLOAT32.unpack(_FIVE_FLOAT32.pack(*values))
-    except OverflowError:  # struct refuses a finite value beyond float32's range, which the cast makes inf
-        return tuple(array.array("f", values))
-
-
-_FIVE_FLOAT32 = struct.Struct("5f")
-
-
-def _clip(v: float, lo: float, hi: float) -> float:
-    """``np.clip`` (and ``np.maximum`` then ``np.minimum``) of one float as numpy's loops do it: NaN stays NaN, a
-    tie goes to the bound (-0.0 clipped at 0.0 is 0.0)."""
-    if v != v:
-        return v
-    v = v if v > lo else lo
-    return v if v < hi else hi
-
-
-def _one_neighbour_observation(spec: AgentSpec, pos_m: Any, served_count: Any, energy_j: Any,
-                               neighbour_pos_m: Any, neighbour_served: Any) -> np.ndarray:
-    """:func:`encode_neighbour_observation` of one UAV ``pos_m (3,)`` with M neighbours, in Python floats where
-    the array code's float64 arithmetic is exact IEEE either way, bit for bit the same (tested)."""
-    pos = np.asarray(pos_m, dtype=float)
-    rel = np.asarray(neighbour_pos_m, dtype=float).reshape(-1, 3) - pos
-    dist2 = np.einsum("...k,...k->...", rel, rel).tolist()  # the array code's own sum (its order of adding)
-    served, rel_m = np.asarray(neighbour_served, dtype=float).reshape(-1).tolist(), rel.tolist()
-    range_m, k = spec.broadcast_range_m, spec.neighbour_slots
-    limit, users = range_m**2, max(1, spec.n_users)
-    # numpy's stable argsort of (heard: dist2, else inf), padded with unheard slots: ties by index.
-    keys = [d if d <= limit else math.inf for d in dist2] + [math.inf] * (k - len(dist2))
-    slots: list[float] = []
-    for j in sorted(range(len(keys)), key=keys.__getitem__)[:k]:
-        if j >= len(dist2):
-            slots += (0.0,) * NEIGHBOUR_FEATURES
-            continue
-        present = 1.0 if dist2[j] <= limit else 0.0
-        dx, dy, dh = rel_m[j]
-        slots += [_clip(dx / range_m, -1.0, 1.0) * present, _clip(dy / range_m, -1.0, 1.0) * present,
-                  _clip(dh / range_m, -1.0, 1.0) * present, _clip(served[j] / users, 0.0, 1.0) * present, present]
-    own = _own_features(spec, pos.tolist(), float(np.asarray(served_count)), float(np.asarray(energy_j)))
-    return np.array(own + slots, dtype=np.float32)
 
 
 def encode_neighbour_observation(
@@ -285,8 +220,6 @@ def encode_neighbour_observation(
     of them count (default all). Only valid neighbours within ``broadcast_range_m`` (3-D) fill slots, nearest first.
     A drone calls it with ``pos_m (3,)`` and its neighbour table; the training environment with every UAV at once.
     """
-    if spec.neighbour_slots and neighbour_valid is None and np.ndim(pos_m) == 1:
-        return _one_neighbour_observation(spec, pos_m, served_count, energy_j, neighbour_pos_m, neighbour_served)
     pos_m = np.asarray(pos_m, dtype=float)
     own = encode_observation(spec, pos_m, np.asarray(served_count), np.asarray(energy_j))
     k = spec.neighbour_slots

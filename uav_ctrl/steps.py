@@ -27,14 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from policies.mdp import (
-    ACTION_NAMES,
-    action_targets,
-    encode_neighbour_observation,
-    encode_observation,
-    own_neighbourhood_totals,
-    reward,
-)
+from policies import mdp_one
+from policies.mdp import ACTION_NAMES, action_targets, own_neighbourhood_totals, reward
 
 from .bus import NeighbourMessage
 from .policy import AgentPolicy
@@ -288,12 +282,13 @@ class StepLoop:
     def _observe(p: AgentPolicy, pos: np.ndarray, served: int, energy_j: float,
                  fresh: list | None) -> tuple[np.ndarray, list]:
         """The observation, and (spec 2) the neighbours it holds: what they last broadcast, nearest first."""
+        # policies.mdp's numbers, computed in Python floats for one UAV (policies.mdp_one, held to it by tests)
         if fresh is None:
-            return encode_observation(p.spec, pos, np.float64(served), np.float64(energy_j)), []
+            return mdp_one.observation(p.spec, pos, served, energy_j), []
         spec, at_m = p.spec, tuple(pos.tolist())  # math.dist of two tuples: no numpy scalars per neighbour
         heard = [n for n in fresh if n.distance_m(at_m) <= spec.broadcast_range_m]
-        obs = encode_neighbour_observation(spec, pos, np.float64(served), np.float64(energy_j),
-                                           [n.pos_m for n in heard], [n.served for n in heard])
+        obs = mdp_one.neighbour_observation(spec, at_m, served, energy_j, [n.pos_m for n in heard],
+                                            [n.served for n in heard])
         return obs, heard
 
     def _finish_step(self) -> None:

@@ -5,6 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from policies import mdp_one
 from policies.mdp import (
     ACTION_NAMES,
     SPEC_VERSION,
@@ -129,9 +130,9 @@ def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
 
 
 @pytest.mark.parametrize("slots", [0, 1, 3, 7])
-def test_one_uavs_observation_is_the_batched_code_bit_for_bit(scenario, slots):
-    """A drone's call (``pos_m (3,)``, every step) takes a path of Python floats: the fleet's array code's numbers,
-    to the bit (NaN, -0.0, positions outside the bounds, neighbours at the range, ties in distance)."""
+def test_one_uavs_observation_in_python_floats_is_the_array_codes_bit_for_bit(scenario, slots):
+    """policies.mdp_one (the agent daemon's call, every step): mdp's numbers to the bit, for one UAV as for the
+    fleet's batched call (NaN, -0.0, positions outside the bounds, neighbours at the range, ties in distance)."""
     spec = AgentSpec.from_scenario(scenario, neighbour_slots=slots)
     rng = np.random.default_rng(slots)
     r_m = spec.broadcast_range_m
@@ -142,15 +143,16 @@ def test_one_uavs_observation_is_the_batched_code_bit_for_bit(scenario, slots):
         if m >= 2 and i % 3 == 0:
             nb[1] = own + (nb[0] - own)[[1, 0, 2]]  # the same distance as neighbour 0
             nb[0, 0] = own[0] + r_m  # exactly at the range
-        served = rng.integers(0, spec.n_users + 50, m).astype(float)
-        c = float(rng.choice([0, 7, spec.n_users, spec.n_users + 9]))
+        served = rng.integers(0, spec.n_users + 50, m)
+        c = int(rng.choice([0, 7, spec.n_users, spec.n_users + 9]))
         e = float(rng.choice([0.0, -0.0, 168.48, 1e300, np.inf, rng.uniform(0, 2000)]))
-        one = encode_neighbour_observation(spec, own, np.float64(c), np.float64(e), nb, served)
+        one = mdp_one.neighbour_observation(spec, tuple(own), c, e, [tuple(p) for p in nb], served.tolist())
+        array_code = encode_neighbour_observation(spec, own, np.float64(c), np.float64(e), nb, served.astype(float))
         batched = encode_neighbour_observation(spec, own[None], np.array([c]), np.array([e]), nb[None],
                                                served[None], np.ones((1, m), dtype=bool))[0]
-        assert _same_bits(one, batched), (i, one, batched)
+        assert _same_bits(one, array_code) and _same_bits(one, batched), (i, one, array_code)
         own_only = encode_observation(spec, own, np.float64(c), np.float64(e))
-        assert _same_bits(own_only, encode_observation(spec, own[None], np.array([c]), np.array([e]))[0])
+        assert _same_bits(mdp_one.observation(spec, own, c, e), own_only), (i, own_only)
 
 
 def test_the_fleet_observation_gives_each_uav_the_others_and_never_itself(scenario):
