@@ -1,4 +1,5 @@
-"""One UAV's observation in Python floats, for the agent daemon: the numbers of :mod:`policies.mdp`, bit for bit.
+"""One UAV's observation and target in Python floats, for the agent daemon: :mod:`policies.mdp`'s numbers, bit for
+bit.
 
 A flying agent builds one observation per world step (``pos_m (3,)``, its neighbour table), on the path whose every
 microsecond its whole fleet waits for. :func:`policies.mdp.encode_observation` and
@@ -19,9 +20,9 @@ from typing import Any
 
 import numpy as np
 
-from .mdp import NEIGHBOUR_FEATURES, AgentSpec
+from .mdp import N_ACTIONS, NEIGHBOUR_FEATURES, AgentSpec, action_targets
 
-__all__ = ["neighbour_observation", "observation"]
+__all__ = ["action_target", "neighbour_observation", "observation"]
 
 _FIVE_FLOAT32 = struct.Struct("5f")
 
@@ -56,6 +57,22 @@ def neighbour_observation(spec: AgentSpec, pos_m: Any, served_count: float, ener
         slots += [_clip(dx / range_m, -1.0, 1.0) * present, _clip(dy / range_m, -1.0, 1.0) * present,
                   _clip(dh / range_m, -1.0, 1.0) * present, _clip(served[j] / users, 0.0, 1.0) * present, present]
     return np.array(own + slots, dtype=np.float32)
+
+
+def action_target(spec: AgentSpec, pos_m: Any, action: int) -> np.ndarray:
+    """:func:`policies.mdp.action_targets` of one UAV and one action: ``[3]`` float64, the move stopped at the
+    bounds."""
+    if not 0 <= action < N_ACTIONS:
+        return action_targets(spec, np.asarray(pos_m, dtype=float), np.int64(action))  # its refusal, worded there
+    (mx, my, mh), (lx, ly, lh), (hx, hy, hh) = _moves_and_bounds(spec, action)
+    x, y, h = (float(v) for v in pos_m)
+    return np.array([_clip(x + mx, lx, hx), _clip(y + my, ly, hy), _clip(h + mh, lh, hh)])
+
+
+@functools.lru_cache(maxsize=64)
+def _moves_and_bounds(spec: AgentSpec, action: int) -> tuple[tuple[float, ...], ...]:
+    return (tuple(spec.action_moves_m[action].tolist()), tuple(spec.bounds_lo_m.tolist()),
+            tuple(spec.bounds_hi_m.tolist()))
 
 
 def _own_features(spec: AgentSpec, pos_m: Any, served_count: float, energy_j: float) -> list[float]:

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from policies import mdp_one
-from policies.mdp import ACTION_NAMES, action_targets, own_neighbourhood_totals, reward
+from policies.mdp import ACTION_NAMES, own_neighbourhood_totals, reward
 
 from .bus import NeighbourMessage
 from .policy import AgentPolicy
@@ -238,7 +238,7 @@ class StepLoop:
         else:
             action = HOVER
             self.counters["hover_fallbacks"] += 1
-        target = action_targets(p.spec, pos, np.int64(action)) if np.isfinite(pos).all() else self.last_target_m
+        target = mdp_one.action_target(p.spec, pos, action) if np.isfinite(pos).all() else self.last_target_m
         if target is None:
             return
         sent_ns = self._send_target(target, t_s)

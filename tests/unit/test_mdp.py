@@ -155,6 +155,17 @@ def test_one_uavs_observation_in_python_floats_is_the_array_codes_bit_for_bit(sc
         assert _same_bits(mdp_one.observation(spec, own, c, e), own_only), (i, own_only)
 
 
+def test_one_uavs_target_in_python_floats_is_the_array_codes_bit_for_bit(spec):
+    rng = np.random.default_rng(3)
+    for i in range(300):
+        pos = rng.uniform(-100, 1100, 3) if i % 7 else rng.choice([np.nan, 50.0, 400.0, 1e9], 3)
+        for action in range(len(ACTION_NAMES)):
+            expected = action_targets(spec, pos, np.int64(action))
+            assert _same_bits(mdp_one.action_target(spec, tuple(pos), action), expected), (pos, action)
+    with pytest.raises(ValueError, match="hover"):
+        mdp_one.action_target(spec, (0.0, 0.0, 0.0), len(ACTION_NAMES))
+
+
 def test_the_fleet_observation_gives_each_uav_the_others_and_never_itself(scenario):
     spec = AgentSpec.from_scenario(scenario, neighbour_slots=2)
     pos = np.array([[[100.0, 100, 300], [200, 100, 300], [900, 900, 300]]])

@@ -246,6 +246,8 @@ def decode(data: bytes, key: bytes | None = None, fleet: str | None = None) -> N
         raise BusMessageError("malformed", f"missing fields {missing}, unknown fields {_short(unknown)}; "
                                            f"version {BUS_VERSION} has {list(_FIELDS)}")
     try:
-        return NeighbourMessage(**{name: obj[name] for name in _FIELDS if name != "v"})
+        return NeighbourMessage(sysid=obj["sysid"], seq=obj["seq"], boot=obj["boot"], t_s=obj["t_s"],
+                                pos_m=obj["pos_m"], served=obj["served"], step=obj["step"], fleet=obj["fleet"],
+                                sent_s=obj["sent_s"])
     except ValueError as exc:
         raise BusMessageError("malformed", str(exc)) from None
