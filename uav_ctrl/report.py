@@ -20,6 +20,8 @@ def agent_summary(vehicle: Vehicle, steps: StepLoop, counters: Counter, opts: Ag
                   agent_index: int | None, control: str) -> dict[str, Any]:
     """The counters, the decision latency, the vehicle's view and the bus's and link's counters, as one record."""
     lat = np.array(steps.latencies_ms) if steps.latencies_ms else None
+    # Both quantiles in one call: written every second, and np.percentile's setup costs more than its sort.
+    p50, p99 = np.percentile(lat, [50, 99]).tolist() if lat is not None else (None, None)
     c, policy, bus = counters, steps.policy, steps.bus
     return {
         "sysid": vehicle.t.sysid, "agent_index": agent_index,
@@ -34,7 +36,7 @@ def agent_summary(vehicle: Vehicle, steps: StepLoop, counters: Counter, opts: Ag
         "control": control, "vehicle": _vehicle_view(vehicle),
         "neighbours": len(bus.table.all_fresh()) if bus is not None else None,
         "latency_ms": None if lat is None else {
-            "p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)), "max": float(lat.max()),
+            "p50": p50, "p99": p99, "max": float(lat.max()),
             "n": int(lat.size)},
         "bus": dict(bus.counters) | {f"rx_{k}": v for k, v in bus.table.counters.items()} if bus is not None else {},
         "link": dict(vehicle.link.counters),

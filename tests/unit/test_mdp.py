@@ -129,6 +129,7 @@ def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
     return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
 
 
+@pytest.mark.filterwarnings("ignore:overflow encountered in cast")  # an energy beyond float32: inf, as cast
 @pytest.mark.parametrize("slots", [0, 1, 3, 7])
 def test_one_uavs_observation_in_python_floats_is_the_array_codes_bit_for_bit(scenario, slots):
     """policies.mdp_one (the agent daemon's call, every step): mdp's numbers to the bit, for one UAV as for the
