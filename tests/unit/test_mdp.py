@@ -5,6 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from policies import mdp_one
 from policies.mdp import (
     ACTION_NAMES,
     SPEC_VERSION,
@@ -122,6 +123,48 @@ def test_neighbour_slots_hold_the_nearest_heard_neighbours_offsets_and_users_the
     assert alone[5:].tolist() == [0.0] * 15
     letter = AgentSpec.from_scenario(scenario)
     assert encode_neighbour_observation(letter, own, 40, 168.48, neighbours, np.ones(4)).shape == (5,)
+
+
+def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
+    return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+@pytest.mark.filterwarnings("ignore:overflow encountered in cast")  # an energy beyond float32: inf, as cast
+@pytest.mark.parametrize("slots", [0, 1, 3, 7])
+def test_one_uavs_observation_in_python_floats_is_the_array_codes_bit_for_bit(scenario, slots):
+    """policies.mdp_one (the agent daemon's call, every step): mdp's numbers to the bit, for one UAV as for the
+    fleet's batched call (NaN, -0.0, positions outside the bounds, neighbours at the range, ties in distance)."""
+    spec = AgentSpec.from_scenario(scenario, neighbour_slots=slots)
+    rng = np.random.default_rng(slots)
+    r_m = spec.broadcast_range_m
+    for i in range(600):
+        own = rng.uniform(-200, 1200, 3) if i % 5 else rng.choice([0.0, -0.0, 50.0, 950.0, np.nan], 3)
+        m = int(rng.integers(0, 9))
+        nb = own + rng.uniform(-1.3, 1.3, (m, 3)) * r_m
+        if m >= 2 and i % 3 == 0:
+            nb[1] = own + (nb[0] - own)[[1, 0, 2]]  # the same distance as neighbour 0
+            nb[0, 0] = own[0] + r_m  # exactly at the range
+        served = rng.integers(0, spec.n_users + 50, m)
+        c = int(rng.choice([0, 7, spec.n_users, spec.n_users + 9]))
+        e = float(rng.choice([0.0, -0.0, 168.48, 1e300, np.inf, rng.uniform(0, 2000)]))
+        one = mdp_one.neighbour_observation(spec, tuple(own), c, e, [tuple(p) for p in nb], served.tolist())
+        array_code = encode_neighbour_observation(spec, own, np.float64(c), np.float64(e), nb, served.astype(float))
+        batched = encode_neighbour_observation(spec, own[None], np.array([c]), np.array([e]), nb[None],
+                                               served[None], np.ones((1, m), dtype=bool))[0]
+        assert _same_bits(one, array_code) and _same_bits(one, batched), (i, one, array_code)
+        own_only = encode_observation(spec, own, np.float64(c), np.float64(e))
+        assert _same_bits(mdp_one.observation(spec, own, c, e), own_only), (i, own_only)
+
+
+def test_one_uavs_target_in_python_floats_is_the_array_codes_bit_for_bit(spec):
+    rng = np.random.default_rng(3)
+    for i in range(300):
+        pos = rng.uniform(-100, 1100, 3) if i % 7 else rng.choice([np.nan, 50.0, 400.0, 1e9], 3)
+        for action in range(len(ACTION_NAMES)):
+            expected = action_targets(spec, pos, np.int64(action))
+            assert _same_bits(mdp_one.action_target(spec, tuple(pos), action), expected), (pos, action)
+    with pytest.raises(ValueError, match="hover"):
+        mdp_one.action_target(spec, (0.0, 0.0, 0.0), len(ACTION_NAMES))
 
 
 def test_the_fleet_observation_gives_each_uav_the_others_and_never_itself(scenario):
