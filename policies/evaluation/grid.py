@@ -9,8 +9,8 @@ episode for episode, and a baseline's own draws (``baseline`` index c) are indep
 cells run together (:func:`run_cells`): its policies step the same worlds at once and the ground users move once for
 all of them, with the numbers of each cell run alone. Each finished cell is written to
 ``--out/cells/<policy>_n<N>.json`` (per-episode EE, outage, energy); a rerun skips cells already there with the
-same episodes, steps, seed, batch and scenario, so a stopped grid resumes by cell (by the sizes it finished). A policy that does
-not exist for a size (no shipped checkpoint) is skipped with a note.
+same episodes, steps, seed, batch and scenario, so a stopped grid resumes by cell (by the sizes it finished). A
+policy that does not exist for a size (no shipped checkpoint) is skipped with a note.
 
 From the cells: per policy and size the mean and the 95 % interval of the mean (Student t) of episode EE (total
 bits / total joules), outage and total energy, and the ratio of each mean to MAD-DDQN's with a paired 95 % interval

@@ -162,7 +162,8 @@ def test_compiled_world_gives_the_numpy_worlds_episode_bit_for_bit(overrides):
     assert compiled._batched.episode.summary() == plain._batched.episode.summary()
 
 
-@pytest.mark.parametrize("overrides", [{}, {"uav__count": 4, "battery__capacity_mah": 60.0, "antenna__pattern": "omni"}])
+@pytest.mark.parametrize("overrides", [{}, {"uav__count": 4, "battery__capacity_mah": 60.0,
+                                           "antenna__pattern": "omni"}])
 def test_compiled_batched_env_gives_the_numpy_envs_history_bit_for_bit(overrides):
     """Many worlds at once (more than one of the radio's chunks): observations, rewards, ends, the step's metrics
     and the episode totals of the compiled world and MDP equal the numpy path's, through battery deaths."""
