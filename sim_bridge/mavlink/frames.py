@@ -35,8 +35,12 @@ class GlobalFrame:
 
     def to_global(self, pos_m: np.ndarray) -> tuple[float, float, float]:
         """(lat deg, lon deg, AMSL m) of a local position."""
-        lat, lon = self.plane.to_lat_lon(float(pos_m[0]), float(pos_m[1]))
-        return lat, lon, self.home_amsl_m + pos_m[2]
+        return self.xyh_to_global(float(pos_m[0]), float(pos_m[1]), float(pos_m[2]))
+
+    def xyh_to_global(self, x_m: float, y_m: float, h_m: float) -> tuple[float, float, float]:
+        """:meth:`to_global` of a local position given as its floats (a tick's telemetry has them already)."""
+        lat, lon = self.plane.to_lat_lon(x_m, y_m)
+        return lat, lon, self.home_amsl_m + h_m
 
     def from_global(self, lat_deg: float, lon_deg: float) -> tuple[float, float]:
         return self.plane.to_north_east(lat_deg, lon_deg)

@@ -223,22 +223,37 @@ class VehicleLink(_Endpoint):
     # -- sending ---------------------------------------------------------------------------------------------
     def destinations(self) -> list[Address]:
         """Where this vehicle's own socket sends its streams (the ground-station endpoint streams it too)."""
+        if not self.peers:  # most vehicles of a fleet have none: they stream through the ground-station endpoint
+            return []
         self._expire(time.monotonic())
         return list(self.peers)
 
     def _pack(self, msg: Any) -> bytes:
-        """The packet of ``msg``: the next sequence number, signed when signing is on; logged to the tlog."""
-        if self.guard is not None:  # never sign behind the clock, nor behind a timestamp accepted from a client
-            latest = self.guard.latest
-            if self.gcs is not None and self.gcs.guard is not None:
-                latest = max(latest, self.gcs.guard.latest)
-            self.mav.signing.timestamp = max(self.mav.signing.timestamp, mavlink_timestamp_now(), latest)
-        buf = msg.pack(self.mav)
-        self.mav.seq = (self.mav.seq + 1) % 256
-        self.counters["sent"] += 1
+        """The packet of ``msg`` (:meth:`_pack_all`)."""
+        return self._pack_all([msg])[0]
+
+    def _pack_all(self, messages: list[Any]) -> list[bytes]:
+        """The packets of ``messages``, in order: each the next sequence number, signed when signing is on; logged
+        to the tlog. The bookkeeping is once per call, not per message: a tick's few messages pay it once."""
+        mav = self.mav
+        packets = []
+        for msg in messages:
+            if self.guard is not None:
+                self._advance_signing_clock()
+            packets.append(msg.pack(mav))
+            mav.seq = (mav.seq + 1) % 256
+        self.counters["sent"] += len(packets)
         if self.tlog is not None:
-            self.tlog.write(buf)
-        return buf
+            for buf in packets:
+                self.tlog.write(buf)
+        return packets
+
+    def _advance_signing_clock(self) -> None:
+        """Never sign behind the clock, nor behind a timestamp accepted from a client."""
+        latest = self.guard.latest
+        if self.gcs is not None and self.gcs.guard is not None:
+            latest = max(latest, self.gcs.guard.latest)
+        self.mav.signing.timestamp = max(self.mav.signing.timestamp, mavlink_timestamp_now(), latest)
 
     def send(self, msg: Any, addrs: list[Address] | None = None) -> None:
         """``msg`` to ``addrs`` from this vehicle's socket, or (None) as a stream: to its peers and the ground
@@ -260,7 +275,7 @@ class VehicleLink(_Endpoint):
         gcs = self.gcs if self.gcs is not None and self.gcs.addresses else None
         if not addrs and gcs is None:
             return
-        packets = [self._pack(msg) for msg in messages]
+        packets = self._pack_all(messages)
         for datagram in coalesce(packets) if together else packets:
             for addr in addrs:
                 self.transport.sendto(datagram, addr)
@@ -274,6 +289,8 @@ def coalesce(packets: list[bytes], limit: int = MAX_DATAGRAM_BYTES) -> list[byte
     One tick's stream of a vehicle is a few hundred bytes: one datagram instead of one per message saves most of
     the sender's system calls and wakes each receiver once, as ArduPilot's UDP ports send their output. Receivers
     parse every frame of a datagram (a frame still never spans two)."""
+    if sum(map(len, packets)) <= limit:  # a tick's stream: most often one datagram
+        return [b"".join(packets)] if packets else []
     datagrams: list[bytes] = []
     run: list[bytes] = []
     size = 0

@@ -11,6 +11,7 @@ import numpy as np
 from sim_bridge.world import Scenario
 from sim_bridge.world.battery import BatteryModel
 
+from .frames import GlobalFrame
 from .params import ParamTable
 
 __all__ = ["ReportedState"]
@@ -20,6 +21,7 @@ class ReportedState(Protocol):
     sysid: int
     scenario: Scenario
     params: ParamTable
+    frame: GlobalFrame
     battery: BatteryModel
     home_xy_m: np.ndarray
     pos_m: np.ndarray  # x north, y east, h up (world frame)

@@ -49,6 +49,7 @@ _ALWAYS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | 
 _NOT_FAILED = M.MAV_SYS_STATUS_LOGGING | M.MAV_SYS_STATUS_GEOFENCE
 _POSITION_CONTROL = M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
 _GPS_3D_FIX = 3
+_MAVLINK_VERSION = 3  # HEARTBEAT.mavlink_version, as pymavlink's heartbeat_encode fills it
 
 
 def sensor_bits(c: ReportedState) -> tuple[int, int, int]:
@@ -89,14 +90,46 @@ CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_
                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT)
 
 
-@dataclass
+@dataclass(slots=True)
 class Stream:
     interval_s: float
     next_s: float = 0.0
 
 
+@dataclass(slots=True)
+class Reading:
+    """What one tick's messages report of the vehicle's motion, read once for all of them: every message of a tick
+    reads the same state, so a value is the same computed once or per message (world frame: h up; heading 0 north,
+    clockwise, in centidegrees as MAVLink's ``hdg``)."""
+
+    now_s: float
+    t_ms: int  # time_boot_ms
+    x_m: float
+    y_m: float
+    h_m: float
+    vx_mps: float
+    vy_mps: float
+    vh_mps: float
+    lat_deg: float
+    lon_deg: float
+    amsl_m: float
+    heading_cdeg: int
+    ground_speed_mps: float
+
+
+def _message_class(name: str) -> type:
+    return mavlink.mavlink_map[MESSAGE_IDS[name]]
+
+
+# The pymavlink class of each message a Telemetry encodes (its fields in constructor order are an encoder's values).
+_CLASSES = {name: _message_class(name) for name in MESSAGE_IDS}
+
+
 class Telemetry:
-    """The messages of one vehicle: encoders by name, and the streams with their intervals."""
+    """The messages of one vehicle: encoders by name, and the streams with their intervals.
+
+    An encoder gives a message's field values in the order of its pymavlink class's constructor (what the
+    ``*_encode`` methods of pymavlink's MAVLink class pass it), from the tick's :class:`Reading`."""
 
     def __init__(self, copter: ReportedState):
         self.copter = copter
@@ -105,8 +138,10 @@ class Telemetry:
         self.streams = {name: Stream(interval) for name, interval in self.default_intervals_s.items()}
         major, minor, patch = (int(x) for x in v.firmware_version.split("."))
         self.flight_sw_version = (major << 24) | (minor << 16) | (patch << 8) | mavlink.FIRMWARE_VERSION_TYPE_OFFICIAL
-        self._encoders: dict[str, Callable[[mavlink.MAVLink, float], Any]] = {
-            "HEARTBEAT": self.heartbeat, "GLOBAL_POSITION_INT": self._global_position, "LOCAL_POSITION_NED":
+        per_cell = [int(copter.battery.nominal_voltage_v * 1000 / v.battery_cells)] * min(v.battery_cells, 10)
+        self._cell_mv = per_cell + [65535] * (10 - len(per_cell))  # UINT16_MAX: no such cell
+        self._encoders: dict[str, Callable[[Reading], tuple]] = {
+            "HEARTBEAT": self._heartbeat, "GLOBAL_POSITION_INT": self._global_position, "LOCAL_POSITION_NED":
             self._local_position, "ATTITUDE": self._attitude, "VFR_HUD": self._vfr_hud, "SYS_STATUS": self._sys_status,
             "BATTERY_STATUS": self._battery_status, "GPS_RAW_INT": self._gps_raw, "EXTENDED_SYS_STATE":
             self._extended_sys_state, "HOME_POSITION": self._home_position, "GPS_GLOBAL_ORIGIN": self._origin,
@@ -136,9 +171,13 @@ class Telemetry:
     def due(self, mav: mavlink.MAVLink, now_s: float) -> list[Any]:
         """Messages whose stream interval has come (each stream keeps its own phase), then the STATUSTEXT events."""
         out = []
+        reading = None
+        soon_s = now_s + 1e-9
         for name, stream in self.streams.items():
-            if now_s + 1e-9 >= stream.next_s:
-                out.append(self._encoders[name](mav, now_s))
+            if soon_s >= stream.next_s:
+                if reading is None:
+                    reading = self.read(now_s)
+                out.append(_CLASSES[name](*self._encoders[name](reading)))
                 # Next slot on the stream's grid; if the clock jumped (speed-up), do not send a burst.
                 stream.next_s = max(stream.next_s + stream.interval_s, now_s + 0.5 * stream.interval_s)
         events = self.copter.events
@@ -149,15 +188,21 @@ class Telemetry:
 
     def one_message(self, msg_id: int, mav: mavlink.MAVLink, now_s: float) -> Any | None:
         name = NAME_OF_ID.get(msg_id)
-        return None if name is None else self._encoders[name](mav, now_s)
+        return None if name is None else _CLASSES[name](*self._encoders[name](self.read(now_s)))
 
     # -- encoders --------------------------------------------------------------------------------------------
     @staticmethod
     def _t_ms(now_s: float) -> int:
         return int(round(now_s * 1000)) & 0xFFFFFFFF  # round: a step's messages carry its time exactly
 
-    def _heading_cdeg(self) -> int:
-        return int(math.degrees(self.copter.yaw_rad) % 360 * 100)
+    def read(self, now_s: float) -> Reading:
+        """The vehicle's motion as this tick's messages report it."""
+        c = self.copter
+        x, y, h = c.pos_m.tolist()
+        vx, vy, vh = c.vel_mps.tolist()
+        lat, lon, amsl = c.frame.xyh_to_global(x, y, h)
+        return Reading(now_s, self._t_ms(now_s), x, y, h, vx, vy, vh, lat, lon, amsl,
+                       int(math.degrees(c.yaw_rad) % 360 * 100), math.hypot(vx, vy))
 
     def _current_ca(self) -> int:
         c = self.copter
@@ -167,7 +212,7 @@ class Telemetry:
         c = self.copter
         return int(round(100 * c.battery.remaining_fraction(c.battery_j)))
 
-    def heartbeat(self, mav: mavlink.MAVLink, now_s: float = 0.0) -> Any:
+    def _heartbeat(self, r: Reading) -> tuple:
         c = self.copter
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
         if c.mode in CopterMode.GUIDED_FLAG:
@@ -177,84 +222,72 @@ class Telemetry:
         status = mavlink.MAV_STATE_ACTIVE if c.armed else mavlink.MAV_STATE_STANDBY
         if c.flight_over:
             status = mavlink.MAV_STATE_EMERGENCY
-        return mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base, c.mode,
-                                    status)
+        return mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base, c.mode, status, _MAVLINK_VERSION
 
-    def _global_position(self, mav: mavlink.MAVLink, now_s: float) -> Any:
-        c = self.copter
-        lat, lon, amsl = c.to_global(c.pos_m)
-        vx, vy, vh = (float(v) for v in c.vel_mps)
-        return mav.global_position_int_encode(self._t_ms(now_s), int(lat * 1e7), int(lon * 1e7), int(amsl * 1000),
-                                              int(float(c.pos_m[2]) * 1000), int(vx * 100), int(vy * 100),
-                                              int(-vh * 100), self._heading_cdeg())
+    @staticmethod
+    def _global_position(r: Reading) -> tuple:
+        return (r.t_ms, int(r.lat_deg * 1e7), int(r.lon_deg * 1e7), int(r.amsl_m * 1000), int(r.h_m * 1000),
+                int(r.vx_mps * 100), int(r.vy_mps * 100), int(-r.vh_mps * 100), r.heading_cdeg)
 
-    def _local_position(self, mav: mavlink.MAVLink, now_s: float) -> Any:
-        c = self.copter
-        x, y, h = (float(v) for v in c.pos_m)
-        vx, vy, vh = (float(v) for v in c.vel_mps)
-        return mav.local_position_ned_encode(self._t_ms(now_s), x, y, -h, vx, vy, -vh)
+    @staticmethod
+    def _local_position(r: Reading) -> tuple:
+        return r.t_ms, r.x_m, r.y_m, -r.h_m, r.vx_mps, r.vy_mps, -r.vh_mps
 
-    def _attitude(self, mav: mavlink.MAVLink, now_s: float) -> Any:
+    def _attitude(self, r: Reading) -> tuple:
         yaw = math.remainder(self.copter.yaw_rad, 2 * math.pi)  # -pi..pi, as ArduPilot reports it
-        return mav.attitude_encode(self._t_ms(now_s), 0.0, 0.0, yaw, 0.0, 0.0, 0.0)
+        return r.t_ms, 0.0, 0.0, yaw, 0.0, 0.0, 0.0
 
-    def _vfr_hud(self, mav: mavlink.MAVLink, now_s: float) -> Any:
+    def _vfr_hud(self, r: Reading) -> tuple:
         c = self.copter
-        ground_speed = math.hypot(c.vel_mps[0], c.vel_mps[1])
         throttle = min(100, int(100 * c.power_w / c.scenario.vehicle.full_throttle_power_w))
-        return mav.vfr_hud_encode(ground_speed, ground_speed, self._heading_cdeg() // 100, throttle,
-                                  c.to_global(c.pos_m)[2], float(c.vel_mps[2]))
+        return r.ground_speed_mps, r.ground_speed_mps, r.heading_cdeg // 100, throttle, r.amsl_m, r.vh_mps
 
-    def _sys_status(self, mav: mavlink.MAVLink, now_s: float) -> Any:
+    def _sys_status(self, r: Reading) -> tuple:
         volts = self.copter.battery.nominal_voltage_v
-        return mav.sys_status_encode(*sensor_bits(self.copter), 0, int(volts * 1000), self._current_ca(),
-                                     self._remaining_pct(), 0, 0, 0, 0, 0, 0)
+        return (*sensor_bits(self.copter), 0, int(volts * 1000), self._current_ca(), self._remaining_pct(), 0, 0, 0,
+                0, 0, 0)
 
-    def _battery_status(self, mav: mavlink.MAVLink, now_s: float) -> Any:
+    def _battery_status(self, r: Reading) -> tuple:
         c = self.copter
-        b, cells = c.battery, c.scenario.vehicle.battery_cells
-        per_cell = [int(b.nominal_voltage_v * 1000 / cells)] * min(cells, 10)
-        voltages = per_cell + [65535] * (10 - len(per_cell))  # UINT16_MAX: no such cell
+        b = c.battery
         energy_used_hj = int((b.capacity_j - c.battery_j) / 100)
-        return mav.battery_status_encode(0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767,
-                                         voltages, self._current_ca(), int(b.used_mah(c.battery_j)), energy_used_hj,
-                                         self._remaining_pct())
+        return (0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767, self._cell_mv,
+                self._current_ca(), int(b.used_mah(c.battery_j)), energy_used_hj, self._remaining_pct())
 
-    def _gps_raw(self, mav: mavlink.MAVLink, now_s: float) -> Any:
-        c, v = self.copter, self.copter.scenario.vehicle
-        lat, lon, amsl = c.to_global(c.pos_m)
-        ground_speed = math.hypot(c.vel_mps[0], c.vel_mps[1])
-        return mav.gps_raw_int_encode(int(now_s * 1e6), v.gps_fix_type, int(lat * 1e7), int(lon * 1e7),
-                                      int(amsl * 1000), int(round(v.gps_hdop * 100)), int(round(v.gps_vdop * 100)),
-                                      int(ground_speed * 100), self._heading_cdeg(), v.gps_satellites)
+    def _gps_raw(self, r: Reading) -> tuple:
+        v = self.copter.scenario.vehicle
+        return (int(r.now_s * 1e6), v.gps_fix_type, int(r.lat_deg * 1e7), int(r.lon_deg * 1e7), int(r.amsl_m * 1000),
+                int(round(v.gps_hdop * 100)), int(round(v.gps_vdop * 100)), int(r.ground_speed_mps * 100),
+                r.heading_cdeg, v.gps_satellites)
 
-    def _extended_sys_state(self, mav: mavlink.MAVLink, now_s: float) -> Any:
+    def _extended_sys_state(self, r: Reading) -> tuple:
         c = self.copter
         landed = mavlink.MAV_LANDED_STATE_IN_AIR if c.airborne else mavlink.MAV_LANDED_STATE_ON_GROUND
         if c.airborne and c.mode == CopterMode.LAND:
             landed = mavlink.MAV_LANDED_STATE_LANDING
-        return mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_MC, landed)
+        return mavlink.MAV_VTOL_STATE_MC, landed
 
-    def _home_position(self, mav: mavlink.MAVLink, now_s: float) -> Any:
+    def _home_position(self, r: Reading) -> tuple:
         c = self.copter
         home = np.array([c.home_xy_m[0], c.home_xy_m[1], 0.0])
         lat, lon, amsl = c.to_global(home)
-        return mav.home_position_encode(int(lat * 1e7), int(lon * 1e7), int(amsl * 1000), home[0], home[1], 0.0,
-                                        [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(now_s * 1e6))
+        return (int(lat * 1e7), int(lon * 1e7), int(amsl * 1000), home[0], home[1], 0.0, [1.0, 0.0, 0.0, 0.0], 0.0,
+                0.0, 0.0, int(r.now_s * 1e6))
 
-    def _origin(self, mav: mavlink.MAVLink, now_s: float) -> Any:
+    def _origin(self, r: Reading) -> tuple:
         """The local frame's origin, as ArduPilot tells its EKF origin: here the area's corner on the ground."""
         lat, lon, amsl = self.copter.to_global(np.zeros(3))
-        return mav.gps_global_origin_encode(round(lat * 1e7), round(lon * 1e7), round(amsl * 1000), int(now_s * 1e6))
+        return round(lat * 1e7), round(lon * 1e7), round(amsl * 1000), int(r.now_s * 1e6)
 
-    def _autopilot_version(self, mav: mavlink.MAVLink, now_s: float) -> Any:
-        return mav.autopilot_version_encode(CAPABILITIES, self.flight_sw_version, 0, 0, 0, [0] * 8, [0] * 8,
-                                            [0] * 8, 0, 0, self.copter.sysid)
+    def _autopilot_version(self, r: Reading) -> tuple:
+        return (CAPABILITIES, self.flight_sw_version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.copter.sysid)
 
-    def _served(self, mav: mavlink.MAVLink, now_s: float) -> Any:
-        return mav.named_value_int_encode(self._t_ms(now_s), b"SERVED", int(self.copter.served_users))
+    def _served(self, r: Reading) -> tuple:
+        return r.t_ms, b"SERVED", int(self.copter.served_users)
 
     def step_messages(self, mav: mavlink.MAVLink, now_s: float, step: int) -> list[Any]:
         """A world step's messages, as the payload world sends them: NAMED_VALUE_INT ``STEP`` (the world's step
         index, which the agents compare on their bus), then ``SERVED``, which closes the step."""
-        return [mav.named_value_int_encode(self._t_ms(now_s), b"STEP", int(step)), self._served(mav, now_s)]
+        reading = self.read(now_s)
+        return [mav.named_value_int_encode(reading.t_ms, b"STEP", int(step)), mav.named_value_int_encode(
+            *self._served(reading))]
