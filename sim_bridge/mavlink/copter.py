@@ -33,7 +33,7 @@ from .modes import CopterMode
 from .params import ARMING_CHECK_BATTERY, ParamTable
 from .telemetry import MESSAGE_IDS, Telemetry
 
-__all__ = ["SimCopter", "CopterMode", "EARTH_RADIUS_M", "MESSAGE_IDS"]
+__all__ = ["SimCopter", "CopterMode", "EARTH_RADIUS_M", "MESSAGE_IDS", "physics_all"]
 
 
 @dataclass
@@ -253,20 +253,32 @@ class SimCopter:
     # -- physics ---------------------------------------------------------------------------------------------
     def physics(self, dt_s: float, now_s: float) -> None:
         """Advance by one physics tick: fly towards the target, pay energy, apply failsafes."""
+        if self._tick_flies(now_s):
+            self._fly(*self._advance(self.flight_kinematics(), dt_s), dt_s, now_s)
+
+    def _tick_flies(self, now_s: float) -> bool:
+        """Whether this tick moves the vehicle (armed, airborne, with a target or a velocity); else it stands still,
+        spending nothing. A velocity command that was not renewed ends first."""
         if self.velocity_cmd_mps is not None and now_s > self.velocity_until_s + 1e-9:
             self.velocity_cmd_mps = None  # no new velocity command: hold here, as ArduPilot's GUIDED does
             self.target_m = self.pos_m.copy()
         if not (self.armed and self.airborne) or (self.target_m is None and self.velocity_cmd_mps is None):
             self.power_w = 0.0
             self.vel_mps[:] = 0.0
-            return
-        k = self.flight_kinematics()
+            return False
+        return True
+
+    def _advance(self, k: Kinematics, dt_s: float) -> tuple[np.ndarray, np.ndarray, Any]:
+        """(position, velocity, energy) after ``dt_s`` of flight with kinematics ``k``, the vehicle unmoved."""
         if self.velocity_cmd_mps is not None:
             pos, vel, energy = k.advance_velocity(self.pos_m, self.vel_mps, self.velocity_cmd_mps, dt_s,
                                                   self.bounds_lo_m, self.bounds_hi_m)
             self.target_m = pos  # where it holds if the mode changes under it
-        else:
-            pos, vel, energy = k.advance(self.pos_m, self.vel_mps, self.target_m, dt_s, self._vertical_limit(k))
+            return pos, vel, energy
+        return k.advance(self.pos_m, self.vel_mps, self.target_m, dt_s, self._vertical_limit(k))
+
+    def _fly(self, pos: np.ndarray, vel: np.ndarray, energy: Any, dt_s: float, now_s: float) -> None:
+        """Take the tick's flight (:meth:`_advance`): move, pay its energy, end a take-off, apply failsafes."""
         battery_j, energy = self.battery.drain(self.battery_j, float(energy))
         self.battery_j, energy = float(battery_j), float(energy)
         self.pos_m, self.vel_mps = pos, vel
@@ -321,3 +333,25 @@ class SimCopter:
     def telemetry(self, mav: mavlink.MAVLink, now_s: float) -> list[Any]:
         """Messages whose stream interval has come, then the STATUSTEXT events."""
         return self.out.due(mav, now_s)
+
+
+def physics_all(copters: list[SimCopter], dt_s: float, now_s: float) -> None:
+    """:meth:`SimCopter.physics` of every vehicle, in order, with the target flights of the vehicles that share a
+    kinematics advanced in one array call: the kinematics are elementwise over the leading dimension, so each row is
+    the number the vehicle would get alone (tested), for one call's overhead instead of one per vehicle."""
+    flights: dict[int, tuple[Kinematics, list[SimCopter]]] = {}
+    for c in copters:
+        if not c._tick_flies(now_s):
+            continue
+        k = c.flight_kinematics()
+        if c.velocity_cmd_mps is not None:
+            c._fly(*c._advance(k, dt_s), dt_s, now_s)  # rare (a velocity target): alone
+        else:
+            flights.setdefault(id(k), (k, []))[1].append(c)
+    for k, group in flights.values():
+        limits = [c._vertical_limit(k) for c in group]
+        vertical = np.array([k.max_vertical_speed_mps if v is None else v for v in limits])
+        pos, vel, energy = k.advance(np.array([c.pos_m for c in group]), np.array([c.vel_mps for c in group]),
+                                     np.array([c.target_m for c in group]), dt_s, vertical)
+        for i, c in enumerate(group):
+            c._fly(pos[i], vel[i], energy[i], dt_s, now_s)

@@ -44,7 +44,7 @@ from mavlink_common.ports import DEFAULT_BASE_PORT, PORT_STRIDE
 from mavlink_common.signing import RecentSignatures
 from sim_bridge.world import Scenario, StepMetrics, World
 
-from .copter import CopterMode, SimCopter
+from .copter import CopterMode, SimCopter, physics_all
 from .episode import EpisodeStart, Release
 from .link import GcsLink, VehicleLink
 from .record import StepRecord, copter_entries, step_row
@@ -287,8 +287,8 @@ class SimFleet:
         self.ticks += 1
         self.vehicle_s = now = self.ticks * self.tick_s
         energy = self._tick_energy_j[self.ticks % self.ticks_per_step]
+        physics_all(self.copters, self.tick_s, now)
         for i, copter in enumerate(self.copters):
-            copter.physics(self.tick_s, now)
             energy[i] = copter.power_w * self.tick_s
         for copter, link in zip(self.copters, self.links, strict=True):
             link.broadcast(copter.telemetry(link.mav, now))
