@@ -1,5 +1,7 @@
-"""The fleet's physics tick: every vehicle's target flight advanced in one array call gives each vehicle the very
-numbers its own physics() gives (the kinematics are elementwise over vehicles), whatever the mix of states."""
+"""A physics tick of the simulated fleet, the paths its speed depends on: every vehicle's target flight advanced in
+one array call gives each vehicle the very numbers its own physics() gives (the kinematics are elementwise over
+vehicles), whatever the mix of states; a tick's messages share one reading of the vehicle; a tick's packets go out
+as one datagram when they fit."""
 
 import numpy as np
 import pytest
@@ -61,3 +63,38 @@ def test_coalescing_sends_a_tick_that_fits_as_one_datagram_and_nothing_for_no_pa
     assert coalesce(packets) == [b"".join(packets)] and len(coalesce(packets)[0]) == MAX_DATAGRAM_BYTES
     assert coalesce(packets + [b"x"]) == [b"".join(packets), b"x"]
     assert coalesce([]) == []
+
+
+def test_a_ticks_streams_report_the_state_read_once_for_them_as_a_request_reports_it(scenario):
+    """Every message of a tick reads one Reading of the vehicle: each packs to the bytes the same message asked for
+    at that time packs to, and decodes to the vehicle's position, velocity and heading."""
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    c = _fleet(scenario)[0]
+    dt_s = 1.0 / scenario.kinematics.physics_rate_hz
+    for tick in range(1, 40):
+        c.physics(dt_s, tick * dt_s)
+    c.set_position_target(np.array([400.0, 350.0, 60.0]), 40 * dt_s)
+    c.physics(dt_s, 40 * dt_s)
+    now_s = 41 * dt_s
+    c.physics(dt_s, now_s)
+    sender, receiver = mavlink.MAVLink(None, srcSystem=1, srcComponent=1), mavlink.MAVLink(None)
+    c.events.clear()  # (the take-off's STATUSTEXT)
+    streamed = c.telemetry(sender, now_s)
+    assert len(streamed) == len(c.out.streams)  # the first tick after boot: every stream is due
+    for msg in streamed:
+        seq = sender.seq
+        packet = msg.pack(sender)
+        sender.seq = seq
+        assert c.one_message(msg.get_msgId(), sender, now_s).pack(sender) == packet, msg.get_type()
+    decoded = {m.get_type(): m for m in (receiver.decode(bytearray(msg.pack(sender))) for msg in streamed)}
+    lat, lon, amsl = c.to_global(c.pos_m)
+    g = decoded["GLOBAL_POSITION_INT"]
+    assert (g.lat, g.lon, g.alt, g.relative_alt) == (int(lat * 1e7), int(lon * 1e7), int(amsl * 1000),
+                                                       int(c.pos_m[2] * 1000))
+    assert (g.vx, g.vy, g.hdg) == (int(c.vel_mps[0] * 100), int(c.vel_mps[1] * 100),
+                                   int(np.degrees(c.yaw_rad) % 360 * 100)) and g.vx != 0
+    local = decoded["LOCAL_POSITION_NED"]
+    assert (local.x, local.y, local.z) == pytest.approx((c.pos_m[0], c.pos_m[1], -c.pos_m[2]), rel=1e-6)
+    assert decoded["VFR_HUD"].groundspeed == pytest.approx(np.hypot(*c.vel_mps[:2]), rel=1e-6)
+    assert decoded["GPS_RAW_INT"].lat == g.lat and decoded["GPS_RAW_INT"].time_usec == int(now_s * 1e6)
