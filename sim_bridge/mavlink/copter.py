@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -330,9 +331,10 @@ class SimCopter:
         """The message ``msg_id`` now (None if this vehicle has no such message)."""
         return self.out.one_message(msg_id, mav, now_s)
 
-    def telemetry(self, mav: mavlink.MAVLink, now_s: float) -> list[Any]:
-        """Messages whose stream interval has come, then the STATUSTEXT events."""
-        return self.out.due(mav, now_s)
+    def telemetry(self, mav: mavlink.MAVLink, now_s: float, pack: Callable[[Any], bytes] | None) -> list[bytes]:
+        """The packets of the messages whose stream interval has come, then of the STATUSTEXT events
+        (:meth:`.Telemetry.due`)."""
+        return self.out.due(mav, now_s, pack)
 
 
 def physics_all(copters: list[SimCopter], dt_s: float, now_s: float) -> None:

@@ -291,7 +291,10 @@ class SimFleet:
         for i, copter in enumerate(self.copters):
             energy[i] = copter.power_w * self.tick_s
         for copter, link in zip(self.copters, self.links, strict=True):
-            link.broadcast(copter.telemetry(link.mav, now))
+            targets = link.stream_targets()
+            packets = copter.telemetry(link.mav, now, None if targets is None else link.pack)
+            if packets:
+                link.send_stream(packets, targets)
         if self.tlogs and time.monotonic() - self._tlog_flush_wall_s >= 1.0:
             self._tlog_flush_wall_s = time.monotonic()
             for tlog in self.tlogs:

@@ -55,6 +55,7 @@ CONTROL_MESSAGES = {"SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL
 CONTROL_COMMANDS = {mavlink.MAV_CMD_DO_REPOSITION}
 
 Address = tuple[str, int]
+StreamTargets = tuple[list[Address], "GcsLink | None"]  # a vehicle socket's peers, and the ground-station endpoint
 
 
 @dataclass
@@ -195,7 +196,7 @@ class VehicleLink(_Endpoint):
             self.on_control(self.copter)  # only a target the vehicle took counts for the lockstep clock
         for reply in replies:
             if via_gcs and self.gcs is not None:
-                self.gcs.sendto(self._pack(reply), addr)
+                self.gcs.sendto(self.pack(reply), addr)
             else:
                 self.send(reply, [addr])
 
@@ -228,54 +229,51 @@ class VehicleLink(_Endpoint):
         self._expire(time.monotonic())
         return list(self.peers)
 
-    def _pack(self, msg: Any) -> bytes:
-        """The packet of ``msg`` (:meth:`_pack_all`)."""
-        return self._pack_all([msg])[0]
-
-    def _pack_all(self, messages: list[Any]) -> list[bytes]:
-        """The packets of ``messages``, in order: each the next sequence number, signed when signing is on; logged
-        to the tlog. The bookkeeping is once per call, not per message: a tick's few messages pay it once."""
-        mav = self.mav
-        packets = []
-        for msg in messages:
-            if self.guard is not None:
-                self._advance_signing_clock()
-            packets.append(msg.pack(mav))
-            mav.seq = (mav.seq + 1) % 256
-        self.counters["sent"] += len(packets)
+    def pack(self, msg: Any) -> bytes:
+        """The packet of ``msg``: the next sequence number, signed when signing is on; logged to the tlog."""
+        if self.guard is not None:  # never sign behind the clock, nor behind a timestamp accepted from a client
+            latest = self.guard.latest
+            if self.gcs is not None and self.gcs.guard is not None:
+                latest = max(latest, self.gcs.guard.latest)
+            self.mav.signing.timestamp = max(self.mav.signing.timestamp, mavlink_timestamp_now(), latest)
+        buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        self.counters["sent"] += 1
         if self.tlog is not None:
-            for buf in packets:
-                self.tlog.write(buf)
-        return packets
-
-    def _advance_signing_clock(self) -> None:
-        """Never sign behind the clock, nor behind a timestamp accepted from a client."""
-        latest = self.guard.latest
-        if self.gcs is not None and self.gcs.guard is not None:
-            latest = max(latest, self.gcs.guard.latest)
-        self.mav.signing.timestamp = max(self.mav.signing.timestamp, mavlink_timestamp_now(), latest)
+            self.tlog.write(buf)
+        return buf
 
     def send(self, msg: Any, addrs: list[Address] | None = None) -> None:
         """``msg`` to ``addrs`` from this vehicle's socket, or (None) as a stream: to its peers and the ground
         stations."""
         if self.transport is None:
             return
-        buf = self._pack(msg)
+        buf = self.pack(msg)
         for addr in self.destinations() if addrs is None else addrs:
             self.transport.sendto(buf, addr)
         if addrs is None and self.gcs is not None:
             self.gcs.stream(buf)
 
-    def broadcast(self, messages: list[Any], together: bool = True) -> None:
-        """Stream ``messages``: each packed once, to the peers and through the ground-station endpoint, as few
-        datagrams as fit them (:func:`coalesce`), or (``together=False``) one datagram each."""
-        if not messages or self.transport is None:
-            return
+    def stream_targets(self) -> StreamTargets | None:
+        """Where this vehicle's streams go now: its own socket's peers and the ground-station endpoint (None:
+        nowhere, so that nothing is packed and no sequence number is spent)."""
+        if self.transport is None:
+            return None
         addrs = self.destinations()
         gcs = self.gcs if self.gcs is not None and self.gcs.addresses else None
-        if not addrs and gcs is None:
-            return
-        packets = self._pack_all(messages)
+        return (addrs, gcs) if addrs or gcs is not None else None
+
+    def broadcast(self, messages: list[Any], together: bool = True) -> None:
+        """Stream ``messages``: each packed once, to the peers and through the ground-station endpoint
+        (:meth:`send_stream`)."""
+        targets = self.stream_targets() if messages else None
+        if targets is not None:
+            self.send_stream([self.pack(msg) for msg in messages], targets, together)
+
+    def send_stream(self, packets: list[bytes], targets: StreamTargets, together: bool = True) -> None:
+        """``packets`` to ``targets`` (:meth:`stream_targets`), as few datagrams as fit them (:func:`coalesce`), or
+        (``together=False``) one datagram each."""
+        addrs, gcs = targets
         for datagram in coalesce(packets) if together else packets:
             for addr in addrs:
                 self.transport.sendto(datagram, addr)

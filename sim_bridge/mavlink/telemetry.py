@@ -8,6 +8,8 @@ scenario too.
 
 from __future__ import annotations
 
+import functools
+import inspect
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -49,7 +51,6 @@ _ALWAYS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | 
 _NOT_FAILED = M.MAV_SYS_STATUS_LOGGING | M.MAV_SYS_STATUS_GEOFENCE
 _POSITION_CONTROL = M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
 _GPS_3D_FIX = 3
-_MAVLINK_VERSION = 3  # HEARTBEAT.mavlink_version, as pymavlink's heartbeat_encode fills it
 
 
 def sensor_bits(c: ReportedState) -> tuple[int, int, int]:
@@ -117,19 +118,41 @@ class Reading:
     ground_speed_mps: float
 
 
-def _message_class(name: str) -> type:
-    return mavlink.mavlink_map[MESSAGE_IDS[name]]
+@functools.cache
+def _required_fields(cls: type) -> int:
+    return sum(p.default is p.empty for p in inspect.signature(cls.__init__).parameters.values()) - 1  # not self
 
 
-# The pymavlink class of each message a Telemetry encodes (its fields in constructor order are an encoder's values).
-_CLASSES = {name: _message_class(name) for name in MESSAGE_IDS}
+def _blank(cls: type) -> Any:
+    """A message of pymavlink class ``cls`` with 0 in every field its constructor needs (an encoder fills them; the
+    extension fields keep the constructor's defaults, as ``*_encode`` leaves them). Only for a class whose
+    constructor stores its arguments as given: NAMED_VALUE_INT and STATUSTEXT keep a raw copy of their strings."""
+    return cls(*[0] * _required_fields(cls))
+
+
+# The pymavlink class of each message a Telemetry encodes.
+_CLASSES = {name: mavlink.mavlink_map[msg_id] for name, msg_id in MESSAGE_IDS.items()}
+_STREAMED: dict[str, Any] = {}
+
+
+def _streamed(name: str) -> Any:
+    """The one message object of stream ``name`` for the process: each vehicle fills it and packs it before the
+    next one does (the loop is single-threaded and never yields in between)."""
+    msg = _STREAMED.get(name)
+    if msg is None:
+        msg = _STREAMED[name] = _blank(_CLASSES[name])
+    return msg
 
 
 class Telemetry:
     """The messages of one vehicle: encoders by name, and the streams with their intervals.
 
-    An encoder gives a message's field values in the order of its pymavlink class's constructor (what the
-    ``*_encode`` methods of pymavlink's MAVLink class pass it), from the tick's :class:`Reading`."""
+    An encoder fills a message of its pymavlink class, field by field, from the tick's :class:`Reading`. A stream's
+    message is filled and packed at once in one object per message kind that every vehicle of the process takes
+    in turn (:func:`_streamed`), and only its packet leaves :meth:`due`: building a message costs about what
+    packing it does, and one object used by all stays in the processor's cache where an object per vehicle and
+    stream (measured) loses in packing what it saves in building. A message asked for (:meth:`one_message`) is a
+    new object."""
 
     def __init__(self, copter: ReportedState):
         self.copter = copter
@@ -140,12 +163,12 @@ class Telemetry:
         self.flight_sw_version = (major << 24) | (minor << 16) | (patch << 8) | mavlink.FIRMWARE_VERSION_TYPE_OFFICIAL
         per_cell = [int(copter.battery.nominal_voltage_v * 1000 / v.battery_cells)] * min(v.battery_cells, 10)
         self._cell_mv = per_cell + [65535] * (10 - len(per_cell))  # UINT16_MAX: no such cell
-        self._encoders: dict[str, Callable[[Reading], tuple]] = {
+        self._encoders: dict[str, Callable[[Any, Reading], None]] = {  # (NAMED_VALUE_INT: _served)
             "HEARTBEAT": self._heartbeat, "GLOBAL_POSITION_INT": self._global_position, "LOCAL_POSITION_NED":
             self._local_position, "ATTITUDE": self._attitude, "VFR_HUD": self._vfr_hud, "SYS_STATUS": self._sys_status,
             "BATTERY_STATUS": self._battery_status, "GPS_RAW_INT": self._gps_raw, "EXTENDED_SYS_STATE":
             self._extended_sys_state, "HOME_POSITION": self._home_position, "GPS_GLOBAL_ORIGIN": self._origin,
-            "AUTOPILOT_VERSION": self._autopilot_version, "NAMED_VALUE_INT": self._served,
+            "AUTOPILOT_VERSION": self._autopilot_version,
         }
 
     # -- streams ---------------------------------------------------------------------------------------------
@@ -168,27 +191,39 @@ class Telemetry:
             return mavlink.MAV_RESULT_DENIED, f"Bad interval {interval_us}"
         return mavlink.MAV_RESULT_ACCEPTED, ""
 
-    def due(self, mav: mavlink.MAVLink, now_s: float) -> list[Any]:
-        """Messages whose stream interval has come (each stream keeps its own phase), then the STATUSTEXT events."""
+    def due(self, mav: mavlink.MAVLink, now_s: float, pack: Callable[[Any], bytes] | None) -> list[bytes]:
+        """The packets (``pack`` of each message) of the messages whose stream interval has come (each stream keeps
+        its own phase), then of the STATUSTEXT events. With ``pack`` None (nobody listens) the streams move on and
+        the events go, unsent."""
         out = []
         reading = None
         soon_s = now_s + 1e-9
         for name, stream in self.streams.items():
             if soon_s >= stream.next_s:
-                if reading is None:
-                    reading = self.read(now_s)
-                out.append(_CLASSES[name](*self._encoders[name](reading)))
+                if pack is not None:
+                    if reading is None:
+                        reading = self.read(now_s)
+                    msg = _streamed(name)
+                    self._encoders[name](msg, reading)
+                    out.append(pack(msg))
                 # Next slot on the stream's grid; if the clock jumped (speed-up), do not send a burst.
                 stream.next_s = max(stream.next_s + stream.interval_s, now_s + 0.5 * stream.interval_s)
         events = self.copter.events
         while events:
             severity, text = events.pop(0)
-            out.append(mav.statustext_encode(severity, text.encode()))
+            if pack is not None:
+                out.append(pack(mav.statustext_encode(severity, text.encode())))
         return out
 
     def one_message(self, msg_id: int, mav: mavlink.MAVLink, now_s: float) -> Any | None:
         name = NAME_OF_ID.get(msg_id)
-        return None if name is None else _CLASSES[name](*self._encoders[name](self.read(now_s)))
+        if name is None:
+            return None
+        if name == "NAMED_VALUE_INT":
+            return self._served(mav, now_s)
+        msg = _blank(_CLASSES[name])
+        self._encoders[name](msg, self.read(now_s))
+        return msg
 
     # -- encoders --------------------------------------------------------------------------------------------
     @staticmethod
@@ -212,7 +247,7 @@ class Telemetry:
         c = self.copter
         return int(round(100 * c.battery.remaining_fraction(c.battery_j)))
 
-    def _heartbeat(self, r: Reading) -> tuple:
+    def _heartbeat(self, m: Any, r: Reading) -> None:
         c = self.copter
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
         if c.mode in CopterMode.GUIDED_FLAG:
@@ -222,72 +257,83 @@ class Telemetry:
         status = mavlink.MAV_STATE_ACTIVE if c.armed else mavlink.MAV_STATE_STANDBY
         if c.flight_over:
             status = mavlink.MAV_STATE_EMERGENCY
-        return mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base, c.mode, status, _MAVLINK_VERSION
+        m.type, m.autopilot = mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+        m.mavlink_version = 3  # as pymavlink's heartbeat_encode fills it
+        m.base_mode, m.custom_mode, m.system_status = base, c.mode, status
 
     @staticmethod
-    def _global_position(r: Reading) -> tuple:
-        return (r.t_ms, int(r.lat_deg * 1e7), int(r.lon_deg * 1e7), int(r.amsl_m * 1000), int(r.h_m * 1000),
-                int(r.vx_mps * 100), int(r.vy_mps * 100), int(-r.vh_mps * 100), r.heading_cdeg)
+    def _global_position(m: Any, r: Reading) -> None:
+        m.time_boot_ms, m.lat, m.lon, m.alt = r.t_ms, int(r.lat_deg * 1e7), int(r.lon_deg * 1e7), int(r.amsl_m * 1000)
+        m.relative_alt, m.hdg = int(r.h_m * 1000), r.heading_cdeg
+        m.vx, m.vy, m.vz = int(r.vx_mps * 100), int(r.vy_mps * 100), int(-r.vh_mps * 100)
 
     @staticmethod
-    def _local_position(r: Reading) -> tuple:
-        return r.t_ms, r.x_m, r.y_m, -r.h_m, r.vx_mps, r.vy_mps, -r.vh_mps
+    def _local_position(m: Any, r: Reading) -> None:
+        m.time_boot_ms, m.x, m.y, m.z, m.vx, m.vy, m.vz = r.t_ms, r.x_m, r.y_m, -r.h_m, r.vx_mps, r.vy_mps, -r.vh_mps
 
-    def _attitude(self, r: Reading) -> tuple:
-        yaw = math.remainder(self.copter.yaw_rad, 2 * math.pi)  # -pi..pi, as ArduPilot reports it
-        return r.t_ms, 0.0, 0.0, yaw, 0.0, 0.0, 0.0
+    def _attitude(self, m: Any, r: Reading) -> None:
+        m.time_boot_ms, m.roll, m.pitch, m.rollspeed, m.pitchspeed, m.yawspeed = r.t_ms, 0.0, 0.0, 0.0, 0.0, 0.0
+        m.yaw = math.remainder(self.copter.yaw_rad, 2 * math.pi)  # -pi..pi, as ArduPilot reports it
 
-    def _vfr_hud(self, r: Reading) -> tuple:
+    def _vfr_hud(self, m: Any, r: Reading) -> None:
         c = self.copter
-        throttle = min(100, int(100 * c.power_w / c.scenario.vehicle.full_throttle_power_w))
-        return r.ground_speed_mps, r.ground_speed_mps, r.heading_cdeg // 100, throttle, r.amsl_m, r.vh_mps
+        m.airspeed = m.groundspeed = r.ground_speed_mps
+        m.heading, m.alt, m.climb = r.heading_cdeg // 100, r.amsl_m, r.vh_mps
+        m.throttle = min(100, int(100 * c.power_w / c.scenario.vehicle.full_throttle_power_w))
 
-    def _sys_status(self, r: Reading) -> tuple:
-        volts = self.copter.battery.nominal_voltage_v
-        return (*sensor_bits(self.copter), 0, int(volts * 1000), self._current_ca(), self._remaining_pct(), 0, 0, 0,
-                0, 0, 0)
+    def _sys_status(self, m: Any, r: Reading) -> None:
+        bits = sensor_bits(self.copter)
+        m.onboard_control_sensors_present, m.onboard_control_sensors_enabled, m.onboard_control_sensors_health = bits
+        m.voltage_battery = int(self.copter.battery.nominal_voltage_v * 1000)
+        m.current_battery, m.battery_remaining = self._current_ca(), self._remaining_pct()
+        m.load = m.drop_rate_comm = m.errors_comm = m.errors_count1 = m.errors_count2 = m.errors_count3 = 0
+        m.errors_count4 = 0
 
-    def _battery_status(self, r: Reading) -> tuple:
+    def _battery_status(self, m: Any, r: Reading) -> None:
         c = self.copter
         b = c.battery
-        energy_used_hj = int((b.capacity_j - c.battery_j) / 100)
-        return (0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767, self._cell_mv,
-                self._current_ca(), int(b.used_mah(c.battery_j)), energy_used_hj, self._remaining_pct())
+        m.id, m.battery_function, m.type = 0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO
+        m.temperature, m.voltages = 32767, self._cell_mv  # INT16_MAX: no temperature
+        m.current_battery, m.battery_remaining = self._current_ca(), self._remaining_pct()
+        m.current_consumed, m.energy_consumed = int(b.used_mah(c.battery_j)), int((b.capacity_j - c.battery_j) / 100)
 
-    def _gps_raw(self, r: Reading) -> tuple:
+    def _gps_raw(self, m: Any, r: Reading) -> None:
         v = self.copter.scenario.vehicle
-        return (int(r.now_s * 1e6), v.gps_fix_type, int(r.lat_deg * 1e7), int(r.lon_deg * 1e7), int(r.amsl_m * 1000),
-                int(round(v.gps_hdop * 100)), int(round(v.gps_vdop * 100)), int(r.ground_speed_mps * 100),
-                r.heading_cdeg, v.gps_satellites)
+        m.time_usec, m.fix_type, m.satellites_visible = int(r.now_s * 1e6), v.gps_fix_type, v.gps_satellites
+        m.lat, m.lon, m.alt = int(r.lat_deg * 1e7), int(r.lon_deg * 1e7), int(r.amsl_m * 1000)
+        m.eph, m.epv = int(round(v.gps_hdop * 100)), int(round(v.gps_vdop * 100))
+        m.vel, m.cog = int(r.ground_speed_mps * 100), r.heading_cdeg
 
-    def _extended_sys_state(self, r: Reading) -> tuple:
+    def _extended_sys_state(self, m: Any, r: Reading) -> None:
         c = self.copter
         landed = mavlink.MAV_LANDED_STATE_IN_AIR if c.airborne else mavlink.MAV_LANDED_STATE_ON_GROUND
         if c.airborne and c.mode == CopterMode.LAND:
             landed = mavlink.MAV_LANDED_STATE_LANDING
-        return mavlink.MAV_VTOL_STATE_MC, landed
+        m.vtol_state, m.landed_state = mavlink.MAV_VTOL_STATE_MC, landed
 
-    def _home_position(self, r: Reading) -> tuple:
+    def _home_position(self, m: Any, r: Reading) -> None:
         c = self.copter
         home = np.array([c.home_xy_m[0], c.home_xy_m[1], 0.0])
         lat, lon, amsl = c.to_global(home)
-        return (int(lat * 1e7), int(lon * 1e7), int(amsl * 1000), home[0], home[1], 0.0, [1.0, 0.0, 0.0, 0.0], 0.0,
-                0.0, 0.0, int(r.now_s * 1e6))
+        m.latitude, m.longitude, m.altitude = int(lat * 1e7), int(lon * 1e7), int(amsl * 1000)
+        m.x, m.y, m.z, m.q = home[0], home[1], 0.0, [1.0, 0.0, 0.0, 0.0]
+        m.approach_x, m.approach_y, m.approach_z, m.time_usec = 0.0, 0.0, 0.0, int(r.now_s * 1e6)
 
-    def _origin(self, r: Reading) -> tuple:
+    def _origin(self, m: Any, r: Reading) -> None:
         """The local frame's origin, as ArduPilot tells its EKF origin: here the area's corner on the ground."""
         lat, lon, amsl = self.copter.to_global(np.zeros(3))
-        return round(lat * 1e7), round(lon * 1e7), round(amsl * 1000), int(r.now_s * 1e6)
+        m.latitude, m.longitude, m.altitude = round(lat * 1e7), round(lon * 1e7), round(amsl * 1000)
+        m.time_usec = int(r.now_s * 1e6)
 
-    def _autopilot_version(self, r: Reading) -> tuple:
-        return (CAPABILITIES, self.flight_sw_version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.copter.sysid)
+    def _autopilot_version(self, m: Any, r: Reading) -> None:
+        m.capabilities, m.flight_sw_version, m.uid = CAPABILITIES, self.flight_sw_version, self.copter.sysid
+        m.middleware_sw_version = m.os_sw_version = m.board_version = m.vendor_id = m.product_id = 0
+        m.flight_custom_version, m.middleware_custom_version, m.os_custom_version = [0] * 8, [0] * 8, [0] * 8
 
-    def _served(self, r: Reading) -> tuple:
-        return r.t_ms, b"SERVED", int(self.copter.served_users)
+    def _served(self, mav: mavlink.MAVLink, now_s: float) -> Any:
+        return mav.named_value_int_encode(self._t_ms(now_s), b"SERVED", int(self.copter.served_users))
 
     def step_messages(self, mav: mavlink.MAVLink, now_s: float, step: int) -> list[Any]:
         """A world step's messages, as the payload world sends them: NAMED_VALUE_INT ``STEP`` (the world's step
         index, which the agents compare on their bus), then ``SERVED``, which closes the step."""
-        reading = self.read(now_s)
-        return [mav.named_value_int_encode(reading.t_ms, b"STEP", int(step)), mav.named_value_int_encode(
-            *self._served(reading))]
+        return [mav.named_value_int_encode(self._t_ms(now_s), b"STEP", int(step)), self._served(mav, now_s)]

@@ -78,16 +78,22 @@ def test_a_ticks_streams_report_the_state_read_once_for_them_as_a_request_report
     c.physics(dt_s, 40 * dt_s)
     now_s = 41 * dt_s
     c.physics(dt_s, now_s)
-    sender, receiver = mavlink.MAVLink(None, srcSystem=1, srcComponent=1), mavlink.MAVLink(None)
-    c.events.clear()  # (the take-off's STATUSTEXT)
-    streamed = c.telemetry(sender, now_s)
-    assert len(streamed) == len(c.out.streams)  # the first tick after boot: every stream is due
-    for msg in streamed:
-        seq = sender.seq
+    sender, asker, receiver = (mavlink.MAVLink(None, srcSystem=1, srcComponent=1) for _ in range(3))
+
+    def pack(msg):
         packet = msg.pack(sender)
-        sender.seq = seq
-        assert c.one_message(msg.get_msgId(), sender, now_s).pack(sender) == packet, msg.get_type()
-    decoded = {m.get_type(): m for m in (receiver.decode(bytearray(msg.pack(sender))) for msg in streamed)}
+        sender.seq += 1
+        return packet
+
+    c.events.clear()  # (the take-off's STATUSTEXT)
+    streamed = c.telemetry(sender, now_s, pack)
+    assert len(streamed) == len(c.out.streams)  # the first tick after boot: every stream is due
+    decoded = {}
+    for seq, packet in enumerate(streamed):
+        msg = receiver.decode(bytearray(packet))
+        decoded[msg.get_type()] = msg
+        asker.seq = seq
+        assert c.one_message(msg.get_msgId(), asker, now_s).pack(asker) == packet, msg.get_type()
     lat, lon, amsl = c.to_global(c.pos_m)
     g = decoded["GLOBAL_POSITION_INT"]
     assert (g.lat, g.lon, g.alt, g.relative_alt) == (int(lat * 1e7), int(lon * 1e7), int(amsl * 1000),
@@ -98,3 +104,21 @@ def test_a_ticks_streams_report_the_state_read_once_for_them_as_a_request_report
     assert (local.x, local.y, local.z) == pytest.approx((c.pos_m[0], c.pos_m[1], -c.pos_m[2]), rel=1e-6)
     assert decoded["VFR_HUD"].groundspeed == pytest.approx(np.hypot(*c.vel_mps[:2]), rel=1e-6)
     assert decoded["GPS_RAW_INT"].lat == g.lat and decoded["GPS_RAW_INT"].time_usec == int(now_s * 1e6)
+
+
+def test_vehicles_filling_the_one_stream_message_in_turn_each_send_their_own_state(scenario):
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    copters = _fleet(scenario)
+    dt_s = 1.0 / scenario.kinematics.physics_rate_hz
+    for tick in range(1, 80):
+        physics_all(copters, dt_s, tick * dt_s)
+    receiver = mavlink.MAVLink(None)
+    for c in copters:
+        mav = mavlink.MAVLink(None, srcSystem=c.sysid, srcComponent=1)
+        packets = c.telemetry(mav, 8.0, lambda msg, mav=mav: msg.pack(mav))
+        g = next(m for m in (receiver.decode(bytearray(p)) for p in packets) if m.get_type() == "GLOBAL_POSITION_INT")
+        lat, lon, _ = c.to_global(c.pos_m)
+        assert (g.get_srcSystem(), g.lat, g.lon, g.relative_alt) == (c.sysid, int(lat * 1e7), int(lon * 1e7),
+                                                                     int(c.pos_m[2] * 1000))
+    assert len({c.pos_m[2] for c in copters}) > 2  # climbing at their own rates to their own heights
