@@ -55,6 +55,7 @@ CONTROL_MESSAGES = {"SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL
 CONTROL_COMMANDS = {mavlink.MAV_CMD_DO_REPOSITION}
 
 Address = tuple[str, int]
+StreamTargets = tuple[list[Address], "GcsLink | None"]  # a vehicle socket's peers, and the ground-station endpoint
 
 
 @dataclass
@@ -195,7 +196,7 @@ class VehicleLink(_Endpoint):
             self.on_control(self.copter)  # only a target the vehicle took counts for the lockstep clock
         for reply in replies:
             if via_gcs and self.gcs is not None:
-                self.gcs.sendto(self._pack(reply), addr)
+                self.gcs.sendto(self.pack(reply), addr)
             else:
                 self.send(reply, [addr])
 
@@ -223,10 +224,12 @@ class VehicleLink(_Endpoint):
     # -- sending ---------------------------------------------------------------------------------------------
     def destinations(self) -> list[Address]:
         """Where this vehicle's own socket sends its streams (the ground-station endpoint streams it too)."""
+        if not self.peers:  # most vehicles of a fleet have none: they stream through the ground-station endpoint
+            return []
         self._expire(time.monotonic())
         return list(self.peers)
 
-    def _pack(self, msg: Any) -> bytes:
+    def pack(self, msg: Any) -> bytes:
         """The packet of ``msg``: the next sequence number, signed when signing is on; logged to the tlog."""
         if self.guard is not None:  # never sign behind the clock, nor behind a timestamp accepted from a client
             latest = self.guard.latest
@@ -245,22 +248,32 @@ class VehicleLink(_Endpoint):
         stations."""
         if self.transport is None:
             return
-        buf = self._pack(msg)
+        buf = self.pack(msg)
         for addr in self.destinations() if addrs is None else addrs:
             self.transport.sendto(buf, addr)
         if addrs is None and self.gcs is not None:
             self.gcs.stream(buf)
 
-    def broadcast(self, messages: list[Any], together: bool = True) -> None:
-        """Stream ``messages``: each packed once, to the peers and through the ground-station endpoint, as few
-        datagrams as fit them (:func:`coalesce`), or (``together=False``) one datagram each."""
-        if not messages or self.transport is None:
-            return
+    def stream_targets(self) -> StreamTargets | None:
+        """Where this vehicle's streams go now: its own socket's peers and the ground-station endpoint (None:
+        nowhere, so that nothing is packed and no sequence number is spent)."""
+        if self.transport is None:
+            return None
         addrs = self.destinations()
         gcs = self.gcs if self.gcs is not None and self.gcs.addresses else None
-        if not addrs and gcs is None:
-            return
-        packets = [self._pack(msg) for msg in messages]
+        return (addrs, gcs) if addrs or gcs is not None else None
+
+    def broadcast(self, messages: list[Any], together: bool = True) -> None:
+        """Stream ``messages``: each packed once, to the peers and through the ground-station endpoint
+        (:meth:`send_stream`)."""
+        targets = self.stream_targets() if messages else None
+        if targets is not None:
+            self.send_stream([self.pack(msg) for msg in messages], targets, together)
+
+    def send_stream(self, packets: list[bytes], targets: StreamTargets, together: bool = True) -> None:
+        """``packets`` to ``targets`` (:meth:`stream_targets`), as few datagrams as fit them (:func:`coalesce`), or
+        (``together=False``) one datagram each."""
+        addrs, gcs = targets
         for datagram in coalesce(packets) if together else packets:
             for addr in addrs:
                 self.transport.sendto(datagram, addr)
@@ -274,6 +287,8 @@ def coalesce(packets: list[bytes], limit: int = MAX_DATAGRAM_BYTES) -> list[byte
     One tick's stream of a vehicle is a few hundred bytes: one datagram instead of one per message saves most of
     the sender's system calls and wakes each receiver once, as ArduPilot's UDP ports send their output. Receivers
     parse every frame of a datagram (a frame still never spans two)."""
+    if sum(map(len, packets)) <= limit:  # a tick's stream: most often one datagram
+        return [b"".join(packets)] if packets else []
     datagrams: list[bytes] = []
     run: list[bytes] = []
     size = 0
