@@ -248,7 +248,8 @@ def main() -> None:
         plan = [("shipped", shipped_policy_path(6), sizes["shipped"]), ("letter", policies["letter"], sizes["letter"])]
         rt_trees = {t: trees[t] for t in args.realtime_trees.split(",") if t in trees}
         best, rt_runs = realtime(rt_trees, plan, args.episode_steps, Path(tmp), args.climb_mps)
-    figures |= {f"uavs_realtime_{key}": n for key, n in best.items()}
+    # None, not 0, for a policy whose real-time sizes were not tried (--sizes "" / --letter-sizes "")
+    figures |= {f"uavs_realtime_{key}": n if sizes[key.split("_")[0]] else None for key, n in best.items()}
     figures["agent_rss_mb"] = round(max(r["agent_rss_mb_max"] for rs in runs.values() for t in rs.values()
                                         for r in t), 1)
     figures |= {"latency_runs": runs, "realtime_runs": rt_runs, "load_average_1min_after": os.getloadavg()[0]}
