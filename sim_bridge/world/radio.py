@@ -209,11 +209,7 @@ class RadioModel:
                             lobe_limit, on_limit)
         served_by, sinr = np.empty((b, u), dtype=np.int32), np.empty((b, u), dtype=np.float32)
         count = 0
-        if chunk >= b:  # one chunk: the whole arrays, no views to make
-            np.matmul(uav_feat, user_feat, out=buffer)
-            count = radio_fused.serve_and_sinr(buffer, lobe_limit, side_gain, on_limit, rx, keep, tags, mask, noise,
-                                               served_by, sinr, threshold, one_plus, where, 0, 0)
-        for lo in range(0, b, chunk) if chunk < b else ():
+        for lo in range(0, b, chunk):
             rows = slice(lo, min(b, lo + chunk))
             d2 = np.matmul(uav_feat[rows], user_feat[rows], out=buffer[: rows.stop - lo])
             count = radio_fused.serve_and_sinr(d2, lobe_limit[rows], side_gain, on_limit[rows], rx, keep, tags, mask,

@@ -4,8 +4,9 @@
 the SINR of every user. In numpy that is a dozen passes over ``[c, N, U]`` (gain, tags, on/off, max, sum) and,
 for one world, a dozen calls of a few microseconds each; :func:`serve_and_sinr` does it in one pass per world,
 with the same float32 operations in the same order (IEEE division, multiplication and addition are exact to
-round, so the numbers are the same bit for bit: tests/test_radio.py compares both paths). The rest of the link
-(matrix product, log2, counts) stays in numpy, whose float32 log2 and product may differ from a compiled one.
+round, so the numbers are the same bit for bit: tests/unit/test_radio.py compares both paths), gathering the
+connected users as it goes; :func:`finish` writes their rates and counts the users per UAV. The matrix product and
+log2 stay numpy's, whose float32 results a compiled loop may not match.
 Without numba, :data:`AVAILABLE` is False and the radio uses its numpy path.
 """
 
