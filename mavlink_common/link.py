@@ -36,6 +36,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .ratelimit import LogLimiter
+from .receive import fit_receive_size
 from .signing import GuardedCodec, StreamGuard, mavlink_timestamp_now
 
 __all__ = ["LinkAddress", "LinkError", "MavLink", "parse_address", "parse_udp_endpoint", "read_signing_key",
@@ -176,6 +177,7 @@ class MavLink:
             self._source = None
             self._transport, _ = await loop.create_datagram_endpoint(lambda: _DatagramProtocol(self),
                                                                      local_addr=(a.host, a.port))
+        fit_receive_size(self._transport)
         if a.kind != "tcp":
             _grow_receive_buffer(self._transport.get_extra_info("socket"))
 

@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from mavlink_common.ports import DEFAULT_BASE_PORT, PORT_STRIDE
+from mavlink_common.receive import fit_receive_size
 from mavlink_common.signing import RecentSignatures
 from sim_bridge.world import Scenario, StepMetrics, World
 
@@ -132,6 +133,7 @@ class SimFleet:
         self._record = StepRecord.open_or_refuse(record, FleetError)
         self.tlogs = self._open_tlogs(tlog_dir)
         self._tlog_flush_wall_s = 0.0
+        self._unwritten_row: tuple | None = None  # the last world step's record row (:meth:`_write_row`)
 
     def _open_tlogs(self, folder: str | Path | None) -> list[Tlog]:
         """One tlog per vehicle in ``folder`` (none: no tlogs); refused before anything binds if it cannot be."""
@@ -161,7 +163,9 @@ class SimFleet:
                                max_peers=v.max_peers, recent_signatures=recent, tlog=tlog)
             link.on_control = self._control_received
             try:
-                await loop.create_datagram_endpoint(lambda link=link: link, local_addr=(self.host, port))
+                transport, _ = await loop.create_datagram_endpoint(lambda link=link: link,
+                                                                   local_addr=(self.host, port))
+                fit_receive_size(transport)
             except OSError as exc:
                 await self.close()
                 raise FleetError(f"cannot listen on udp:{self.host}:{port} for vehicle {copter.sysid}: "
@@ -171,7 +175,8 @@ class SimFleet:
             self.gcs = GcsLink(self.gcs_addresses, self.signing_key, recent_signatures=recent,
                                log_interval_s=v.log_interval_s)
             try:
-                await loop.create_datagram_endpoint(lambda: self.gcs, local_addr=(self.host, 0))
+                transport, _ = await loop.create_datagram_endpoint(lambda: self.gcs, local_addr=(self.host, 0))
+                fit_receive_size(transport)
             except OSError as exc:
                 await self.close()
                 raise FleetError(f"cannot open the ground-station endpoint on {self.host}: {exc.strerror}") from exc
@@ -194,6 +199,7 @@ class SimFleet:
                 link.transport.close()
         self.links = []
         if self._record is not None:
+            self._write_row()
             self._record.close()
             self._record = None
         for tlog in self.tlogs:
@@ -295,6 +301,7 @@ class SimFleet:
             packets = copter.telemetry(link.mav, now, None if targets is None else link.pack)
             if packets:
                 link.send_stream(packets, targets)
+        self._write_row()
         if self.tlogs and time.monotonic() - self._tlog_flush_wall_s >= 1.0:
             self._tlog_flush_wall_s = time.monotonic()
             for tlog in self.tlogs:
@@ -305,6 +312,12 @@ class SimFleet:
                 self._start_episode(release)
         elif (self.ticks - self._release_tick) % self.ticks_per_step == 0:
             self._world_step()
+
+    def _write_row(self) -> None:
+        """The last world step's record row, if it is still to be written."""
+        row, self._unwritten_row = self._unwritten_row, None
+        if row is not None and self._record is not None:
+            self._record.write(step_row(*row))
 
     # -- world -----------------------------------------------------------------------------------------------
     def _start_episode(self, release: Release) -> None:
@@ -340,11 +353,21 @@ class SimFleet:
             self.targets_on_time += len(self._step_on_time)
         metrics = StepMetrics.compute(link.rate_bps, energy[None], link.served_count, w.dt_s)
         self._fresh.clear()  # only targets sent in reply to this SERVED count for the next step
+        # Every vehicle's STEP + SERVED packed first, then sent as one datagram each, back to back: the fleet's
+        # agents decide at once on SERVED, and each waits for its neighbours' messages of the step (one wake-up
+        # per agent, and the last SERVED out as early as it can be).
+        outgoing = []
         for copter, served, vlink in zip(self.copters, link.served_count[0], self.links, strict=True):
             copter.served_users = int(served)
             copter.energy_step_j = 0.0
-            # One datagram each: a controller's step starts at SERVED's arrival, with nothing else to decode first.
-            vlink.broadcast(copter.out.step_messages(vlink.mav, self.vehicle_s, self.steps), together=False)
+            targets = vlink.stream_targets()
+            if targets is not None:
+                packets = [vlink.pack(m) for m in copter.out.step_messages(vlink.mav, self.vehicle_s, self.steps)]
+                outgoing.append((vlink, packets, targets))
+        for vlink, packets, targets in outgoing:
+            vlink.send_stream(packets, targets)
         if self._record is not None:
-            self._record.write(step_row(self.vehicle_s, self.steps, metrics, copter_entries(self.copters, energy, late),
-                                        w.user_xy_m[0].T))
+            # The vehicles' entries now (they move at the next tick); the row, with every user's position, is
+            # made and written after the next tick's telemetry, not while the agents decide.
+            self._unwritten_row = (self.vehicle_s, self.steps, metrics, copter_entries(self.copters, energy, late),
+                                   w.user_xy_m[0].T.copy())

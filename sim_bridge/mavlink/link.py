@@ -3,7 +3,7 @@
 Both are built on pymavlink's codec and asyncio. A MAVLink frame never spans UDP datagrams, so every datagram is
 parsed from a clean parser: a truncated or garbage datagram cannot swallow the next one. Streams go out coalesced:
 a vehicle's messages of one tick share datagrams of up to ``MAX_DATAGRAM_BYTES`` (a world step's STEP and SERVED
-go one a datagram: SERVED starts a controller's step). Nothing a client sends can
+share one too: an agent wakes once at the step). Nothing a client sends can
 raise out of here: malformed datagrams, unknown messages, messages for other systems and, with signing on,
 unsigned, forged or replayed packets (:mod:`.signing`) are dropped and counted in ``counters``.
 
@@ -263,18 +263,10 @@ class VehicleLink(_Endpoint):
         gcs = self.gcs if self.gcs is not None and self.gcs.addresses else None
         return (addrs, gcs) if addrs or gcs is not None else None
 
-    def broadcast(self, messages: list[Any], together: bool = True) -> None:
-        """Stream ``messages``: each packed once, to the peers and through the ground-station endpoint
-        (:meth:`send_stream`)."""
-        targets = self.stream_targets() if messages else None
-        if targets is not None:
-            self.send_stream([self.pack(msg) for msg in messages], targets, together)
-
-    def send_stream(self, packets: list[bytes], targets: StreamTargets, together: bool = True) -> None:
-        """``packets`` to ``targets`` (:meth:`stream_targets`), as few datagrams as fit them (:func:`coalesce`), or
-        (``together=False``) one datagram each."""
+    def send_stream(self, packets: list[bytes], targets: StreamTargets) -> None:
+        """``packets`` to ``targets`` (:meth:`stream_targets`), as few datagrams as fit them (:func:`coalesce`)."""
         addrs, gcs = targets
-        for datagram in coalesce(packets) if together else packets:
+        for datagram in coalesce(packets):
             for addr in addrs:
                 self.transport.sendto(datagram, addr)
             if gcs is not None:

@@ -81,6 +81,20 @@ def test_of_a_datagram_of_several_frames_only_the_wanted_ones_are_decoded_in_ord
     assert link.counters["skipped"] == 1  # the datagram of others' streams: not decoded at all
 
 
+def test_a_datagram_of_the_largest_udp_size_is_decoded_whole():
+    """The receive buffer is sized to the largest UDP payload (not asyncio's 256 KiB, nor anything that would cut):
+    every frame of a 65,507-byte datagram arrives."""
+    largest = 65_507  # 65,535 - 8 (UDP header) - 20 (IPv4 header)
+    mav = _vehicle()
+    frames = [_heartbeat(mav, custom_mode=k % 7) for k in range(largest // 21)]
+    big = b"".join(frames)
+    big += b"\x00" * (largest - len(big))  # padding to the limit: not a frame, counted as such
+    assert len(frames[0]) == 21 and len(big) == largest
+    received, link = _exchange([big, _heartbeat(mav, custom_mode=9)])
+    assert len(received) == len(frames) + 1 and received[-2].custom_mode == (len(frames) - 1) % 7
+    assert received[-1].custom_mode == 9
+
+
 def test_garbage_never_raises_and_is_counted():
     junk = [b"", b"\x00" * 300, b"\xfd" * 20, bytes(range(256)), b"\xfe\x09" + b"\x00" * 5]
     received, link = _exchange(junk + [_heartbeat(_vehicle())])

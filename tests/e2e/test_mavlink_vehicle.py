@@ -263,6 +263,38 @@ def test_lockstep_advances_one_world_step_per_round_of_targets_and_records_it(tm
     assert last["vehicles"][0]["energy_j"] == pytest.approx(168.49, rel=1e-3)  # hovering for the whole step
 
 
+def test_a_world_step_comes_to_each_client_as_one_datagram_step_then_served_and_every_step_is_recorded(tmp_path):
+    """A vehicle's STEP and SERVED share one datagram, the step's index first (an agent wakes once and knows which
+    step SERVED closes), both stamped with the step's time; the record, written after the step's datagrams went
+    out, still holds every step announced, the last one included."""
+    listener = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    listener.bind(("127.0.0.1", 0))
+    listener.settimeout(5)
+    record = tmp_path / "run.jsonl"
+    sim = Sim("--out", f"udp:127.0.0.1:{listener.getsockname()[1]}", "--speedup", "20", "--record", str(record),
+              "--set", "vehicle.episode_start=boot", n=2)
+    steps: dict[int, list[int]] = {1: [], 2: []}
+    try:
+        deadline = time.monotonic() + 20
+        while min(map(len, steps.values())) < 6 and time.monotonic() < deadline:
+            data = listener.recv(65536)
+            mav = mavutil.mavlink.MAVLink(None)  # a frame never spans datagrams: one parser per datagram
+            named = [m for m in mav.parse_buffer(data) or [] if m.get_type() == "NAMED_VALUE_INT"]
+            if not named:
+                continue
+            assert [m.name for m in named] == ["STEP", "SERVED"], [m.name for m in named]
+            step, served = named
+            assert step.get_srcSystem() == served.get_srcSystem() and step.time_boot_ms == served.time_boot_ms
+            steps[step.get_srcSystem()].append(step.value)
+    finally:
+        sim.close()
+        listener.close()
+    assert all(len(v) >= 6 and v == list(range(v[0], v[0] + len(v))) for v in steps.values()), steps
+    recorded = [json.loads(line)["step"] for line in record.read_text().splitlines()]
+    assert recorded == list(range(1, len(recorded) + 1))
+    assert max(max(v) for v in steps.values()) <= recorded[-1]
+
+
 def test_out_address_gets_telemetry_without_asking():
     listener = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     listener.bind(("127.0.0.1", 0))

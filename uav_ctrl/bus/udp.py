@@ -16,6 +16,7 @@ import struct
 from typing import Any, Self
 
 from mavlink_common.ratelimit import LogLimiter
+from mavlink_common.receive import fit_receive_size
 
 from .base import NeighbourBus
 from .message import NeighbourMessage, encode
@@ -101,6 +102,7 @@ class UdpMulticastBus(NeighbourBus):
         loop = asyncio.get_running_loop()
         try:
             self._transport, _ = await loop.create_datagram_endpoint(lambda: _Protocol(self), sock=sock)
+            fit_receive_size(self._transport)
         except BaseException:
             sock.close()
             raise
