@@ -13,15 +13,14 @@ from .options import AgentOptions
 from .steps import StepLoop
 from .vehicle import Vehicle
 
-__all__ = ["agent_summary", "write_summary_file"]
+__all__ = ["agent_summary", "latency_quantiles_ms", "write_summary_file"]
 
 
 def agent_summary(vehicle: Vehicle, steps: StepLoop, counters: Counter, opts: AgentOptions,
                   agent_index: int | None, control: str) -> dict[str, Any]:
     """The counters, the decision latency, the vehicle's view and the bus's and link's counters, as one record."""
     lat = np.array(steps.latencies_ms) if steps.latencies_ms else None
-    # Both quantiles in one call: written every second, and np.percentile's setup costs more than its sort.
-    p50, p99 = np.percentile(lat, [50, 99]).tolist() if lat is not None else (None, None)
+    p50, p99 = latency_quantiles_ms(lat) if lat is not None else (None, None)
     c, policy, bus = counters, steps.policy, steps.bus
     return {
         "sysid": vehicle.t.sysid, "agent_index": agent_index,
@@ -41,6 +40,19 @@ def agent_summary(vehicle: Vehicle, steps: StepLoop, counters: Counter, opts: Ag
         "bus": dict(bus.counters) | {f"rx_{k}": v for k, v in bus.table.counters.items()} if bus is not None else {},
         "link": dict(vehicle.link.counters),
     }
+
+
+def latency_quantiles_ms(latencies_ms: np.ndarray) -> tuple[float, float]:
+    """(p50, p99) of the decision latencies, numpy's percentiles. Both in one call: the summary is written every
+    second, and np.percentile's setup costs more than its sort."""
+    p50, p99 = np.percentile(latencies_ms, [50, 99]).tolist()
+    return p50, p99
+
+
+# np.percentile's first call imports numpy.ma (17 ms of CPU here): paid at start-up, not at the first summary after
+# the first world step, when every agent of a fleet pays it at once (50 agents: a second of CPU that starved uav-sim,
+# and every vehicle's target of the next step came late).
+latency_quantiles_ms(np.zeros(1))
 
 
 def _vehicle_view(vehicle: Vehicle) -> dict[str, Any]:
