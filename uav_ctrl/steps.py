@@ -6,8 +6,10 @@ SYS_STATUS voltage x current), runs its network and sends exactly one SET_POSITI
 physics ticks later (its own tick, by system id, so that a fleet's bus messages do not all land at the step
 boundary) it publishes its neighbour message and computes and logs the step's reward with the training code's
 functions. A spec-2 policy observes its neighbours' state of the same step, as the training environment does: its
-own message goes out at ``SERVED`` and the decision waits for every neighbour heard lately (at most
-``neighbour_wait_s``, and never past the vehicle's next physics tick). Which step a message describes is the
+own message goes out at ``SERVED`` and the decision waits for every neighbour heard lately that can be within
+broadcast range now (at most ``neighbour_wait_s``, and never past the vehicle's next physics tick): one last heard
+farther than the range plus what it can fly since cannot be in the observation, and its message is not waited
+for (a spec that counts its k nearest neighbours waits for all). Which step a message describes is the
 world's step index (NAMED_VALUE_INT ``STEP``, sent before ``SERVED`` by uav-sim and the payload world): the
 fleet's autopilots may each keep a clock of their own. Without a radio payload
 (``decide_on="time"``) the first position report of a new step closes it. Non-finite observations or Q-values mean
@@ -38,6 +40,9 @@ __all__ = ["StepLoop"]
 
 HOVER = ACTION_NAMES.index("hover")
 KEEPALIVE_DELAY_S = 0.005  # wall s a due keepalive target waits for a SERVED of the same tick
+# How far a neighbour may have flown since its last message, per world step it is behind, in the policy's longest
+# move (horizontal and vertical together): a vehicle following its targets covers one; twice, for one flown faster.
+REACH_MOVES_PER_STEP = 2.0
 _LATENCY_KEEP = 200_000
 
 
@@ -150,13 +155,25 @@ class StepLoop:
         if pos is None:
             return
         self._publish(t_s, step, pos, served)
-        waiting = {n.sysid for n in self.bus.table.all_fresh() if not _same_step(n, t_s, step)}
+        waiting = {n.sysid for n in self.bus.table.all_fresh()
+                   if not _same_step(n, t_s, step) and self._may_be_in_range(n, pos, t_s, step)}
         if not waiting:
             self._decide(t_s, rx_ns)
             return
         # At most until the vehicle's next physics tick (a later target would miss it) or neighbour_wait_s.
         timer = asyncio.get_running_loop().call_later(self.neighbour_wait_s, self._decide_waiting, True)
         self._waiting = _Waiting(t_s, rx_ns, waiting, timer, step)
+
+    def _may_be_in_range(self, n: Any, pos_m: Any, t_s: float, step: int | None) -> bool:
+        """Whether neighbour ``n`` can be within broadcast range of ``pos_m`` now, from where it last said it was:
+        only then does the observation need its message of this step."""
+        p = self.policy
+        spec = p.spec
+        if spec.neighbourhood_nearest:  # the k nearest count, however far: the logged reward needs them all
+            return True
+        behind = step - n.step if step is not None and n.step is not None else round((t_s - n.t_s) / p.dt_s)
+        reach_m = REACH_MOVES_PER_STEP * math.hypot(spec.horizontal_step_m, spec.vertical_step_m) * max(1, behind)
+        return n.distance_m(pos_m) <= spec.broadcast_range_m + reach_m
 
     def on_neighbour(self, n: Any) -> None:
         w = self._waiting

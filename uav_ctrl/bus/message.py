@@ -143,6 +143,25 @@ class NeighbourMessage:
     def __post_init__(self):
         set_ = object.__setattr__  # frozen: coerce once here
         set_(self, "fleet", _checked_fleet(self.fleet))
+        # What decode and the agent give, checked in one pass: exact ints and floats in range, a finite position
+        # (its sum is finite only if each coordinate is). Anything else takes the checks below, which coerce and say
+        # what is wrong.
+        pos, step = self.pos_m, self.step
+        if (type(self.sysid) is int and 1 <= self.sysid <= 255 and type(self.seq) is int and 0 <= self.seq <= _MAX_SEQ
+                and type(self.served) is int and 0 <= self.served <= _MAX_SERVED
+                and (step is None or type(step) is int and 0 <= step <= MAX_STEP)
+                and type(self.t_s) is float and 0.0 <= self.t_s <= MAX_VEHICLE_TIME_S
+                and type(self.sent_s) is float and math.isfinite(self.sent_s)
+                and (type(pos) is tuple or type(pos) is list) and len(pos) == 3
+                and type(pos[0]) is float and type(pos[1]) is float and type(pos[2]) is float
+                and math.isfinite(pos[0] + pos[1] + pos[2]) and _is_boot(self.boot)):
+            if type(pos) is list:
+                set_(self, "pos_m", tuple(pos))
+            return
+        self._check_and_coerce()
+
+    def _check_and_coerce(self) -> None:
+        set_ = object.__setattr__
         set_(self, "sysid", _int_field("sysid", self.sysid, 1, 255))
         set_(self, "seq", _int_field("seq", self.seq, 0, _MAX_SEQ))
         if not _is_boot(self.boot):
