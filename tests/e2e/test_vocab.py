@@ -58,7 +58,7 @@ def test_uav_fleet_up_flies_the_world_of_set_and_setup(tmp_path):
     assert plan.scenario["episode"]["layout"] == "fixed" and plan.scenario["uav"]["count"] == 2
 
 
-@pytest.mark.parametrize("script", ["bench_sim.py", "bench_sweep.py", "eval_shipped.py"])
+@pytest.mark.parametrize("script", ["bench_sim.py", "bench_sweep.py", "bench_receive.py", "eval_shipped.py"])
 def test_a_benchmark_prints_its_help_and_runs_nothing(script):
     done = subprocess.run([sys.executable, str(REPO / "benchmarks" / script), "--help"], capture_output=True,
                           text=True, timeout=60, cwd=REPO)
