@@ -7,12 +7,15 @@ Each figure is measured by two processes, one with the baseline checkout (``--ba
 default) and one with this tree first on the import path, back to back and in alternating order, ``--rounds``
 times (benchmarks/_baseline.py); env.json holds per figure, by the wall clock and by CPU time, both medians and the
 median of the paired ratios. Targets (issue 18): the ParallelEnv (N = 6, 400 users) at 3x the baseline's steps/s,
-the batched world (2,000 worlds, N = 6 and 12) at 1.8x. Prints figures and ratios; asserts nothing about time.
+the batched world (2,000 worlds, N = 6 and 12) at 1.8x. The ``_t2`` figures give the world (and the environment)
+``threads=2``, both of this machine's cores (sim_bridge.world.parallel); a tree without that option (0e55c1f) runs
+them on one thread, all it can. Prints figures and ratios; asserts nothing about time.
 """
 
 from __future__ import annotations
 
 import argparse
+import inspect
 import sys
 from pathlib import Path
 
@@ -41,9 +44,14 @@ def parallel_env_steps_per_s(steps: int) -> dict[str, float]:
     return rates(run)
 
 
-def batched_world_steps_per_s(n_uavs: int, n_worlds: int, steps: int) -> dict[str, float]:
+def _threads(cls: type, threads: int) -> dict[str, int]:
+    """``threads`` as the keyword ``cls`` takes, or nothing for a tree whose ``cls`` has no such option."""
+    return {"threads": threads} if threads > 1 and "threads" in inspect.signature(cls).parameters else {}
+
+
+def batched_world_steps_per_s(n_uavs: int, n_worlds: int, steps: int, threads: int = 1) -> dict[str, float]:
     s = load_scenario(overrides={"uav.count": n_uavs})
-    world = World(s, n_worlds=n_worlds, seed=0)
+    world = World(s, n_worlds=n_worlds, seed=0, **_threads(World, threads))
     rng = np.random.default_rng(0)
     moves = rng.choice([-20.0, 0.0, 20.0], size=(8, n_worlds, n_uavs, 3))
 
@@ -55,8 +63,8 @@ def batched_world_steps_per_s(n_uavs: int, n_worlds: int, steps: int) -> dict[st
     return rates(run)
 
 
-def batched_env_steps_per_s(n_worlds: int, steps: int) -> dict[str, float]:
-    env = BatchedFleetEnv(n_worlds=n_worlds, seed=0)
+def batched_env_steps_per_s(n_worlds: int, steps: int, threads: int = 1) -> dict[str, float]:
+    env = BatchedFleetEnv(n_worlds=n_worlds, seed=0, **_threads(BatchedFleetEnv, threads))
     actions = np.random.default_rng(0).integers(0, 7, (8, n_worlds, 6))
 
     def run() -> int:
@@ -68,19 +76,22 @@ def batched_env_steps_per_s(n_worlds: int, steps: int) -> dict[str, float]:
     return rates(run)
 
 
-TARGETS = {"parallel_env_steps_per_s_n6": 3.0, "world_steps_per_s_n6_b2000": 1.8, "world_steps_per_s_n12_b2000": 1.8}
+TARGETS = {"parallel_env_steps_per_s_n6": 3.0, "world_steps_per_s_n6_b2000": 1.8, "world_steps_per_s_n12_b2000": 1.8,
+           "world_steps_per_s_n6_b2000_t2": 1.8, "world_steps_per_s_n12_b2000_t2": 1.8}
 ITEMS = ("parallel_env_steps_per_s_n6", "world_steps_per_s_n6_b2000", "world_steps_per_s_n12_b2000",
-         "batched_env_steps_per_s_n6_b2000")
+         "batched_env_steps_per_s_n6_b2000", "world_steps_per_s_n6_b2000_t2", "world_steps_per_s_n12_b2000_t2",
+         "batched_env_steps_per_s_n6_b2000_t2")
 
 
 def measure(item: str, k: int) -> dict[str, float]:
     """One figure in this process, wall and CPU (``k`` divides the step counts: 5 with --quick)."""
     if item == "parallel_env_steps_per_s_n6":
         return parallel_env_steps_per_s(5000 // k)
+    threads = 2 if item.endswith("_t2") else 1
     if item.startswith("world_steps_per_s_n"):
-        return batched_world_steps_per_s(int(item.split("_n")[1].split("_")[0]), 2000, 40 // k)
-    if item == "batched_env_steps_per_s_n6_b2000":
-        return batched_env_steps_per_s(2000, 40 // k)
+        return batched_world_steps_per_s(int(item.split("_n")[1].split("_")[0]), 2000, 40 // k, threads)
+    if item.startswith("batched_env_steps_per_s_n6_b2000"):
+        return batched_env_steps_per_s(2000, 40 // k, threads)
     raise ValueError(f"unknown figure {item!r}")
 
 

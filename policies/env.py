@@ -60,6 +60,7 @@ class BatchedFleetEnv:
         neighbour_slots: int = 0,
         energy_level_weight: float = 0.0,
         spec: AgentSpec | None = None,
+        threads: int = 1,
         **overrides: Any,
     ):
         """``reward``: ``letter`` (eq. 10-11, :func:`policies.mdp.reward`) or ``fleet_ee_difference``
@@ -68,14 +69,15 @@ class BatchedFleetEnv:
         ``energy_level_weight`` w adds ``-w (e_j - e_hover) / e_hover`` to each reward, the step's energy against a
         hover step's (0 for the letter's: its omega term sees only the change of energy, not its level);
         ``spec``: the observation and step lengths to encode and move with, a policy's own (a checkpoint's), instead
-        of the scenario's with ``neighbour_slots``."""
+        of the scenario's with ``neighbour_slots``; ``threads``: the world's compiled users and radio split the
+        worlds over this many threads (:mod:`sim_bridge.world.parallel`, the same numbers)."""
         if reward not in ("letter", "fleet_ee_difference"):
             raise ValueError(f"reward must be 'letter' or 'fleet_ee_difference', got {reward!r}")
         self.reward_kind, self.reward_scale_bpj = reward, float(reward_scale_bpj)
         self.energy_level_weight = float(energy_level_weight)
         self.scenario = make_scenario(scenario, **overrides)
         self.spec = spec if spec is not None else AgentSpec.from_scenario(self.scenario, neighbour_slots)
-        self.world = World(self.scenario, n_worlds=n_worlds, seed=seed)
+        self.world = World(self.scenario, n_worlds=n_worlds, seed=seed, threads=threads)
         self.n_worlds = n_worlds
         self.n_agents = self.scenario.uav.count
         self.obs_dim = self.spec.obs_dim

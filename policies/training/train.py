@@ -76,9 +76,11 @@ class Trainer:
     def __init__(self, scenario: Scenario, config: TrainConfig, out_dir: str | Path):
         self.scenario, self.config = scenario, config
         self.out = Path(out_dir)
+        # The worlds step on as many threads as torch learns on (the same numbers on any count: the histories
+        # do not depend on it); the two take turns, never both at once.
         self.env = BatchedFleetEnv(scenario, n_worlds=config.n_worlds, reward=config.reward,
                                    reward_scale_bpj=config.reward_scale_bpj, neighbour_slots=config.neighbour_slots,
-                                   energy_level_weight=config.energy_level_weight)
+                                   energy_level_weight=config.energy_level_weight, threads=torch.get_num_threads())
         n = self.env.n_agents
         self.learner = StackedDDQN(n, self.env.obs_dim, self.env.n_actions, config)
         self.exploration_rng = np.random.default_rng(derive_seed(config.seed, "exploration"))
@@ -317,7 +319,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="folder for the policy, training state and logs (required)")
     p.add_argument("--restart", action="store_true", help="ignore a training state in --out and start over")
     p.add_argument("--save-every", type=int, default=10, metavar="N", help="episodes between policy snapshots [10]")
-    p.add_argument("--threads", type=int, metavar="N", help="torch threads [torch's choice, one per core]")
+    p.add_argument("--threads", type=int, metavar="N",
+                   help="threads of torch and of the batched world's steps [torch's choice, one per core]")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 

@@ -20,18 +20,21 @@ from .compiled import AVAILABLE, jit
 __all__ = ["AVAILABLE", "angles", "move"]
 
 
-def _angles(direction, uniforms, two_pi, heading_angle, minus_u0):
+def _angles(direction, uniforms, two_pi, heading_angle, minus_u0, lo, hi):
     """``heading_angle [2, B*n]`` gets the headings (row 0) and ``two_pi * u1`` (row 1); ``minus_u0`` gets
-    ``-u0``, the argument of Box-Muller's ``log1p`` (``uniforms [2, B, n]`` as numpy drew them)."""
+    ``-u0``, the argument of Box-Muller's ``log1p`` (``uniforms [2, B, n]`` as numpy drew them); worlds ``lo`` to
+    ``hi`` (excluded)."""
     d, u0, u1 = direction.reshape(-1), uniforms[0].reshape(-1), uniforms[1].reshape(-1)
-    for k in range(d.size):
+    n = direction.shape[1]
+    for k in range(lo * n, hi * n):
         heading_angle[0, k] = d[k]
         heading_angle[1, k] = two_pi * u1[k]
         minus_u0[k] = -u0[k]
 
 
-def _move(xy, speed, direction, mean_direction, speed_pull, dir_pull, cos_, sin_, log1p_minus_u0, c, feat):
-    """Advance every user of ``xy [2, B, n]`` by one step (see GaussMarkovUsers.step for the model), in place.
+def _move(xy, speed, direction, mean_direction, speed_pull, dir_pull, cos_, sin_, log1p_minus_u0, c, feat, lo, hi):
+    """Advance the users of worlds ``lo`` to ``hi`` (excluded) of ``xy [2, B, n]`` by one step (see
+    GaussMarkovUsers.step for the model), in place.
 
     ``cos_``/``sin_ [2, B*n]``: numpy's cos and sin of :func:`_angles`' rows (headings, Box-Muller angles);
     ``c`` float32 ``(dt, size_x, size_y, pi, alpha, 1 - alpha, speed noise, direction noise, speed min, speed max,
@@ -39,9 +42,9 @@ def _move(xy, speed, direction, mean_direction, speed_pull, dir_pull, cos_, sin_
     dt, size_x, size_y, pi, alpha, one_minus_alpha = c[0], c[1], c[2], c[3], c[4], c[5]
     speed_noise, dir_noise, speed_min, speed_max, minus_two = c[6], c[7], c[8], c[9], c[10]
     zero = np.float32(0.0)
-    b, n = speed.shape
+    n = speed.shape[1]
     first = feat.shape[2] - n
-    for w in range(b):
+    for w in range(lo, hi):
         for i in range(n):
             k = w * n + i
             dist = speed[w, i] * dt

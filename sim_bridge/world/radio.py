@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import radio_fused
+from .parallel import over_worlds
 from .scenario import Scenario
 
 __all__ = [
@@ -160,11 +161,13 @@ class RadioModel:
             power *= on
         return power
 
-    def link(self, uav_pos_m: np.ndarray, users: np.ndarray, active: np.ndarray | None = None) -> LinkState:
-        """Association, SINR and rate for ``uav_pos_m [B, N, 3]`` and ``users`` (see :meth:`received_power_w`)."""
+    def link(self, uav_pos_m: np.ndarray, users: np.ndarray, active: np.ndarray | None = None,
+             threads: int = 1) -> LinkState:
+        """Association, SINR and rate for ``uav_pos_m [B, N, 3]`` and ``users`` (see :meth:`received_power_w`);
+        the compiled link splits the worlds over ``threads`` (:mod:`.parallel`, the same numbers)."""
         user_feat = user_features(users)
         if self.compiled and radio_fused.AVAILABLE and self.path_loss_exponent == 2.0:
-            return self._link_compiled(uav_pos_m, user_feat, active)
+            return self._link_compiled(uav_pos_m, user_feat, active, threads)
         n_worlds, n_uavs, _ = uav_pos_m.shape
         n_users = user_feat.shape[-1]
         tag_bits = self.tag_bits(n_uavs)
@@ -193,21 +196,35 @@ class RadioModel:
         counts = np.bincount(keys.ravel(), minlength=n_worlds * (n_uavs + 1)).reshape(n_worlds, n_uavs + 1)
         return LinkState(served_by=served_by, sinr=sinr, rate_bps=rate, served_count=counts[:, 1:])
 
-    def _link_compiled(self, uav_pos_m, user_feat, active) -> LinkState:
+    def _link_compiled(self, uav_pos_m, user_feat, active, threads: int = 1) -> LinkState:
         """:meth:`link` in three compiled passes (radio_fused) around numpy's matrix product and log2: the same
-        float32 and float64 operations in the same order, so the same numbers bit for bit. Its temporaries are
-        kept between calls (:func:`_scratch`): for one world, making them cost as much as the passes."""
+        float32 and float64 operations in the same order, so the same numbers bit for bit; ranges of worlds on
+        ``threads`` threads at once (:meth:`_link_rows` each)."""
+        b, n, _ = uav_pos_m.shape
+        u = user_feat.shape[-1]
+        if uav_pos_m.dtype != np.float64 or not uav_pos_m.flags.c_contiguous:
+            uav_pos_m = np.ascontiguousarray(uav_pos_m, dtype=float)
+        served_by, sinr = np.empty((b, u), dtype=np.int32), np.empty((b, u), dtype=np.float32)
+        rate, counts = np.zeros((b, u), dtype=np.float32), np.zeros((b, n + 1), dtype=np.intp)
+
+        def rows_link(rows: slice) -> None:
+            self._link_rows(uav_pos_m[rows], user_feat[rows], None if active is None else active[rows],
+                            served_by[rows], sinr[rows], rate[rows], counts[rows])
+
+        over_worlds(rows_link, b, threads)
+        return LinkState(served_by=served_by, sinr=sinr, rate_bps=rate, served_count=counts[:, 1:])
+
+    def _link_rows(self, uav_pos_m, user_feat, active, served_by, sinr, rate, counts) -> None:
+        """The compiled link of a range of worlds into its rows of the outputs. Its temporaries are kept between
+        calls, per thread (:func:`_scratch`): for one world, making them cost as much as the passes."""
         b, n, _ = uav_pos_m.shape
         u = user_feat.shape[-1]
         chunk = _chunk_worlds(n, u)
         uav_feat, lobe_limit, on_limit, buffer, one_plus, where, all_on = _scratch(b, n, u, min(chunk, b))
         ratio2, side_zero, side_gain, rx, noise, threshold, bandwidth = self._compiled_scalars
         keep, mask, tags = _compiled_tags(n)
-        if uav_pos_m.dtype != np.float64 or not uav_pos_m.flags.c_contiguous:
-            uav_pos_m = np.ascontiguousarray(uav_pos_m, dtype=float)
         radio_fused.prepare(uav_pos_m, ratio2, side_zero, all_on if active is None else active, uav_feat,
                             lobe_limit, on_limit)
-        served_by, sinr = np.empty((b, u), dtype=np.int32), np.empty((b, u), dtype=np.float32)
         count = 0
         for lo in range(0, b, chunk):
             rows = slice(lo, min(b, lo + chunk))
@@ -215,11 +232,9 @@ class RadioModel:
             count = radio_fused.serve_and_sinr(d2, lobe_limit[rows], side_gain, on_limit[rows], rx, keep, tags, mask,
                                                noise, served_by[rows], sinr[rows], threshold, one_plus, where,
                                                lo * u, count)
-        rate, counts = np.zeros((b, u), dtype=np.float32), np.zeros((b, n + 1), dtype=np.intp)
         # log2 of the connected users alone (numpy's, element by element the same as over every user).
         log2 = np.log2(one_plus[:count], out=one_plus[:count])
         radio_fused.finish(log2, where[:count], bandwidth, rate, served_by, counts)
-        return LinkState(served_by=served_by, sinr=sinr, rate_bps=rate, served_count=counts[:, 1:])
 
     @functools.cached_property
     def _compiled_scalars(self) -> tuple:

@@ -22,6 +22,7 @@ import math
 import numpy as np
 
 from . import mobility_fused
+from .parallel import over_worlds
 from .scenario import Scenario
 
 __all__ = ["place_static_users", "GaussMarkovUsers", "box_muller"]
@@ -118,9 +119,10 @@ class GaussMarkovUsers:
         noise_dir *= self._dir_noise
         direction += noise_dir
 
-    def step_compiled(self, dt_s: float, rng: np.random.Generator, user_feat: np.ndarray) -> None:
+    def step_compiled(self, dt_s: float, rng: np.random.Generator, user_feat: np.ndarray, threads: int = 1) -> None:
         """:meth:`step` in two compiled passes (:mod:`.mobility_fused`, the same numbers bit for bit), writing the
-        new positions and their norms into the last ``n`` columns of the radio's ``user_feat [B, 4, U]`` too."""
+        new positions and their norms into the last ``n`` columns of the radio's ``user_feat [B, 4, U]`` too;
+        ranges of worlds on ``threads`` threads at once (:mod:`.parallel`: the draw stays one, in this thread)."""
         if self.still:
             return
         speed = self.speed_mps
@@ -130,16 +132,22 @@ class GaussMarkovUsers:
             self._fused = (np.empty((2, speed.size), f32), np.empty((2, speed.size), f32),
                            np.empty((2, speed.size), f32), np.empty(speed.size, f32))
         heading_angle, cos_, sin_, log1p_minus_u0 = self._fused
-        mobility_fused.angles(self.direction_rad, uniforms, np.float32(2.0 * math.pi), heading_angle, log1p_minus_u0)
-        np.cos(heading_angle, out=cos_)
-        np.sin(heading_angle, out=sin_)
-        np.log1p(log1p_minus_u0, out=log1p_minus_u0)
         if self._fused_consts is None or self._fused_consts[0] != f32(dt_s):
             self._fused_consts = np.array([dt_s, *self._size, math.pi, self._alpha, 1 - self._alpha,
                                            self._speed_noise, self._dir_noise, *self._speed_lim, -2.0], dtype=f32)
-        consts = self._fused_consts
-        mobility_fused.move(self.xy_m, speed, self.direction_rad, self.mean_direction_rad, self._speed_pull,
-                            self._dir_pull, cos_, sin_, log1p_minus_u0, consts, user_feat)
+        consts, two_pi, n = self._fused_consts, f32(2.0 * math.pi), speed.shape[1]
+
+        def rows_step(rows: slice) -> None:
+            lo, hi = rows.start, rows.stop
+            flat = slice(lo * n, hi * n)
+            mobility_fused.angles(self.direction_rad, uniforms, two_pi, heading_angle, log1p_minus_u0, lo, hi)
+            np.cos(heading_angle[:, flat], out=cos_[:, flat])
+            np.sin(heading_angle[:, flat], out=sin_[:, flat])
+            np.log1p(log1p_minus_u0[flat], out=log1p_minus_u0[flat])
+            mobility_fused.move(self.xy_m, speed, self.direction_rad, self.mean_direction_rad, self._speed_pull,
+                                self._dir_pull, cos_, sin_, log1p_minus_u0, consts, user_feat, lo, hi)
+
+        over_worlds(rows_step, speed.shape[0], threads)
 
     def _reflect(self) -> None:
         """Fold positions back into the area and mirror the headings of the users that crossed an edge.

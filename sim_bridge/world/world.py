@@ -31,11 +31,15 @@ __all__ = ["World"]
 
 class World:
     def __init__(self, scenario: Scenario | None = None, n_worlds: int = 1, seed: int | None = None,
-                 compiled: bool = True):
+                 compiled: bool = True, threads: int = 1):
         """``compiled``: take the compiled paths where numba is installed (the same numbers; False spares a
-        process that steps one world in real time numba's start-up)."""
+        process that steps one world in real time numba's start-up). ``threads``: the compiled users' motion and
+        radio split the worlds over this many threads (:mod:`.parallel`, the same numbers)."""
         if n_worlds < 1:
             raise ValueError(f"n_worlds must be at least 1, got {n_worlds}")
+        if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+            raise ValueError(f"threads must be a positive integer, got {threads!r}")
+        self.threads = threads
         self.scenario = scenario if scenario is not None else load_scenario()
         self.n_worlds = n_worlds
         s = self.scenario
@@ -112,7 +116,7 @@ class World:
         elif self.mobile.still:
             pass
         elif self.compiled and mobility_fused.AVAILABLE:
-            self.mobile.step_compiled(self.dt_s, self.rng, self._user_feat)
+            self.mobile.step_compiled(self.dt_s, self.rng, self._user_feat, self.threads)
         else:
             self.mobile.step(self.dt_s, self.rng)
             self._copy_mobile_users()
@@ -135,7 +139,7 @@ class World:
     def refresh_link(self) -> LinkState:
         """Re-evaluate association and rates at the current positions (after editing them by hand)."""
         active = self.alive if self.transmitting.all() else self.alive & self.transmitting
-        self.link = self.radio.link(self.uav_pos_m, self._user_feat, active)
+        self.link = self.radio.link(self.uav_pos_m, self._user_feat, active, self.threads)
         return self.link
 
     def step(self, target_pos_m: np.ndarray) -> StepMetrics:
