@@ -207,11 +207,14 @@ class RadioModel:
         served_by, sinr = np.empty((b, u), dtype=np.int32), np.empty((b, u), dtype=np.float32)
         rate, counts = np.zeros((b, u), dtype=np.float32), np.zeros((b, n + 1), dtype=np.intp)
 
-        def rows_link(rows: slice) -> None:
-            self._link_rows(uav_pos_m[rows], user_feat[rows], None if active is None else active[rows],
-                            served_by[rows], sinr[rows], rate[rows], counts[rows])
+        if threads == 1:  # no views to make (one world: they would cost more than the pass)
+            self._link_rows(uav_pos_m, user_feat, active, served_by, sinr, rate, counts)
+        else:
+            def rows_link(rows: slice) -> None:
+                self._link_rows(uav_pos_m[rows], user_feat[rows], None if active is None else active[rows],
+                                served_by[rows], sinr[rows], rate[rows], counts[rows])
 
-        over_worlds(rows_link, b, threads)
+            over_worlds(rows_link, b, threads)
         return LinkState(served_by=served_by, sinr=sinr, rate_bps=rate, served_count=counts[:, 1:])
 
     def _link_rows(self, uav_pos_m, user_feat, active, served_by, sinr, rate, counts) -> None:

@@ -139,15 +139,24 @@ class GaussMarkovUsers:
 
         def rows_step(rows: slice) -> None:
             lo, hi = rows.start, rows.stop
-            flat = slice(lo * n, hi * n)
+            # The whole batch takes numpy's contiguous loops: on one world, strided views cost more than the pass.
+            if hi - lo == speed.shape[0]:
+                angle, cos_rows, sin_rows, log_rows = heading_angle, cos_, sin_, log1p_minus_u0
+            else:
+                flat = slice(lo * n, hi * n)
+                angle, cos_rows, sin_rows, log_rows = (heading_angle[:, flat], cos_[:, flat], sin_[:, flat],
+                                                       log1p_minus_u0[flat])
             mobility_fused.angles(self.direction_rad, uniforms, two_pi, heading_angle, log1p_minus_u0, lo, hi)
-            np.cos(heading_angle[:, flat], out=cos_[:, flat])
-            np.sin(heading_angle[:, flat], out=sin_[:, flat])
-            np.log1p(log1p_minus_u0[flat], out=log1p_minus_u0[flat])
+            np.cos(angle, out=cos_rows)
+            np.sin(angle, out=sin_rows)
+            np.log1p(log_rows, out=log_rows)
             mobility_fused.move(self.xy_m, speed, self.direction_rad, self.mean_direction_rad, self._speed_pull,
                                 self._dir_pull, cos_, sin_, log1p_minus_u0, consts, user_feat, lo, hi)
 
-        over_worlds(rows_step, speed.shape[0], threads)
+        if threads == 1:
+            rows_step(slice(0, speed.shape[0]))
+        else:
+            over_worlds(rows_step, speed.shape[0], threads)
 
     def _reflect(self) -> None:
         """Fold positions back into the area and mirror the headings of the users that crossed an edge.
