@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import metrics_fused
+from .parallel import over_worlds
 
 __all__ = ["StepMetrics", "EpisodeMetrics", "jain_index"]
 
@@ -37,22 +38,33 @@ class StepMetrics:
     @classmethod
     def compute(
         cls, rate_bps: np.ndarray, uav_energy_j: np.ndarray, served_count: np.ndarray, dt_s: float,
-        compiled: bool = False,
+        compiled: bool = False, threads: int = 1,
     ) -> StepMetrics:
         """From the users' rates ``[B, U]``, the UAVs' step energy ``[B, N]`` and users served per UAV ``[B, N]``;
-        ``compiled``: in one compiled pass where numba is installed (:mod:`.metrics_fused`, the same numbers)."""
+        ``compiled``: in one compiled pass where numba is installed (:mod:`.metrics_fused`, the same numbers), the
+        worlds split over ``threads`` (:mod:`.parallel`)."""
         if compiled and metrics_fused.AVAILABLE:
-            out = cls(*np.empty((5, rate_bps.shape[0])))
-            square = np.einsum("...i,...i->...", rate_bps, rate_bps, dtype=np.float64)  # as jain_index sums it
-            metrics_fused.step_metrics(rate_bps, uav_energy_j, served_count, square, dt_s, out.bits, out.energy_j,
-                                       out.ee_bpj, out.outage, out.jain)
-            return out
+            fields = np.empty((6, rate_bps.shape[0]))  # bits, energy, EE, outage, Jain, and each world's sum of squares
+            if threads == 1:
+                _compiled_metrics(rate_bps, uav_energy_j, served_count, dt_s, fields)
+            else:
+                over_worlds(lambda rows: _compiled_metrics(rate_bps[rows], uav_energy_j[rows], served_count[rows], dt_s,
+                                                           fields[:, rows]), rate_bps.shape[0], threads)
+            return cls(*fields[:5])
         rate_sum = rate_bps.sum(axis=-1, dtype=np.float64)
         bits = rate_sum * dt_s
         energy = uav_energy_j.sum(axis=-1)
         ee = np.divide(bits, energy, out=np.zeros_like(bits), where=energy > 0)
         outage = 1.0 - served_count.sum(axis=-1) / rate_bps.shape[-1]
         return cls(bits=bits, energy_j=energy, ee_bpj=ee, outage=outage, jain=jain_index(rate_bps, rate_sum))
+
+
+def _compiled_metrics(rate_bps: np.ndarray, uav_energy_j: np.ndarray, served_count: np.ndarray, dt_s: float,
+                      fields: np.ndarray) -> None:
+    """StepMetrics' fields into ``fields [6, B]`` (the last row: each world's sum of squared rates, summed as
+    jain_index sums it, by numpy's einsum) in :mod:`.metrics_fused`'s pass."""
+    square = np.einsum("...i,...i->...", rate_bps, rate_bps, dtype=np.float64, out=fields[5])
+    metrics_fused.step_metrics(rate_bps, uav_energy_j, served_count, square, dt_s, *fields[:5])
 
 
 class EpisodeMetrics:

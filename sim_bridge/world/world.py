@@ -163,7 +163,8 @@ class World:
         self.uav_pos_m, self.uav_vel_mps, self.uav_energy_j = pos, vel, energy
         self.move_users()
         self.steps += 1
-        return StepMetrics.compute(self.link.rate_bps, energy, self.link.served_count, self.dt_s, self.compiled)
+        return StepMetrics.compute(self.link.rate_bps, energy, self.link.served_count, self.dt_s, self.compiled,
+                                   self.threads)
 
     def _step_compiled(self, target: np.ndarray) -> StepMetrics:
         """:meth:`step` with the flight, the battery and the UAVs' end in one compiled pass (flight_fused): the
@@ -177,7 +178,8 @@ class World:
         self.battery_j, self.alive = battery, alive
         self.move_users()
         self.steps += 1
-        return StepMetrics.compute(self.link.rate_bps, energy, self.link.served_count, self.dt_s, self.compiled)
+        return StepMetrics.compute(self.link.rate_bps, energy, self.link.served_count, self.dt_s, self.compiled,
+                                   self.threads)
 
     # -- views -----------------------------------------------------------------------------------------------
     @property

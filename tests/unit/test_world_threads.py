@@ -36,7 +36,8 @@ def _history(threads: int, n_uavs: int, steps: int = 40) -> list[np.ndarray]:
     for t in range(steps):
         m = world.step(world.uav_pos_m + moves[t % 8])
         link = world.link
-        out += [link.served_by.copy(), link.sinr.copy(), link.rate_bps.copy(), link.served_count.copy(),
+        out += [link.served_by.copy(), link.sinr.copy(), link.rate_bps.copy(), link.served_count.copy(), m.jain.copy(),
+                m.outage.copy(), m.energy_j.copy(),
                 world.user_xy_m.copy(), world.uav_pos_m.copy(), m.ee_bpj.copy(), m.bits.copy()]
     return out
 
