@@ -3,8 +3,8 @@
     python benchmarks/bench_receive.py            # runs/bench-receive-*/receive.json
     python benchmarks/bench_receive.py --update   # benchmarks/results/receive.json
 
-Real loopback sockets: ``--datagrams`` datagrams of each size are queued in a socket, then an asyncio endpoint
-reads them all, once with asyncio's buffer (``recvfrom(256 * 1024)``) and once with ``fit_receive_size``'s 65,507
+Real loopback sockets: ``--datagrams`` datagrams of each size are queued in a socket, 500 at a time, and an asyncio
+endpoint reads them, once with asyncio's buffer (``recvfrom(256 * 1024)``) and once with ``fit_receive_size``'s 65,507
 bytes, in ``--rounds`` alternating rounds (the order flips each round). Figures: CPU µs per datagram (process time,
 the protocol does nothing but count), the medians per variant and the median of the paired ratios default / ours.
 The sizes are a tick of telemetry (200 bytes, uav-sim's and ArduPilot's coalesced streams are 150-400), a neighbour
@@ -28,39 +28,45 @@ from _common import parse_args, write  # noqa: E402
 from mavlink_common.receive import MAX_UDP_PAYLOAD_BYTES, fit_receive_size  # noqa: E402
 
 
-async def _read_all(datagrams: list[bytes], fitted: bool) -> float:
-    """CPU seconds per datagram for an endpoint to read ``datagrams``, queued before it starts."""
+async def _read_all(datagrams: list[bytes], fitted: bool, batch: int = 500) -> float:
+    """CPU seconds per datagram for an endpoint to read ``datagrams``, queued ``batch`` at a time (within the
+    socket's buffer) while it waits; the sending is not counted."""
     receiver = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    receiver.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 16 << 20)
+    receiver.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
     receiver.bind(("127.0.0.1", 0))
     receiver.setblocking(False)
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sender:
-        for data in datagrams:
-            sender.sendto(data, receiver.getsockname())
-    done, count = asyncio.Event(), [0]
+    state = {"count": 0, "want": 0, "done": asyncio.Event()}
 
     class Count(asyncio.DatagramProtocol):
         def datagram_received(self, data: bytes, addr) -> None:
-            count[0] += 1
-            if count[0] == len(datagrams):
-                done.set()
+            state["count"] += 1
+            if state["count"] == state["want"]:
+                state["done"].set()
 
-    start = time.process_time()
     transport, _ = await asyncio.get_running_loop().create_datagram_endpoint(Count, sock=receiver)
     if fitted:
         fit_receive_size(transport)
+    cpu_s = 0.0
     try:
-        await asyncio.wait_for(done.wait(), 60)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sender:
+            for lo in range(0, len(datagrams), batch):
+                part = datagrams[lo:lo + batch]
+                state["want"], state["done"] = state["count"] + len(part), asyncio.Event()
+                for data in part:  # queued before the loop runs again: the endpoint reads them in one go
+                    sender.sendto(data, receiver.getsockname())
+                start = time.process_time()
+                await asyncio.wait_for(state["done"].wait(), 60)
+                cpu_s += time.process_time() - start
     finally:
         transport.close()
-    return (time.process_time() - start) / len(datagrams)
+    return cpu_s / len(datagrams)
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--rounds", type=int, default=5, help="alternating rounds per size")
-    p.add_argument("--datagrams", type=int, default=4000, help="datagrams per run (kept under the socket buffer)")
+    p.add_argument("--datagrams", type=int, default=4000, help="datagrams per run (queued 500 at a time)")
     p.add_argument("--sizes", default="200,260,1400", help="datagram sizes, bytes")
     args = parse_args(p)
     figures: dict[str, object] = {"rounds": args.rounds, "datagrams": args.datagrams,

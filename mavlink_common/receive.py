@@ -2,7 +2,7 @@
 
 asyncio's selector transports read with ``recvfrom(256 * 1024)`` (``recv`` for a stream): a fresh 256 KiB buffer
 per datagram, past glibc's mmap threshold, so each one is mapped, faulted in and unmapped again. Here that cost
-about 25 µs of CPU per datagram (a 200-byte datagram: 27-32 µs through asyncio's UDP endpoint, 6 µs with a 64 KiB
+about 23 µs of CPU per datagram (a 200-byte datagram: 31 µs through asyncio's UDP endpoint, 8.5 µs with a 64 KiB
 buffer), more than decoding a MAVLink tick or a neighbour message. Every endpoint of ours goes through
 :func:`fit_receive_size`, whose buffer still holds the largest UDP payload there is, so nothing is ever cut.
 """
