@@ -48,22 +48,23 @@ def policy_step(env: BatchedFleetEnv, policy: FleetPolicy, obs: np.ndarray) -> S
 
 def run_episodes(policy: FleetPolicy, scenario: Scenario, n_worlds: int, steps: int, world_seed: int,
                  advance: Callable[[int], None] | None = None,
-                 on_step: Callable[[int, dict[str, Any]], None] | None = None) -> EpisodeMetrics:
+                 on_step: Callable[[int, dict[str, Any]], None] | None = None, threads: int = 1) -> EpisodeMetrics:
     """``n_worlds`` episodes of ``steps`` steps under ``policy``, stepped together, in the worlds of ``world_seed``
     (a seed of the ``world`` stream, :mod:`policies.seeding`); the episodes' metrics.
 
     The policy observes and moves through its own spec if it has one (:func:`policy_spec`, which refuses a
     scenario outside its training bounds). ``advance(n_worlds)`` is called after every step (a progress bar);
-    ``on_step(k, info)`` with step ``k`` (1-based) and the environment's ``info`` (its ``metrics``).
+    ``on_step(k, info)`` with step ``k`` (1-based) and the environment's ``info`` (its ``metrics``); the worlds
+    step on ``threads`` threads (the same numbers on any count).
     """
     step_info = None if on_step is None else (lambda k, infos: on_step(k, infos[0]))
-    return run_episodes_together([policy], scenario, n_worlds, steps, world_seed, advance, step_info)[0][0]
+    return run_episodes_together([policy], scenario, n_worlds, steps, world_seed, advance, step_info, threads)[0][0]
 
 
 def run_episodes_together(policies: list[FleetPolicy], scenario: Scenario, n_worlds: int, steps: int,
                           world_seed: int, advance: Callable[[int], None] | None = None,
                           on_step: Callable[[int, list[dict[str, Any]]], None] | None = None,
-                          ) -> tuple[list[EpisodeMetrics], list[float]]:
+                          threads: int = 1) -> tuple[list[EpisodeMetrics], list[float]]:
     """:func:`run_episodes` of several policies on the same worlds at once: their metrics, each the same as alone,
     and the seconds each spent deciding and stepping.
 
@@ -72,8 +73,8 @@ def run_episodes_together(policies: list[FleetPolicy], scenario: Scenario, n_wor
     world steps, then the first world steps (and moves the users), then the others. ``advance`` gets
     ``n_worlds`` per policy and step, ``on_step(k, infos)`` every environment's ``info``.
     """
-    envs = [BatchedFleetEnv(scenario, n_worlds=n_worlds, seed=world_seed, spec=policy_spec(p, scenario))
-            for p in policies]
+    envs = [BatchedFleetEnv(scenario, n_worlds=n_worlds, seed=world_seed, spec=policy_spec(p, scenario),
+                            threads=threads) for p in policies]
     obs = [env.reset(world_seed) for env in envs]
     for env in envs[1:]:
         env.world.share_users(envs[0].world)

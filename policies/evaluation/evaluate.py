@@ -54,6 +54,7 @@ def evaluate(
     steps: int | None = None,
     seed: int = 0,
     advance: Callable[[int], None] | None = None,
+    threads: int = 1,
 ) -> dict[str, Any]:
     """Run ``episodes`` independent episodes (one batched world each) of ``steps`` steps under ``policy``;
     ``advance(k)`` is told every ``k`` world steps done (a progress bar).
@@ -62,7 +63,7 @@ def evaluate(
     through it (:func:`policy_spec`), others through the scenario's.
     """
     steps = scenario.episode.max_steps if steps is None else steps
-    ep = run_episodes(policy, scenario, episodes, steps, derive_seed(seed, "world"), advance=advance)
+    ep = run_episodes(policy, scenario, episodes, steps, derive_seed(seed, "world"), advance=advance, threads=threads)
     per_episode = {
         "ee_bpj": ep.ee_bpj,
         "mean_step_ee_bpj": ep.mean_step_ee_bpj,
@@ -118,6 +119,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="seed of the worlds and (an independent stream of it) of a random baseline [0]")
     p.add_argument("--out", type=Path, metavar="DIR", help="folder for the result: DIR/result.json [none]")
     p.add_argument("--json", type=Path, metavar="FILE", help="also write the result as JSON to this file [none]")
+    p.add_argument("--threads", type=int, default=1, metavar="N",
+                   help="threads the episodes' worlds step on (the same numbers on any count) [1]")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (on stderr)")
     return p
 
@@ -165,6 +168,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.seed < 0:
         print(f"uav-eval: --seed must be a non-negative integer, got {args.seed}", file=sys.stderr)
         return 2
+    if args.threads < 1:
+        print(f"uav-eval: --threads must be at least 1, got {args.threads}", file=sys.stderr)
+        return 2
     try:
         scenario = _scenario_from_args(args)
     except ScenarioError as exc:
@@ -186,7 +192,8 @@ def main(argv: list[str] | None = None) -> int:
     started = time.perf_counter()
     steps = scenario.episode.max_steps if args.steps is None else args.steps
     with StepProgress(args.episodes * steps, "eval", enabled=not args.no_progress) as bar:
-        result = evaluate(policy, scenario, episodes=args.episodes, steps=steps, seed=args.seed, advance=bar.advance)
+        result = evaluate(policy, scenario, episodes=args.episodes, steps=steps, seed=args.seed, advance=bar.advance,
+                          threads=args.threads)
     result["policy"] = str(args.checkpoint) if args.checkpoint else args.policy
     result["setup"] = args.setup
     result["wall_s"] = round(time.perf_counter() - started, 3)

@@ -1,6 +1,7 @@
 """uav-eval: a checkpoint sees the world through its own agent spec (or is refused), baselines draw on their own."""
 
 import copy
+import json
 
 import numpy as np
 import pytest
@@ -90,3 +91,16 @@ def test_uav_eval_refuses_a_checkpoint_in_a_world_larger_than_it_was_trained_in(
     # A world inside the policy's bounds is evaluated (the policy still sees its own normalisation).
     assert main(["--checkpoint", str(path), "--episodes", "2", "--steps", "3", "--set", "uav.x_max_m=400"]) == 0
     assert "energy efficiency" in capsys.readouterr().out
+
+
+def test_uav_eval_gives_the_same_result_on_two_threads(tmp_path, capsys):
+    """``--threads``: the episodes' worlds split over threads, every per-episode number as on one."""
+    results = []
+    for threads in (1, 2):
+        out = tmp_path / f"t{threads}.json"
+        assert main(["--policy", "random", "--episodes", "130", "--steps", "15", "--seed", "4", "--threads",
+                     str(threads), "--json", str(out), "--no-progress"]) == 0
+        results.append(json.loads(out.read_text()))
+    one, two = ({k: v for k, v in r.items() if k != "wall_s"} for r in results)
+    assert one == two and len(one["per_episode_ee_bpj"]) == 130
+    assert main(["--threads", "0"]) == 2 and "--threads must be at least 1" in capsys.readouterr().err
