@@ -122,7 +122,9 @@ class MaddpgTrainer:
         if not s.h_min_m <= c.altitude_m <= s.h_max_m:
             raise ValueError(f"--altitude-m must lie in the altitude bounds {s.h_min_m:g}..{s.h_max_m:g} m, "
                              f"got {c.altitude_m:g}")
-        self.env = BatchedFleetEnv(self.scenario, n_worlds=c.worlds, seed=derive_seed(c.seed, "world", 0))
+        # The worlds step on torch's threads, as uav-train's (the same numbers on any count).
+        self.env = BatchedFleetEnv(self.scenario, n_worlds=c.worlds, seed=derive_seed(c.seed, "world", 0),
+                                   threads=torch.get_num_threads())
         n, d = c.uavs, self.env.obs_dim
         gen = torch.Generator().manual_seed(derive_seed(c.seed, "exploration") % 2**63)
         joint = n * (d + 2)
