@@ -69,8 +69,8 @@ class BatchedFleetEnv:
         ``energy_level_weight`` w adds ``-w (e_j - e_hover) / e_hover`` to each reward, the step's energy against a
         hover step's (0 for the letter's: its omega term sees only the change of energy, not its level);
         ``spec``: the observation and step lengths to encode and move with, a policy's own (a checkpoint's), instead
-        of the scenario's with ``neighbour_slots``; ``threads``: the world's compiled users and radio split the
-        worlds over this many threads (:mod:`sim_bridge.world.parallel`, the same numbers)."""
+        of the scenario's with ``neighbour_slots``; ``threads``: the world's compiled users, radio and metrics
+        split the worlds over this many threads (:mod:`sim_bridge.world.parallel`, the same numbers)."""
         if reward not in ("letter", "fleet_ee_difference"):
             raise ValueError(f"reward must be 'letter' or 'fleet_ee_difference', got {reward!r}")
         self.reward_kind, self.reward_scale_bpj = reward, float(reward_scale_bpj)

@@ -153,10 +153,7 @@ class GaussMarkovUsers:
             mobility_fused.move(self.xy_m, speed, self.direction_rad, self.mean_direction_rad, self._speed_pull,
                                 self._dir_pull, cos_, sin_, log1p_minus_u0, consts, user_feat, lo, hi)
 
-        if threads == 1:
-            rows_step(slice(0, speed.shape[0]))
-        else:
-            over_worlds(rows_step, speed.shape[0], threads)
+        over_worlds(rows_step, speed.shape[0], threads)
 
     def _reflect(self) -> None:
         """Fold positions back into the area and mirror the headings of the users that crossed an edge.

@@ -33,8 +33,8 @@ class World:
     def __init__(self, scenario: Scenario | None = None, n_worlds: int = 1, seed: int | None = None,
                  compiled: bool = True, threads: int = 1):
         """``compiled``: take the compiled paths where numba is installed (the same numbers; False spares a
-        process that steps one world in real time numba's start-up). ``threads``: the compiled users' motion and
-        radio split the worlds over this many threads (:mod:`.parallel`, the same numbers)."""
+        process that steps one world in real time numba's start-up). ``threads``: the compiled users' motion,
+        radio and step metrics split the worlds over this many threads (:mod:`.parallel`, the same numbers)."""
         if n_worlds < 1:
             raise ValueError(f"n_worlds must be at least 1, got {n_worlds}")
         if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
