@@ -14,6 +14,12 @@ observes its neighbours, so each decision also waits for their messages of the s
   closes a world step (NAMED_VALUE_INT SERVED) to the return of ``sendto`` of its position target: observation,
   inference and the target on the wire; 6 UAVs at speed-up 10, ``--rounds`` rounds alternating the trees (the
   order flips each round), the medians per tree and the median of the paired ratios baseline / new.
+- ``letter_alone_*``: the same figures for one agent flying alone (1 UAV): no other agent to share the cores with,
+  so what is left is the decision path's own cost on this machine.
+- ``decision_path_cpu_us_hot`` / ``_cold``: the CPU time of the decision's own calls in this tree, in one process
+  (decode of the STEP + SERVED datagram, observation, network, greedy action, target, pack, ``sendto`` on
+  loopback, as ``uav_ctrl.steps.StepLoop`` makes them): back to back (``hot``) and each after a 10 ms sleep, as an
+  agent waits between a fleet's datagrams (``cold``); medians over interleaved blocks, and their ratio.
 - ``agent_rss_mb``: peak resident memory (VmHWM) of one agent process.
 - ``uavs_realtime``: the largest fleet (agent processes and one ``uav-sim`` at speed-up 1) whose decisions are
   under 1 % late over ``--episode-steps`` world steps, as every smaller size tried. A decision is late when its
@@ -209,6 +215,66 @@ def realtime(trees: dict[str, Path], plan: list[tuple[str, Path, list[int]]], st
     return best, runs
 
 
+def decision_path_cpu_us(samples: int, sleep_s: float = 0.010) -> dict[str, float]:
+    """CPU µs of the decision's calls (this tree), hot and after ``sleep_s``; interleaved blocks of 50."""
+    import socket
+
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from policies import mdp_one
+    from uav_ctrl.policy import load_agent_policy
+    from uav_ctrl.steps import _greedy
+
+    policy = load_agent_policy(shipped_policy_path(6, "mad_ddqn_letter"), 0)
+    sim, agent = mavlink.MAVLink(None, srcSystem=1, srcComponent=1), mavlink.MAVLink(None, srcSystem=1,
+                                                                                      srcComponent=191)
+    frames = [bytes(mavlink.MAVLink_named_value_int_message(1000, name, value).pack(sim))
+              for name, value in ((b"STEP", 7), (b"SERVED", 12))]
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    rx, tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM), socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    tx.connect(rx.getsockname())
+    pos_m = (480.0, 510.0, 100.0)
+
+    def decide() -> None:
+        for frame in frames:
+            parser.decode(bytearray(frame))
+        pos = np.array(pos_m, dtype=float)
+        obs = mdp_one.observation(policy.spec, pos, 12, 3600.0)
+        action = _greedy(obs, policy.q_values(obs))
+        target = mdp_one.action_target(policy.spec, pos, 0 if action is None else action)
+        msg = agent.set_position_target_local_ned_encode(1000, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0x0DF8,
+                                                         float(target[0]), float(target[1]), -float(target[2]),
+                                                         0, 0, 0, 0, 0, 0, 0, 0)
+        tx.send(msg.pack(agent))
+
+    times: dict[str, list[float]] = {"hot": [], "cold": []}
+    try:
+        for block in range(max(2, samples // 50)):
+            kind = ("hot", "cold")[block % 2]
+            for _ in range(50):
+                if kind == "cold":
+                    time.sleep(sleep_s)
+                else:
+                    decide()
+                start = time.thread_time_ns()
+                decide()
+                times[kind].append((time.thread_time_ns() - start) / 1000)
+                while True:  # drain what was sent (the hot case sent two)
+                    try:
+                        rx.recv(256, socket.MSG_DONTWAIT)
+                    except BlockingIOError:
+                        break
+    finally:
+        rx.close()
+        tx.close()
+    hot, cold = (statistics.median(times[k]) for k in ("hot", "cold"))
+    return {"decision_path_cpu_us_hot": round(hot, 1), "decision_path_cpu_us_cold": round(cold, 1),
+            "decision_path_cold_over_hot": round(cold / hot, 2), "decision_path_sleep_s": sleep_s,
+            "decision_path_samples": len(times["hot"]) + len(times["cold"])}
+
+
 def _commit(tree: Path) -> str | None:
     done = subprocess.run(["git", "-C", str(tree), "rev-parse", "HEAD"], capture_output=True, text=True)
     return done.stdout.strip() or None
@@ -222,6 +288,10 @@ def main() -> None:
     p.add_argument("--rounds", type=int, default=3, help="alternating rounds of the latency runs")
     p.add_argument("--latency-uavs", type=int, default=6, help="UAVs of the latency runs")
     p.add_argument("--latency-speedup", type=float, default=10.0, help="speed-up of the latency runs")
+    p.add_argument("--alone-uavs", type=int, default=1,
+                   help="UAVs of the letter policy's latency runs without the rest of the fleet (0: none)")
+    p.add_argument("--path-samples", type=int, default=1000,
+                   help="samples of the decision path's CPU time, hot and cold (0: not measured)")
     p.add_argument("--sizes", default="30,50", help="fleet sizes to try in real time with the shipped policy")
     p.add_argument("--letter-sizes", default="50",
                    help="fleet sizes to try in real time with the letter recipe's policy (no neighbour wait)")
@@ -244,7 +314,12 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="bench-agent-") as tmp:
         runs = latency_rounds(trees, policies, args.rounds, Path(tmp), args.climb_mps, args.latency_uavs,
                               args.latency_speedup)
+        if args.alone_uavs:
+            runs |= latency_rounds(trees, {"letter_alone": policies["letter"]}, args.rounds, Path(tmp),
+                                   args.climb_mps, args.alone_uavs, args.latency_speedup)
         figures |= _latency_figures(runs)
+        if args.path_samples:
+            figures |= decision_path_cpu_us(args.path_samples)
         plan = [("shipped", shipped_policy_path(6), sizes["shipped"]), ("letter", policies["letter"], sizes["letter"])]
         rt_trees = {t: trees[t] for t in args.realtime_trees.split(",") if t in trees}
         best, rt_runs = realtime(rt_trees, plan, args.episode_steps, Path(tmp), args.climb_mps)

@@ -250,12 +250,11 @@ class StepLoop:
         fresh = self.bus.table.all_fresh() if getattr(p.spec, "neighbour_slots", 0) else None
         obs, observed = self._observe(p, pos, served, energy_j, fresh)
         q = p.q_values(obs)
-        if np.isfinite(obs).all() and np.isfinite(q).all():
-            action = int(q.argmax())
-        else:
+        action = _greedy(obs, q)
+        if action is None:
             action = HOVER
             self.counters["hover_fallbacks"] += 1
-        target = mdp_one.action_target(p.spec, pos, action) if np.isfinite(pos).all() else self.last_target_m
+        target = mdp_one.action_target(p.spec, pos, action) if _finite(t.pos_m) else self.last_target_m
         if target is None:
             return
         sent_ns = self._send_target(target, t_s)
@@ -366,6 +365,20 @@ class StepLoop:
         if k:
             self._served_of = {n.sysid: n.served for n in step.heard}
         return r, neighbourhood, heard
+
+
+def _finite(values: Any) -> bool:
+    return all(map(math.isfinite, values))
+
+
+def _greedy(obs: np.ndarray, q: np.ndarray) -> int | None:
+    """``argmax q`` (the first of equal maxima, as numpy's), or None where an observation or a Q-value is not
+    finite. In Python floats: after a world step's sleep, each numpy call on this path costs some 10 µs of a cold
+    cache, more than the arithmetic."""
+    values = q.tolist()
+    if not (_finite(obs.tolist()) and _finite(values)):
+        return None
+    return values.index(max(values))
 
 
 def _same_step(n: Any, t_s: float, step: int | None) -> bool:
