@@ -14,6 +14,10 @@ observes its neighbours, so each decision also waits for their messages of the s
   closes a world step (NAMED_VALUE_INT SERVED) to the return of ``sendto`` of its position target: observation,
   inference and the target on the wire; 6 UAVs at speed-up 10, ``--rounds`` rounds alternating the trees (the
   order flips each round), the medians per tree and the median of the paired ratios baseline / new.
+- ``cpu_p50_ms`` / ``_p99_ms`` (per run, a tree that logs it): each decision's CPU time in its agent, from the
+  step's close to the target's ``sendto`` (a spec-2 decision's handling of its neighbours' messages included);
+  ``fleet_cpu_per_step_*``: all agents' together per world step, which the machine's cores must get through before
+  the step's last decision.
 - ``letter_alone_*``: the same figures for one agent flying alone (1 UAV): no other agent to share the cores with,
   so what is left is the decision path's own cost on this machine.
 - ``decision_path_cpu_us_hot`` / ``_cold``: the CPU time of the decision's own calls in this tree, in one process
@@ -125,6 +129,7 @@ def _read_run(folder: Path, n: int, steps: int) -> dict:
     slots = sum(len(r["vehicles"]) for r in rows)
     late = sum(bool(v.get("target_late")) for r in rows for v in r["vehicles"])
     latencies, missed, decisions = [], 0, 0
+    cpu_by_step: dict[int, list[float]] = {}  # the agents' CPU per world step (a tree that logs it)
     for s in range(1, n + 1):
         summary = json.loads((folder / f"agent-{s}.json").read_text())
         missed += summary["missed"]
@@ -133,11 +138,20 @@ def _read_run(folder: Path, n: int, steps: int) -> dict:
             row = json.loads(line)
             if row.get("type") == "decision":
                 latencies.append(row["latency_ms"])
+                if "cpu_ms" in row and row.get("world_step") is not None:
+                    cpu_by_step.setdefault(row["world_step"], []).append(row["cpu_ms"])
     lat = np.array(latencies)
-    return {"uavs": n, "episode_steps": len(rows), "late_targets": late, "target_slots": slots, "missed": missed,
-            "decisions": decisions, "late_fraction": (late + missed) / max(1, slots),
-            "latency_p50_ms": float(np.percentile(lat, 50)), "latency_p99_ms": float(np.percentile(lat, 99)),
-            "latency_max_ms": float(lat.max())}
+    out = {"uavs": n, "episode_steps": len(rows), "late_targets": late, "target_slots": slots, "missed": missed,
+           "decisions": decisions, "late_fraction": (late + missed) / max(1, slots),
+           "latency_p50_ms": float(np.percentile(lat, 50)), "latency_p99_ms": float(np.percentile(lat, 99)),
+           "latency_max_ms": float(lat.max())}
+    cpu = np.array([c for cs in cpu_by_step.values() for c in cs])
+    fleet = np.array([sum(cs) for cs in cpu_by_step.values() if len(cs) == n])  # steps every agent decided
+    if cpu.size and fleet.size:
+        out |= {"cpu_p50_ms": float(np.percentile(cpu, 50)), "cpu_p99_ms": float(np.percentile(cpu, 99)),
+                "fleet_cpu_per_step_p50_ms": float(np.percentile(fleet, 50)),
+                "fleet_cpu_per_step_p99_ms": float(np.percentile(fleet, 99))}
+    return out
 
 
 def fly(tree: Path, n: int, speedup: float, episode_steps: int, folder: Path, climb_mps: float,
@@ -186,6 +200,9 @@ def _latency_figures(runs: dict[str, dict[str, list[dict]]]) -> dict[str, object
             for q in ("p50", "p99"):
                 out[f"{name}_{tree}_latency_{q}_ms"] = statistics.median(r[f"latency_{q}_ms"] for r in rs)
             out[f"{name}_{tree}_late_fraction"] = statistics.median(r["late_fraction"] for r in rs)
+            for key in ("cpu_p50_ms", "cpu_p99_ms", "fleet_cpu_per_step_p50_ms", "fleet_cpu_per_step_p99_ms"):
+                if all(key in r for r in rs):
+                    out[f"{name}_{tree}_{key}"] = statistics.median(r[key] for r in rs)
         if "baseline" in by_tree:
             for q in ("p50", "p99"):
                 out[f"{name}_median_paired_ratio_{q}"] = statistics.median(

@@ -60,6 +60,7 @@ class _Step:
     action: int
     target_m: np.ndarray
     latency_ms: float
+    cpu_ms: float  # this process's CPU time from the step's close to the target's sendto
     contiguous: bool
     mode: str
     observed: list  # the neighbours the observation holds (spec 2), as heard at the decision
@@ -106,6 +107,7 @@ class StepLoop:
         self._pending: _Step | None = None  # the decision whose bus message, reward and log are still to come
         self._waiting: _Waiting | None = None
         self._clock: tuple[float, float] | None = None  # (wall, vehicle) of the last step, for the clock rate
+        self._closed_cpu_ns = 0  # thread CPU time when the step being decided closed
 
     def begin(self, hold_m: np.ndarray) -> None:
         t = self.vehicle.t
@@ -141,6 +143,7 @@ class StepLoop:
     def on_served(self, t_s: float, rx_ns: int) -> None:
         if self.decide_on != "served":
             return
+        self._closed_cpu_ns = time.thread_time_ns()
         step = self._step_of(t_s)
         if self.bus is not None and step is not None:
             self.bus.table.own_step = step
@@ -213,6 +216,7 @@ class StepLoop:
         dt = self.policy.dt_s
         if self.decide_on == "time":
             if t_s >= self.last_step_t_s + dt - 1e-6:
+                self._closed_cpu_ns = time.thread_time_ns()
                 self._decide(t_s, rx_ns)
             return
         # Before the first world step (or when steps stop coming), keep the vehicle controlled with the last target;
@@ -258,6 +262,7 @@ class StepLoop:
         if target is None:
             return
         sent_ns = self._send_target(target, t_s)
+        cpu_ms = (time.thread_time_ns() - self._closed_cpu_ns) / 1e6
         self.last_step_t_s = t_s
         if fresh is None:
             fresh = self.bus.table.all_fresh()
@@ -265,7 +270,7 @@ class StepLoop:
         # every agent of the fleet decides at once, and N agents' bus messages (N^2 receptions) would compete
         # with the decisions still to come. Each agent takes its own physics tick (by system id) to spread them.
         self._pending = _Step(t_s, self._step_of(t_s), pos, served, energy_j, obs, q, action, target,
-                              (sent_ns - rx_ns) / 1e6, contiguous, t.mode, observed, fresh, published)
+                              (sent_ns - rx_ns) / 1e6, cpu_ms, contiguous, t.mode, observed, fresh, published)
 
     def _may_decide(self, t_s: float) -> bool:
         """Whether a decision is due at ``t_s`` (commanding, a policy and a position, in GUIDED, a new step)."""
@@ -339,7 +344,7 @@ class StepLoop:
                 "neighbourhood_served": neighbourhood,
                 "neighbours": [_neighbour(n) for n in heard],
                 **({"observed_neighbours": [_neighbour(n) for n in step.observed]} if step.observed else {}),
-                "latency_ms": round(step.latency_ms, 4)})
+                "latency_ms": round(step.latency_ms, 4), "cpu_ms": round(step.cpu_ms, 4)})
 
     def _logged_reward(self, step: _Step) -> tuple[float | None, float, list]:
         """The reward of policies.mdp as this UAV can compute it from what it heard (logged, never acted on):

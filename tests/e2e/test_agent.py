@@ -68,6 +68,8 @@ def test_a_fleet_of_three_over_udp_decides_every_step_and_leaves_the_vehicles_in
                 assert row["action"] == int(np.argmax(row["q"]))
                 expected = action_targets(spec, np.array(row["pos_m"]), np.int64(row["action"]))
                 assert row["target_m"] == pytest.approx(expected, abs=2e-3)
+                # the decision's CPU lies inside its latency (one thread: no more CPU than wall time)
+                assert 0 < row["cpu_ms"] <= row["latency_ms"] + 0.05
             assert d[0]["reward"] is None and all(r["reward"] is not None for r in d[1:31])
         # Each agent hears the others over the bus (and not itself as a neighbour).
         time.sleep(1.5)
