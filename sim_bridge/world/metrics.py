@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import metrics_fused
-from .parallel import over_worlds
+from .parallel import one_range, over_worlds
 
 __all__ = ["StepMetrics", "EpisodeMetrics", "jain_index"]
 
@@ -45,7 +45,7 @@ class StepMetrics:
         worlds split over ``threads`` (:mod:`.parallel`)."""
         if compiled and metrics_fused.AVAILABLE:
             fields = np.empty((6, rate_bps.shape[0]))  # bits, energy, EE, outage, Jain, and each world's sum of squares
-            if threads == 1:
+            if one_range(rate_bps.shape[0], threads):
                 _compiled_metrics(rate_bps, uav_energy_j, served_count, dt_s, fields)
             else:
                 over_worlds(lambda rows: _compiled_metrics(rate_bps[rows], uav_energy_j[rows], served_count[rows], dt_s,

@@ -13,7 +13,7 @@ import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 
-__all__ = ["MIN_WORLDS_PER_THREAD", "world_ranges", "over_worlds"]
+__all__ = ["MIN_WORLDS_PER_THREAD", "one_range", "world_ranges", "over_worlds"]
 
 # Fewer worlds than this per thread and handing the work over costs more than it saves.
 MIN_WORLDS_PER_THREAD = 64
@@ -22,10 +22,20 @@ _POOLS: dict[int, ThreadPoolExecutor] = {}
 _POOLS_LOCK = threading.Lock()
 
 
+def _parts(n_worlds: int, threads: int) -> int:
+    return max(1, min(threads, n_worlds // MIN_WORLDS_PER_THREAD))
+
+
+def one_range(n_worlds: int, threads: int) -> bool:
+    """Whether :func:`world_ranges` gives one range, all the worlds: then a caller passes its whole arrays, not
+    views of them (on one world, the views cost more than the passes)."""
+    return _parts(n_worlds, threads) == 1
+
+
 def world_ranges(n_worlds: int, threads: int) -> list[slice]:
     """``n_worlds`` in at most ``threads`` contiguous ranges of at least :data:`MIN_WORLDS_PER_THREAD` (one range
     for a small batch)."""
-    parts = max(1, min(threads, n_worlds // MIN_WORLDS_PER_THREAD))
+    parts = _parts(n_worlds, threads)
     edges = [n_worlds * k // parts for k in range(parts + 1)]
     return [slice(lo, hi) for lo, hi in zip(edges, edges[1:], strict=False)]
 

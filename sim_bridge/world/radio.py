@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import radio_fused
-from .parallel import over_worlds
+from .parallel import one_range, over_worlds
 from .scenario import Scenario
 
 __all__ = [
@@ -207,7 +207,7 @@ class RadioModel:
         served_by, sinr = np.empty((b, u), dtype=np.int32), np.empty((b, u), dtype=np.float32)
         rate, counts = np.zeros((b, u), dtype=np.float32), np.zeros((b, n + 1), dtype=np.intp)
 
-        if threads == 1:  # no views to make (one world: they would cost more than the pass)
+        if one_range(b, threads):
             self._link_rows(uav_pos_m, user_feat, active, served_by, sinr, rate, counts)
         else:
             def rows_link(rows: slice) -> None:

@@ -22,7 +22,7 @@ import math
 import numpy as np
 
 from . import mobility_fused
-from .parallel import over_worlds
+from .parallel import one_range, over_worlds
 from .scenario import Scenario
 
 __all__ = ["place_static_users", "GaussMarkovUsers", "box_muller"]
@@ -139,8 +139,7 @@ class GaussMarkovUsers:
 
         def rows_step(rows: slice) -> None:
             lo, hi = rows.start, rows.stop
-            # The whole batch takes numpy's contiguous loops: on one world, strided views cost more than the pass.
-            if hi - lo == speed.shape[0]:
+            if one_range(speed.shape[0], threads):  # numpy's contiguous loops over the whole arrays
                 angle, cos_rows, sin_rows, log_rows = heading_angle, cos_, sin_, log1p_minus_u0
             else:
                 flat = slice(lo * n, hi * n)
